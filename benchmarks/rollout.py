@@ -53,13 +53,20 @@ def pgjax_scan(env, policy, params, state, key, num_steps):
             + jnp.sum(tr.obs[-1]))
 
 
-def timeit(fn, *args, reps=3):
-    jax.block_until_ready(fn(*args))  # compile + warm
-    best = float("inf")
+def interleaved_best(calls, reps):
+    """Best-of-``reps`` wall time of each ``(fn, args)``, the calls alternating rep by rep.
+
+    Alternating spreads background load evenly over the contenders, so their ratio is fairer than
+    timing one after the other.
+    """
+    for fn, args in calls:
+        jax.block_until_ready(fn(*args))  # compile + warm
+    best = [float("inf")] * len(calls)
     for _ in range(reps):
-        t = time.perf_counter()
-        jax.block_until_ready(fn(*args))
-        best = min(best, time.perf_counter() - t)
+        for i, (fn, args) in enumerate(calls):
+            t = time.perf_counter()
+            jax.block_until_ready(fn(*args))
+            best[i] = min(best[i], time.perf_counter() - t)
     return best
 
 
@@ -73,7 +80,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"jax {jax.__version__} on {jax.devices()}")
-    print(f"B={a.batch}, T={a.steps}, backend={a.backend}, best of {a.reps}")
+    print(f"B={a.batch}, T={a.steps}, backend={a.backend}, best of {a.reps} interleaved reps")
     rows = []
     for name in a.envs:
         env = envs.make(name, episode_length=1000, backend=a.backend)
@@ -82,12 +89,12 @@ def main(argv=None):
         key = jax.random.PRNGKey(1)
         print(f"[{name}] compiling and timing ...", flush=True)
         bare = jax.jit(bare_scan, static_argnums=(0, 3, 4))
-        t_bare = timeit(bare, env, state, key, a.steps, m, reps=a.reps)
         rp = random_policy(m)
         rec = jax.jit(pgjax_scan, static_argnums=(0, 1, 5))
-        t_rec = timeit(rec, env, rp, (), state, key, a.steps, reps=a.reps)
         mlp = gaussian_mlp_policy(env.observation_size, m, (32, 32))
-        t_mlp = timeit(rec, env, mlp, mlp.init(jax.random.PRNGKey(2)), state, key, a.steps, reps=a.reps)
+        t_bare, t_rec, t_mlp = interleaved_best(
+            [(bare, (env, state, key, a.steps, m)), (rec, (env, rp, (), state, key, a.steps)),
+             (rec, (env, mlp, mlp.init(jax.random.PRNGKey(2)), state, key, a.steps))], a.reps)
         n = a.batch * a.steps
         rows.append((name, n / t_bare, n / t_rec, n / t_mlp))
         print(f"[{name}] bare {n / t_bare:,.0f} steps/s, pgjax {n / t_rec:,.0f}, pgjax+MLP {n / t_mlp:,.0f}",
