@@ -24,6 +24,8 @@ wall time to threshold is the one the ratios use ("pgjax best").
     .venv/bin/python benchmarks/vs_brax_ppo.py                      # full: tens of minutes on 2 cores
     .venv/bin/python benchmarks/vs_brax_ppo.py --envs inverted_pendulum
     .venv/bin/python benchmarks/vs_brax_ppo.py --fast               # tiny budgets: checks it all runs
+    .venv/bin/python benchmarks/vs_brax_ppo.py --rescore benchmarks/out/vs_brax_ppo.json \
+        --envs inverted_double_pendulum --threshold 1500                # a saved run at another threshold
 """
 from __future__ import annotations
 
@@ -272,6 +274,57 @@ def plot(results, path):
     plt.close(fig)
 
 
+def compare(brax, rows, threshold):
+    """One env's result: the pgjax row with the lowest wall to threshold, and its ratios to Brax."""
+    best = _best_pgjax(rows)
+    ratios = None
+    if brax:
+        ratios = {"wall_to_threshold": _ratio(best["wall_to_threshold_s"], brax["wall_to_threshold_s"]),
+                  "steps_to_threshold": _ratio(best["steps_to_threshold"], brax["steps_to_threshold"]),
+                  "train_steps_per_s": _ratio(best["train_steps_per_s"], brax["train_steps_per_s"]),
+                  "compile": _ratio(best["compile_s"], brax["compile_s"])}
+    return {"threshold": threshold, "brax": brax, "pgjax": rows, "pgjax_best": best["method"],
+            "ratios": ratios}
+
+
+def rethreshold(row, threshold):
+    """``row`` scored at another threshold from its recorded learning curve.
+
+    Valid for any threshold when the run used its whole budget (it reached none), and for a lower
+    threshold otherwise (a run stopped at its first eval ≥ the old threshold holds every eval
+    before it).
+    """
+    stopped_early = row["wall_to_threshold_s"] is not None and row["env_steps"] == row["steps_to_threshold"]
+    if stopped_early and threshold > row["threshold"]:
+        raise SystemExit(f"{row['method']} stopped at its first eval ≥ {row['threshold']:g}; it cannot be "
+                         f"scored at a higher threshold {threshold:g}: rerun with --threshold or --full")
+    reached = first_reaching(row["curve"], threshold)
+    return {**row, "threshold": threshold, "wall_to_threshold_s": reached["wall_s"] if reached else None,
+            "steps_to_threshold": reached["env_steps"] if reached else None}
+
+
+def rescore(a):
+    """``--rescore FILE``: the table of a saved run at ``--threshold`` (for the envs in ``--envs``)."""
+    with open(a.rescore) as f:
+        saved = json.load(f)
+    results = {}
+    for env_name, res in saved["results"].items():
+        if env_name not in a.envs:
+            continue
+        thr = a.threshold if a.threshold is not None else res["threshold"]
+        brax = rethreshold(res["brax"], thr) if res["brax"] else None
+        results[env_name] = compare(brax, [rethreshold(r, thr) for r in res["pgjax"]], thr)
+    hw = saved["hardware"]
+    print(f"rescored {a.rescore} (measured on {hw['processor']}, {hw['cpu_count']} CPUs, load average at "
+          f"start {hw['loadavg']}, at end {saved.get('loadavg_end')})")
+    print(table(results))
+    out = os.path.splitext(a.rescore)[0] + "_rescored.json"
+    with open(out, "w") as f:
+        json.dump({**saved, "results": results, "rescored_from": a.rescore}, f, indent=1)
+    print(f"saved {out}")
+    return results
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--envs", nargs="+", default=list(BENCH), choices=list(BENCH))
@@ -291,6 +344,8 @@ def main(argv=None):
                    help="tiny budgets, inverted_pendulum, pgjax ppo only (unless --envs/--estimators): "
                         "checks that everything runs; its numbers mean nothing")
     p.add_argument("--out", default=os.path.join(HERE, "out"))
+    p.add_argument("--rescore", metavar="JSON", default=None,
+                   help="print the table of a saved run (its JSON) at --threshold instead of running")
     a = p.parse_args(argv)
     given = argv if argv is not None else sys.argv[1:]
     if a.fast:
@@ -310,20 +365,14 @@ def main(argv=None):
           f"jax={hw['jax']} devices={hw['jax_devices']} loadavg={hw['loadavg']}", flush=True)
     if a.cache:
         print(f"compilation cache: {a.cache} (compile figures are not cold)", flush=True)
+    if a.rescore:
+        return rescore(a)
     results = {}
     for env_name in a.envs:
         thr = a.threshold if a.threshold is not None else BENCH[env_name]["threshold"]
         brax = None if a.skip_brax else run_brax(env_name, a, thr)
         rows = [run_pgjax(env_name, est, a, thr) for est in a.estimators]
-        best = _best_pgjax(rows)
-        ratios = None
-        if brax:
-            ratios = {"wall_to_threshold": _ratio(best["wall_to_threshold_s"], brax["wall_to_threshold_s"]),
-                      "steps_to_threshold": _ratio(best["steps_to_threshold"], brax["steps_to_threshold"]),
-                      "train_steps_per_s": _ratio(best["train_steps_per_s"], brax["train_steps_per_s"]),
-                      "compile": _ratio(best["compile_s"], brax["compile_s"])}
-        results[env_name] = {"threshold": thr, "brax": brax, "pgjax": rows,
-                             "pgjax_best": best["method"], "ratios": ratios}
+        results[env_name] = compare(brax, rows, thr)
     hw_end = os.getloadavg() if hasattr(os, "getloadavg") else None
     print()
     print(f"hardware: {hw['processor']}, {hw['cpu_count']} CPUs (affinity {hw['affinity']}), "
