@@ -13,6 +13,8 @@ import sys
 import time
 
 import jax
+import numpy as np
+from tqdm import tqdm
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from pgjax.cli import build_config  # noqa: E402
@@ -26,7 +28,8 @@ def main(argv=None):
     p.add_argument("--seeds", type=int, default=4)
     p.add_argument("--chunks", type=int, default=10)
     p.add_argument("--eval-every", type=int, default=10)
-    p.add_argument("--reps", type=int, default=2)
+    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--bar", action="store_true", help="draw the tqdm bar (default: updated but not drawn)")
     a = p.parse_args(argv)
     ns = argparse.Namespace(env=a.env, estimator=a.estimator, backend="mjx", steps=None,
                             lr=None, gamma=None, lam=None, ent_coef=None, num_envs=None,
@@ -37,14 +40,14 @@ def main(argv=None):
     print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {jax.devices()}")
     keys = seed_keys(0, a.seeds)
     hp = cfg.hparams
-    whole = jax.jit(jax.vmap(make_train(cfg), in_axes=(0, None)))
+    # Both compiled ahead of time, exactly as the CLI does for the chunk (donated runner state).
+    print("compiling both programs ...", flush=True)
+    whole = jax.jit(jax.vmap(make_train(cfg), in_axes=(0, None))).lower(keys, hp).compile()
     init, chunk = make_parts(cfg)
     v_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
-    v_chunk = jax.jit(jax.vmap(chunk, in_axes=(0, None)))
-    print("compiling both programs ...", flush=True)
-    jax.block_until_ready(whole(keys, hp))
-    r0 = v_init(keys, hp)
-    jax.block_until_ready(v_chunk(r0, hp))
+    v_chunk = jax.jit(jax.vmap(chunk, in_axes=(0, None)), donate_argnums=0)
+    chunk_c = v_chunk.lower(v_init(keys, hp), hp).compile()
+    steps_per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every * a.seeds
 
     def run_whole():
         t = time.perf_counter()
@@ -52,11 +55,17 @@ def main(argv=None):
         return time.perf_counter() - t
 
     def run_chunked():
+        """The CLI's loop: a chunk, host sync of its metrics, a tqdm update with mean eval return and steps/s."""
         t = time.perf_counter()
         r = v_init(keys, hp)
-        for _ in range(a.chunks):
-            r, m = v_chunk(r, hp)
-            jax.device_get(m["eval_return"]).mean()  # what the progress bar reads each chunk
+        with tqdm(total=a.chunks * steps_per_chunk, unit="step", unit_scale=True, leave=False,
+                  disable=not a.bar) as bar:
+            for c in range(a.chunks):
+                r, m = chunk_c(r, hp)
+                m = jax.device_get(m)
+                bar.update(steps_per_chunk)
+                bar.set_postfix(eval=f"{float(np.mean(m['eval_return'])):.1f}",
+                                sps=f"{(c + 1) * steps_per_chunk / (time.perf_counter() - t):,.0f}")
         jax.block_until_ready(r)
         return time.perf_counter() - t
 
