@@ -30,6 +30,7 @@ sys.path.insert(0, os.path.join(HERE, ".."))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
 
 from pgjax import cli  # noqa: E402
 from pgjax.train import make_train, seed_keys  # noqa: E402
@@ -55,8 +56,14 @@ def bench_batch(cfg, keys, repeats):
     vm = jax.jit(jax.vmap(train)).lower(keys).compile()
     compile_vm = time.perf_counter() - t
 
+    # Host copies of the keys: iterating over a device array dispatches a slice per seed, and on
+    # this 2-core machine an executable waiting on such a not-yet-ready input deadlocked XLA:CPU's
+    # worker pool twice (all threads parked, BlockUntilReady inside CpuPjRtRawLoadedExecutable::Execute).
+    host_keys = [np.asarray(k) for k in np.asarray(keys)]
+    keys = jax.block_until_ready(jnp.asarray(np.asarray(keys)))
+
     def run_seq():
-        return [jax.block_until_ready(seq(k)) for k in keys]
+        return [jax.block_until_ready(seq(k)) for k in host_keys]
 
     def run_vm():
         return jax.block_until_ready(vm(keys))
