@@ -53,29 +53,10 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from pgjax import envs  # noqa: E402
 from pgjax import estimators as est  # noqa: E402
 from pgjax.envs import tetris  # noqa: E402
-from pgjax.policies import Policy, gibbs, gibbs_policy  # noqa: E402
-from pgjax.rollout import evaluate, reset, rollout  # noqa: E402
+from pgjax.policies import gibbs_policy  # noqa: E402
+from pgjax.rollout import evaluate_episodes, reset, rollout  # noqa: E402
 
-
-def feature_scale(width: int, height: int) -> np.ndarray:
-    """Diagonal D ``[2W + 2]`` of the Bertsekas features: 1/height on all but the constant feature."""
-    scale = np.full(tetris.num_features("bertsekas", width), 1.0 / height, np.float32)
-    scale[-1] = 1.0
-    return scale
-
-
-def scaled_gibbs_policy(scale) -> Policy:
-    """Gibbs policy π(a|s) ∝ exp(θᵀ D f(s,a)) over obs ``{"features": [A, d], "mask": [A]}`` (Eq. 11.4.4)."""
-    if np.ndim(scale) != 1:
-        raise ValueError(f"scale must be a [d] vector, got shape {np.shape(scale)}")
-    return gibbs_policy(int(np.shape(scale)[0]), feature_scale=scale)
-
-
-def initial_theta(width: int, holes: float, max_height: float) -> np.ndarray:
-    """θ0 ``[2W + 2]``: zero except the (scaled) max-height and holes weights, so that early games last."""
-    theta = np.zeros(tetris.num_features("bertsekas", width), np.float32)
-    theta[2 * width - 1], theta[2 * width] = max_height, holes
-    return theta
+UNCAPPED = 10_000_000   # EpisodeWrapper limit standing in for 'no cap' (float32 step counter)
 
 
 class Batch(NamedTuple):
@@ -156,14 +137,18 @@ def train(method: str, args, env, batch_fn, eval_fn, theta0, key, log=print):
     state = reset(env, k_reset, args.envs)
     marks, curve, t0 = [], [], time.perf_counter()
     eval_keys = jax.random.split(k_eval, args.updates + 1)
+    last = args.updates
     for u in range(args.updates + 1):
-        if u % args.eval_every == 0 or u == args.updates:
-            lines = float(jnp.mean(eval_fn(theta, eval_keys[u])))
+        out_of_time = args.time_budget and time.perf_counter() - t0 > args.time_budget
+        if u % args.eval_every == 0 or u == args.updates or out_of_time:
+            lines, pieces, cut = (float(x) for x in eval_fn(theta, eval_keys[u]))
             marks.append(u)
             curve.append(lines)
-            log(f"  {method:<8} update {u:4d}  greedy lines/game {lines:8.1f}   "
+            log(f"  {method:<8} update {u:4d}  greedy lines/game {lines:9.1f}  pieces/game {pieces:9.0f}"
+                f"{f'  ({cut:.0f} games cut at the eval limit)' if cut else ''}   "
                 f"({time.perf_counter() - t0:.0f}s)", flush=True)
-        if u == args.updates:
+        if u == args.updates or out_of_time:
+            last = u
             break
         state, batch = batch_fn(theta, state, jax.random.fold_in(k_train, u))
         new_theta, opt_state, nat = update(theta, opt_state, nat, batch)
@@ -173,6 +158,8 @@ def train(method: str, args, env, batch_fn, eval_fn, theta0, key, log=print):
                 f"{float(batch.lines / jnp.maximum(batch.games, 1)):.1f}", flush=True)
         theta = new_theta
     jax.block_until_ready(theta)
+    if last < args.updates:
+        log(f"  {method}: time budget of {args.time_budget:.0f}s spent after {last} updates", flush=True)
     return np.asarray(marks), np.asarray(curve), np.asarray(theta), time.perf_counter() - t0
 
 
@@ -182,7 +169,12 @@ def main(argv=None):
     parser.add_argument("--width", type=int, default=10)
     parser.add_argument("--height", type=int, default=10, help="10 (main setting) or 20 (standard board)")
     parser.add_argument("--max-pieces", type=int, default=None,
-                        help="game length cap (EpisodeWrapper), training and evaluation; default 1000")
+                        help="game length cap (EpisodeWrapper), training and evaluation; default 1000; "
+                             "0 = uncapped (eval games end at game over or --eval-limit)")
+    parser.add_argument("--eval-limit", type=int, default=1_000_000,
+                        help="with --max-pieces 0: pieces after which an eval game is cut (reported)")
+    parser.add_argument("--time-budget", type=float, default=0.0,
+                        help="seconds of training per method (0 = none); evaluates and stops when spent")
     parser.add_argument("--updates", type=int, default=None, help="default 150")
     parser.add_argument("--envs", type=int, default=None, help="games in parallel per batch B (default 64)")
     parser.add_argument("--steps", type=int, default=None, help="placements per game per batch T (default 100)")
@@ -201,7 +193,9 @@ def main(argv=None):
     parser.add_argument("--out", default=os.path.join("experiments", "out"))
     args = parser.parse_args(argv)
     fast = args.fast
-    args.max_pieces = args.max_pieces or (100 if fast else 1000)
+    if args.max_pieces is None:
+        args.max_pieces = 100 if fast else 1000
+    uncapped = args.max_pieces == 0
     args.updates = args.updates if args.updates is not None else (6 if fast else 150)
     args.envs = args.envs or (16 if fast else 64)
     args.steps = args.steps or (20 if fast else 100)
@@ -211,22 +205,32 @@ def main(argv=None):
 
     print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {jax.devices()}")
     print(f"Tetris {args.width}x{args.height}, Bertsekas features (d = {2 * args.width + 2}), "
-          f"games capped at {args.max_pieces} pieces (≤ {args.max_pieces * 4 // args.width} lines); "
-          f"{args.updates} updates of B·T = {args.envs}·{args.steps} = {args.envs * args.steps} placements; "
+          + (f"games uncapped (eval games cut at {args.eval_limit:,} pieces); " if uncapped else
+             f"games capped at {args.max_pieces} pieces (≤ {args.max_pieces * 4 // args.width} lines); ")
+          + f"{args.updates} updates of B·T = {args.envs}·{args.steps} = {args.envs * args.steps} placements; "
           f"eval: greedy policy, {args.eval_games} games")
-    env = envs.make("tetris", episode_length=args.max_pieces, width=args.width, height=args.height,
+    env = envs.make("tetris", episode_length=UNCAPPED if uncapped else args.max_pieces,
+                    width=args.width, height=args.height,
                     feature_set="bertsekas")
-    policy = scaled_gibbs_policy(feature_scale(args.width, args.height))
-    theta0 = initial_theta(args.width, args.init_holes, args.init_max_height)
+    policy = gibbs_policy(tetris.num_features("bertsekas", args.width),
+                          feature_scale=tetris.bertsekas_scale(args.width, args.height))
+    theta0 = tetris.bertsekas_theta(args.width, args.init_holes, args.init_max_height)
     key = jax.random.PRNGKey(args.seed)
     batch_fn = jax.jit(functools.partial(gradient_batch, env, policy, num_steps=args.steps, gamma=args.gamma))
-    eval_fn = jax.jit(lambda th, k: evaluate(env, policy, th, k, args.eval_games, args.max_pieces))
+    eval_limit = args.eval_limit if uncapped else args.max_pieces
+
+    @jax.jit
+    def eval_fn(th, k):   # (mean lines/game, mean pieces/game, games cut at the limit)
+        ep = evaluate_episodes(env, policy, th, k, args.eval_games, eval_limit,
+                               chunk=min(eval_limit, 1000))
+        return jnp.mean(ep.returns), jnp.mean(ep.lengths), jnp.sum(1.0 - ep.ended)
     results = {}
     for method in args.methods.split(","):
         marks, curve, theta, wall = train(method, args, env, batch_fn, eval_fn, theta0, key)
         results[method] = dict(updates=marks, lines=curve, theta=theta, wall=wall)
 
-    print(f"\nmean greedy lines per game ({args.eval_games} games, ≤ {args.max_pieces} pieces each)")
+    cap_text = "uncapped" if uncapped else f"≤ {args.max_pieces} pieces each"
+    print(f"\nmean greedy lines per game ({args.eval_games} games, {cap_text})")
     marks = next(iter(results.values()))["updates"]
     print(f"{'update':<10}" + "".join(f"{m:>9d}" for m in marks))
     for method, r in results.items():
@@ -245,7 +249,7 @@ def main(argv=None):
     for method, r in results.items():
         ax.plot(r["updates"], r["lines"], "o-", ms=3, label=f"{method} policy gradient")
     ax.set_xlabel(f"update ({args.envs * args.steps} placements each)")
-    ax.set_ylabel(f"greedy lines/game (cap {args.max_pieces} pieces)")
+    ax.set_ylabel(f"greedy lines/game ({cap_text})")
     ax.set_title(f"Tetris {args.width}x{args.height}, Gibbs policy, Bertsekas features", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -28,6 +28,7 @@ import jax
 import jax.numpy as jnp
 
 from pgjax.envs.tabular import TabularMDP
+from pgjax.policies import Policy
 
 
 def _check_table(name, pi):
@@ -239,3 +240,106 @@ def run_cpi(key, mdp: TabularMDP, pi0: jax.Array, alpha, gamma, num_iters: int, 
     pi_final, (J, bound, adv) = jax.lax.scan(step, pi0, jax.random.split(key, num_iters))
     J = jnp.concatenate([J, table_return(mdp, pi_final, gamma)[None]])
     return CPIResult(J=J, bound=bound, policy_adv=adv, pi=pi_final)
+
+
+# ---------------------------------------------------------------------------------------------
+# CPI with features: a mixture of greedy linear-Q policies (for large MDPs such as Tetris)
+# ---------------------------------------------------------------------------------------------
+
+class GreedyMixture(NamedTuple):
+    """CPI's policy after k updates: π_k = c₀·π₀ + Σ_j c_{j+1}·greedy(w_j) (§11.11), as a pytree.
+
+    base     params of the base (stochastic) policy π₀
+    weights  ``[K, d]`` linear Q̂ weights of the greedy components (row j used once count > j)
+    coef     ``[K + 1]`` mixture coefficients, coef[0] on π₀; sums to 1
+    count    int32 scalar, greedy components in use (≤ K)
+    """
+    base: object
+    weights: jax.Array
+    coef: jax.Array
+    count: jax.Array
+
+
+def greedy_mixture_init(base_params, num_features: int, max_components: int) -> GreedyMixture:
+    """π₀ alone: room for ``max_components`` greedy components of ``num_features`` weights each."""
+    if int(max_components) < 1 or int(num_features) < 1:
+        raise ValueError(f"max_components and num_features must be >= 1, got {max_components}, {num_features}")
+    coef = jnp.zeros((max_components + 1,), jnp.float32).at[0].set(1.0)
+    return GreedyMixture(base_params, jnp.zeros((max_components, num_features), jnp.float32), coef,
+                         jnp.zeros((), jnp.int32))
+
+
+def add_greedy_component(mix: GreedyMixture, w: jax.Array, alpha) -> GreedyMixture:
+    """CPI update π ← α·π + (1−α)·greedy(w) (§11.11, lecture convention: α on the old policy).
+
+    ``w [d]`` are the weights of Q̂(s, a) = wᵀφ(s, a). α = 0 (approximate policy iteration) drops
+    every earlier component. Requires a free slot (count < K); under jit a full mixture keeps its
+    last slot overwritten, so size ``max_components`` to the number of updates.
+    """
+    chex.assert_rank(w, 1)
+    chex.assert_equal_shape([w, mix.weights[0]])
+    k = jnp.minimum(mix.count, mix.weights.shape[0] - 1)
+    coef = (alpha * mix.coef).at[k + 1].add(1.0 - alpha)
+    return GreedyMixture(mix.base, mix.weights.at[k].set(w.astype(mix.weights.dtype)), coef,
+                         jnp.minimum(mix.count + 1, mix.weights.shape[0]))
+
+
+def _masked_argmax(z, mask):
+    return jnp.argmax(z if mask is None else jnp.where(mask, z, -jnp.inf))
+
+
+def greedy_mixture_policy(base: Policy, feature_scale=None) -> Policy:
+    """A ``Policy`` over Gibbs-style obs ``{"features": [A, d], "mask": [A]}`` whose params are a ``GreedyMixture``.
+
+    Per state (Kakade & Langford's per-state mixture), component j is drawn with probability
+    coef[j]: j = 0 acts by ``base``; j ≥ 1 takes argmax_a w_{j−1}ᵀ D f(s, a) over allowed actions
+    (D = diag(feature_scale), default I). ``log_prob`` is log Σ_j coef_j π_j(a|s); ``mode`` is the
+    mixture's most probable action; ``dist`` gives the mixture's log-probabilities ``[A]``.
+    """
+    scale = None if feature_scale is None else jnp.asarray(feature_scale, jnp.float32)
+
+    def feats(obs):
+        f = obs["features"]
+        return f if scale is None else f * scale
+
+    def greedy_actions(mix, obs):                     # [K] argmax action of every component
+        z = feats(obs) @ mix.weights.T                # [A, K]
+        return jax.vmap(lambda col: _masked_argmax(col, obs.get("mask")), in_axes=1)(z)
+
+    def log_probs(mix, obs):                          # [A] log π_mix(·|s)
+        num_actions = obs["features"].shape[0]
+        base_logp = jax.vmap(lambda a: base.log_prob(mix.base, obs, a))(jnp.arange(num_actions))
+        greedy_p = jax.nn.one_hot(greedy_actions(mix, obs), num_actions)      # [K, A]
+        p = mix.coef[0] * jnp.exp(base_logp) + mix.coef[1:] @ greedy_p
+        return jnp.log(jnp.maximum(p, 1e-38))
+
+    def sample(mix, obs, key):
+        k_comp, k_base = jax.random.split(key)
+        j = jax.random.categorical(k_comp, jnp.log(jnp.maximum(mix.coef, 1e-38)))
+        j = jnp.where(mix.coef[j] > 0, j, 0)
+        greedy = greedy_actions(mix, obs)[jnp.maximum(j - 1, 0)]
+        return jnp.where(j == 0, base.sample(mix.base, obs, k_base), greedy).astype(jnp.int32)
+
+    def entropy(mix, obs):
+        lp = log_probs(mix, obs)
+        p = jnp.exp(lp)
+        return -jnp.sum(jnp.where(p > 1e-30, p * lp, 0.0))
+
+    return Policy(init=lambda key: None, log_prob=lambda mix, obs, a: log_probs(mix, obs)[a],
+                  sample=sample, entropy=entropy,
+                  mode=lambda mix, obs: jnp.argmax(log_probs(mix, obs)).astype(jnp.int32),
+                  dist=log_probs, discrete=True)
+
+
+def fit_linear_q(features: jax.Array, targets: jax.Array, weights: jax.Array, ridge=1e-3) -> jax.Array:
+    """Weighted ridge regression Q̂(s, a) = wᵀφ(s, a): argmin Σ_n u_n (wᵀφ_n − G_n)² + ridge·N_u·‖w‖².
+
+    features ``[N, d]`` (φ of the visited pairs), targets ``[N]`` (Monte-Carlo returns G),
+    weights ``[N]`` (u_n ≥ 0, 0 excludes a sample); N_u = Σ u. Returns ``w [d]``.
+    """
+    chex.assert_rank([features, targets, weights], [2, 1, 1])
+    chex.assert_equal_shape_prefix([features, targets, weights], 1)
+    n_u = jnp.maximum(jnp.sum(weights), 1.0)
+    fw = features * weights[:, None]
+    gram = fw.T @ features / n_u + ridge * jnp.eye(features.shape[1], dtype=features.dtype)
+    return jnp.linalg.solve(gram, fw.T @ targets / n_u)

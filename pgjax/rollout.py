@@ -83,24 +83,78 @@ def rollout(env, policy: Policy, params, env_state, key: jax.Array, num_steps: i
     return jax.lax.scan(body, env_state, jax.random.split(key, num_steps))
 
 
-def evaluate(env, policy: Policy, params, key: jax.Array, num_envs: int, num_steps: int,
-             action_to_env: Optional[Callable] = None) -> jax.Array:
-    """Mean undiscounted return of the deterministic policy (``policy.mode``) over each env's first episode.
-
-    Runs ``num_steps`` (≥ the episode length) from a fresh reset of ``num_envs`` separate eval envs;
-    rewards after an env's first episode ends are ignored. Returns ``[num_envs]`` returns.
-    """
-    act = action_to_env or (lambda a: a)
-    state = reset(env, key, num_envs)
-
-    def body(carry, _):
-        state, ret, alive = carry
-        action = jax.vmap(policy.mode, in_axes=(None, 0))(params, state.obs)
+def _eval_step(env, policy: Policy, params, act, deterministic: bool, key: jax.Array):
+    """One step of evaluation over a batch, accumulating first-episode return and length."""
+    def step(carry, t):
+        state, ret, length, alive = carry
+        if deterministic:
+            action = jax.vmap(policy.mode, in_axes=(None, 0))(params, state.obs)
+        else:
+            keys = jax.random.split(jax.random.fold_in(key, t), ret.shape[0])
+            action = jax.vmap(policy.sample, in_axes=(None, 0, 0))(params, state.obs, keys)
         nstate = jax.vmap(env.step)(state, act(action))
         ret = ret + alive * nstate.reward
+        length = length + alive
         alive = alive * (1.0 - nstate.done.astype(jnp.float32))
-        return (nstate, ret, alive), None
+        return (nstate, ret, length, alive), None
+    return step
 
+
+def _eval_start(env, key, num_envs, deterministic):
+    k_reset, k_act = jax.random.split(key)
+    state = reset(env, key if deterministic else k_reset, num_envs)
     zeros = jnp.zeros((num_envs,), jnp.float32)
-    (_, ret, _), _ = jax.lax.scan(body, (state, zeros, jnp.ones_like(zeros)), None, length=num_steps)
+    return (state, zeros, zeros, jnp.ones_like(zeros)), k_act
+
+
+def evaluate(env, policy: Policy, params, key: jax.Array, num_envs: int, num_steps: int,
+             action_to_env: Optional[Callable] = None, deterministic: bool = True) -> jax.Array:
+    """Undiscounted return of each env's first episode under the deterministic policy (``policy.mode``).
+
+    Runs ``num_steps`` (≥ the episode length) from a fresh reset of ``num_envs`` separate eval envs;
+    rewards after an env's first episode ends are ignored. ``deterministic=False`` samples actions
+    from the policy instead (keys split from ``key``). Returns ``[num_envs]`` returns.
+    """
+    act = action_to_env or (lambda a: a)
+    carry, k_act = _eval_start(env, key, num_envs, deterministic)
+    step = _eval_step(env, policy, params, act, deterministic, k_act)
+    (_, ret, _, _), _ = jax.lax.scan(step, carry, jnp.arange(num_steps))
     return ret
+
+
+class Episodes(NamedTuple):
+    """First-episode statistics of a batch of eval envs, each ``[num_envs]``."""
+    returns: jax.Array   # undiscounted return
+    lengths: jax.Array   # steps taken in the episode (≤ max_steps)
+    ended: jax.Array     # 1.0 if the episode ended within max_steps (else it was cut there)
+
+
+def evaluate_episodes(env, policy: Policy, params, key: jax.Array, num_envs: int, max_steps: int,
+                      chunk: int = 1000, action_to_env: Optional[Callable] = None,
+                      deterministic: bool = True) -> Episodes:
+    """Play each of ``num_envs`` fresh eval envs until its first episode ends, or ``max_steps``.
+
+    Steps in ``lax.scan`` chunks of ``chunk`` inside a ``lax.while_loop`` that stops once every
+    episode has ended, so episodes of unknown and widely varying length (Tetris games with a good
+    policy) cost no more than the longest one, rounded up to a chunk (so is ``max_steps``). Jittable;
+    not differentiable
+    (while_loop). Returns ``Episodes`` of ``[num_envs]`` arrays.
+    """
+    if int(max_steps) < 1 or int(chunk) < 1:
+        raise ValueError(f"max_steps and chunk must be >= 1, got {max_steps}, {chunk}")
+    act = action_to_env or (lambda a: a)
+    carry, k_act = _eval_start(env, key, num_envs, deterministic)
+    step = _eval_step(env, policy, params, act, deterministic, k_act)
+    num_chunks = -(-int(max_steps) // int(chunk))
+
+    def cond(c):
+        (_, _, _, alive), i = c
+        return (i < num_chunks) & jnp.any(alive > 0)
+
+    def body(c):
+        inner, i = c
+        inner, _ = jax.lax.scan(step, inner, i * chunk + jnp.arange(chunk))
+        return inner, i + 1
+
+    (_, ret, length, alive), _ = jax.lax.while_loop(cond, body, (carry, jnp.zeros((), jnp.int32)))
+    return Episodes(ret, length, 1.0 - alive)

@@ -204,3 +204,85 @@ def test_experiment_fast(tmp_path):
     spec.loader.exec_module(mod)
     mod.main(["--fast", "--out", str(tmp_path)])
     assert (tmp_path / "cpi.png").exists()
+
+
+# --- CPI with features: greedy mixtures (used on Tetris) ----------------------------------------
+
+def _mixture_case():
+    from pgjax.policies import gibbs_policy
+    k1, k2, k3, k4 = jax.random.split(jax.random.PRNGKey(11), 4)
+    A_, d = 6, 4
+    obs = {"features": jax.random.normal(k1, (A_, d)), "mask": jnp.array([1, 1, 0, 1, 1, 1], bool)}
+    theta0 = jax.random.normal(k2, (d,))
+    w1, w2 = jax.random.normal(k3, (d,)), jax.random.normal(k4, (d,))
+    base = gibbs_policy(d)
+    mix = cpi.greedy_mixture_init(theta0, d, 3)
+    mix = cpi.add_greedy_component(mix, w1, 0.6)
+    mix = cpi.add_greedy_component(mix, w2, 0.6)
+    # Independent reference: numpy softmax and argmax over the allowed actions.
+    f, m = np.asarray(obs["features"]), np.asarray(obs["mask"])
+    z = np.where(m, f @ np.asarray(theta0), -np.inf)
+    p_base = np.exp(z - z.max()) / np.exp(z - z.max()).sum()
+    onehot = lambda w: np.eye(A_)[np.argmax(np.where(m, f @ np.asarray(w), -np.inf))]
+    p_ref = 0.36 * p_base + 0.24 * onehot(w1) + 0.4 * onehot(w2)
+    return cpi.greedy_mixture_policy(base), mix, obs, p_ref
+
+
+def test_greedy_mixture_is_the_cpi_mixture():
+    pol, mix, obs, p_ref = _mixture_case()
+    np.testing.assert_allclose(np.asarray(mix.coef), [0.36, 0.24, 0.4, 0.0], atol=1e-6)
+    assert int(mix.count) == 2
+    p = np.exp(np.asarray(pol.dist(mix, obs)))
+    np.testing.assert_allclose(p, p_ref, atol=1e-6)
+    assert p[2] < 1e-30                                          # the masked action
+    np.testing.assert_allclose(float(pol.log_prob(mix, obs, 4)), np.log(p_ref[4]), rtol=1e-5)
+    assert int(pol.mode(mix, obs)) == int(np.argmax(p_ref))
+    # Sampling frequencies match p_ref (chi-square, 5 dof, 0.1 % critical value 20.5).
+    n = 20_000
+    acts = np.asarray(jax.jit(jax.vmap(pol.sample, in_axes=(None, None, 0)))(
+        mix, obs, jax.random.split(jax.random.PRNGKey(0), n)))
+    counts = np.bincount(acts, minlength=6)
+    assert counts[2] == 0
+    allowed = p_ref > 0
+    chi2 = np.sum((counts[allowed] - n * p_ref[allowed]) ** 2 / (n * p_ref[allowed]))
+    assert chi2 < 20.5, (counts, n * p_ref)
+
+
+def test_api_keeps_only_the_newest_greedy_policy():
+    pol, mix, obs, _ = _mixture_case()
+    w3 = jnp.array([0.5, -1.0, 2.0, 0.1])
+    api = cpi.add_greedy_component(mix, w3, 0.0)
+    np.testing.assert_allclose(np.asarray(api.coef), [0, 0, 0, 1.0], atol=1e-7)
+    f, m = np.asarray(obs["features"]), np.asarray(obs["mask"])
+    greedy = int(np.argmax(np.where(m, f @ np.asarray(w3), -np.inf)))
+    np.testing.assert_allclose(np.exp(np.asarray(pol.dist(api, obs)))[greedy], 1.0, atol=1e-6)
+
+
+def test_fit_linear_q_is_weighted_ridge():
+    k1, k2, k3 = jax.random.split(jax.random.PRNGKey(2), 3)
+    X = np.asarray(jax.random.normal(k1, (200, 5)))
+    y = np.asarray(jax.random.normal(k2, (200,)))
+    u = np.asarray(jax.random.bernoulli(k3, 0.7, (200,)), np.float64)
+    ridge = 0.1
+    # Reference: ordinary least squares on rows scaled by sqrt(u), augmented with sqrt(ridge·N_u)·I.
+    lam = np.sqrt(ridge * u.sum())
+    Xa = np.vstack([X * np.sqrt(u)[:, None], lam * np.eye(5)])
+    ya = np.concatenate([y * np.sqrt(u), np.zeros(5)])
+    w_ref = np.linalg.lstsq(Xa, ya, rcond=None)[0]
+    w = cpi.fit_linear_q(jnp.asarray(X, jnp.float32), jnp.asarray(y, jnp.float32), jnp.asarray(u, jnp.float32), ridge)
+    np.testing.assert_allclose(np.asarray(w), w_ref, rtol=1e-4, atol=1e-5)
+    with pytest.raises(AssertionError):
+        cpi.fit_linear_q(jnp.zeros((10, 3)), jnp.zeros((9,)), jnp.ones((10,)))
+
+
+def test_tetris_experiment_fast(tmp_path):
+    import importlib.util
+    import pathlib
+    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "cpi_tetris.py"
+    spec = importlib.util.spec_from_file_location("cpi_tetris_experiment", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.main(["--fast", "--out", str(tmp_path)])
+    assert (tmp_path / "cpi_tetris.png").exists()
+    J = np.asarray(res["J"])
+    assert J.shape == (4, 4) and np.all(np.isfinite(J)) and np.all(J >= 0)

@@ -6,7 +6,7 @@ import pytest
 
 from pgjax import envs
 from pgjax.policies import gaussian_mlp_policy, gibbs_policy
-from pgjax.rollout import clip_to_box, evaluate, reset, rollout
+from pgjax.rollout import clip_to_box, evaluate, evaluate_episodes, reset, rollout
 
 roll = jax.jit(rollout, static_argnums=(0, 1, 5, 6))
 
@@ -86,3 +86,36 @@ def test_evaluate_counts_only_the_first_episode():
     # θ = -1 prefers action 1 (feature 1 < 3) whose reward is 100; one-step episodes
     ret = jax.jit(evaluate, static_argnums=(0, 1, 4, 5))(env, pol, jnp.array([-1.0]), jax.random.PRNGKey(0), 3, 5)
     np.testing.assert_allclose(np.asarray(ret), [100.0] * 3)
+
+
+def test_stochastic_evaluate_matches_closed_form():
+    # Two-action bandit, θ = 0.3: π(a₀) = e^0.9 / (e^0.9 + e^0.3); E[r] = π(a₀)·1 + π(a₁)·100.
+    env = envs.make("two_action")
+    pol = gibbs_policy(1)
+    theta, n = jnp.array([0.3]), 4000
+    p0 = np.exp(0.9) / (np.exp(0.9) + np.exp(0.3))
+    mean, sd = p0 * 1 + (1 - p0) * 100, 99 * np.sqrt(p0 * (1 - p0))
+    ret = jax.jit(evaluate, static_argnums=(0, 1, 4, 5, 7))(env, pol, theta, jax.random.PRNGKey(3), n, 2, None, False)
+    ep = jax.jit(evaluate_episodes, static_argnums=(0, 1, 4, 5, 6, 7, 8))(
+        env, pol, theta, jax.random.PRNGKey(4), n, 5, 1, None, False)
+    for r in (np.asarray(ret), np.asarray(ep.returns)):
+        assert abs(r.mean() - mean) < 4 * sd / np.sqrt(n), (r.mean(), mean)
+    np.testing.assert_array_equal(np.asarray(ep.lengths), 1.0)
+    np.testing.assert_array_equal(np.asarray(ep.ended), 1.0)
+
+
+def test_evaluate_episodes_stops_at_episode_end_or_limit():
+    env = _tabular(ep_len=3)
+    pol = gibbs_policy(10)
+    theta = jax.random.normal(jax.random.PRNGKey(0), (10,))
+    ev = jax.jit(evaluate_episodes, static_argnums=(0, 1, 4, 5, 6))
+    full = ev(env, pol, theta, jax.random.PRNGKey(1), 5, 10, 4)       # 3-step episodes, chunks of 4
+    ref = evaluate(env, pol, theta, jax.random.PRNGKey(1), 5, 10)
+    np.testing.assert_allclose(np.asarray(full.returns), np.asarray(ref), rtol=1e-6)
+    np.testing.assert_array_equal(np.asarray(full.lengths), 3.0)
+    np.testing.assert_array_equal(np.asarray(full.ended), 1.0)
+    cut = ev(env, pol, theta, jax.random.PRNGKey(1), 5, 2, 1)         # limit before the episode end
+    np.testing.assert_array_equal(np.asarray(cut.lengths), 2.0)
+    np.testing.assert_array_equal(np.asarray(cut.ended), 0.0)
+    with pytest.raises(ValueError, match="max_steps"):
+        evaluate_episodes(env, pol, theta, jax.random.PRNGKey(1), 5, 0)

@@ -350,6 +350,24 @@ def _random_boards(key, num, height, width, fill):
     return board & ~(jnp.all(board, axis=-1, keepdims=True) & hole)
 
 
+def bertsekas_scale(width: int, height: int) -> np.ndarray:
+    """Diagonal D ``[2W + 2]`` for the Bertsekas features: 1/height on all but the constant feature.
+
+    Heights, height differences, max height and holes are all O(height); D puts them on O(1), so a
+    Gibbs policy π ∝ exp(θᵀ D f) with θ = O(1) is not already almost greedy.
+    """
+    scale = np.full(num_features("bertsekas", width), 1.0 / height, np.float32)
+    scale[-1] = 1.0
+    return scale
+
+
+def bertsekas_theta(width: int, holes: float, max_height: float) -> np.ndarray:
+    """θ ``[2W + 2]`` over (scaled) Bertsekas features: zero except the max-height and holes weights."""
+    theta = np.zeros(num_features("bertsekas", width), np.float32)
+    theta[2 * width - 1], theta[2 * width] = max_height, holes
+    return theta
+
+
 class Tetris(Env):
     """Tetris placement MDP (module docstring); obs ``{"features": [A, d], "mask": [A]}``, reward = rows cleared.
 
@@ -413,4 +431,4 @@ class Tetris(Env):
 
 __all__ = ["PIECE_NAMES", "NUM_PIECES", "NUM_ROTATIONS", "FEATURE_SETS", "DELLACHERIE_WEIGHTS",
            "TetrisState", "Afterstates", "num_actions", "num_features", "afterstate_features",
-           "afterstate_features_batch", "random_boards", "Tetris"]
+           "afterstate_features_batch", "random_boards", "bertsekas_scale", "bertsekas_theta", "Tetris"]
