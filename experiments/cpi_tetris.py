@@ -137,7 +137,7 @@ def main(argv=None):
     J = np.array(J)                                        # [iters, num_alphas], J[k] = J(π_k)
     dJ = np.diff(J, axis=0)
     print(f"\nJ(π_k) = E Σ γᵗ r_t from an empty board (γ = {a.gamma}), estimated from each iteration's games")
-    marks = [k for k in (0, 1, 2, 5, 10, 20, 29, len(J) - 1) if k < len(J)]
+    marks = [k for k in (0, 1, 2, 5, 10, 20, 30, 45, len(J) - 1) if k < len(J)]
     marks = sorted(set(marks))
     header = "| α | " + " | ".join(f"k={k}" for k in marks) + " | steps with ΔJ < 0 | std of J, 2nd half |"
     print(header)
