@@ -1,6 +1,7 @@
 """Training loop: config validation before compilation, seed and hyperparameter sweeps by vmap,
 learning on a tabular MDP (against its exact J) and on Brax inverted_pendulum."""
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -68,12 +69,18 @@ def test_training_on_tabular_mdp_improves_exact_return(name):
     mdp = cfg.env.unwrapped.mdp
     j0 = float(tabular.finite_horizon_return(mdp, jnp.zeros(12), H))
     j1 = float(tabular.finite_horizon_return(mdp, params["policy"], H))
-    # optimum by exact gradient ascent on the exact J, for scale
-    th = jnp.zeros(12)
-    for _ in range(300):
-        th = th + 0.5 * tabular.finite_horizon_gradient(mdp, th, H)
-    jstar = float(tabular.finite_horizon_return(mdp, th, H))
+    jstar = _exact_ascent_optimum()
     assert j1 > j0 + 0.3 * (jstar - j0), (name, j0, j1, jstar)
+
+
+@functools.lru_cache(maxsize=None)
+def _exact_ascent_optimum():
+    """J after 300 steps of exact gradient ascent on the exact finite-horizon J (the scale of the
+    improvement test); one jitted loop, computed once per worker (eagerly it took minutes)."""
+    mdp = _cfg().env.unwrapped.mdp
+    ascend = jax.jit(lambda th: jax.lax.fori_loop(
+        0, 300, lambda i, t: t + 0.5 * tabular.finite_horizon_gradient(mdp, t, H), th))
+    return float(tabular.finite_horizon_return(mdp, ascend(jnp.zeros(12)), H))
 
 
 def test_critic_objectives_improve_on_tabular_mdp():
