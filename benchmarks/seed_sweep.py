@@ -108,13 +108,14 @@ def main(argv=None):
     p.add_argument("--eval-envs", type=int, default=4)
     p.add_argument("--episode-length", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=1, help="timed runs of each side (best kept)")
+    p.add_argument("--only", default="small,large", help="which batches to run: small, large or both")
     p.add_argument("--cache", default=None,
                    help="persistent XLA compilation cache dir (default off; --fast: .jax_cache)")
     p.add_argument("--fast", action="store_true",
                    help="4 seeds × 8 envs (small batch only), 2 short iterations, cached compiles")
     p.add_argument("--out", default=os.path.join(HERE, "out"))
     a = p.parse_args(argv)
-    batches = [("small", a.small), ("large", a.large)]
+    batches = [(n, b) for n, b in (("small", a.small), ("large", a.large)) if n in a.only.split(",")]
     if a.fast:
         a.seeds, a.small, a.num_steps, a.iterations = 4, 8, 8, 2
         a.eval_envs, a.episode_length = 2, 50

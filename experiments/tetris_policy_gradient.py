@@ -2,7 +2,9 @@
 
 The env is ``pgjax.envs.make("tetris", feature_set="bertsekas")`` (a placement MDP, reward = rows
 cleared) with a time limit of ``--max-pieces`` placements per game (brax ``EpisodeWrapper``), so a
-game — and the evaluation — is bounded: at most max_pieces·4/width lines per game. The policy is the
+game — and the evaluation — is bounded: at most max_pieces·4/width lines per game. ``--max-pieces 0``
+plays uncapped games (evaluation by ``pgjax.rollout.evaluate_episodes`` until every eval game is
+over, cut only at ``--eval-limit`` pieces, reported). The policy is the
 Gibbs policy π_θ(a|s) ∝ exp(θᵀ D f(s,a)) (Eq. 11.4.4) over the d = 2·width + 2 Bertsekas & Ioffe
 (1996) afterstate features f, rescaled by the fixed diagonal D (heights, height differences, max
 height and holes divided by the board height; the constant feature, which cancels in the softmax,
@@ -32,6 +34,8 @@ Published with Bertsekas features on 10×10: λ-policy iteration ≈ 350 lines/g
 the vanilla gradient stalls.
 
     python experiments/tetris_policy_gradient.py [--fast] [--height 20] [--out experiments/out]
+    python experiments/tetris_policy_gradient.py --height 20 --max-pieces 0 --updates 300 \
+        --eval-every 50 --eval-games 16 --final-eval-games 128      # Kakade's uncapped 10×20 setting
 """
 from __future__ import annotations
 
@@ -190,6 +194,8 @@ def main(argv=None):
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--methods", default="vanilla,natural", help="comma-separated subset")
     parser.add_argument("--verbose", action="store_true", help="print |ĝ|, |Δθ| every update")
+    parser.add_argument("--final-eval-games", type=int, default=0,
+                        help="after training, evaluate the final θ on this many fresh games (0 = skip)")
     parser.add_argument("--out", default=os.path.join("experiments", "out"))
     args = parser.parse_args(argv)
     fast = args.fast
@@ -228,6 +234,20 @@ def main(argv=None):
     for method in args.methods.split(","):
         marks, curve, theta, wall = train(method, args, env, batch_fn, eval_fn, theta0, key)
         results[method] = dict(updates=marks, lines=curve, theta=theta, wall=wall)
+        if args.final_eval_games:
+            t = time.perf_counter()
+            ep = jax.device_get(jax.jit(lambda th, k: evaluate_episodes(
+                env, policy, th, k, args.final_eval_games, eval_limit, chunk=min(eval_limit, 1000)))(
+                jnp.asarray(theta), jax.random.PRNGKey(10_000 + args.seed)))
+            lines = np.asarray(ep.returns)
+            results[method]["final_eval"] = dict(
+                games=int(lines.size), mean=float(lines.mean()), se=float(lines.std(ddof=1) / np.sqrt(lines.size)),
+                median=float(np.median(lines)), max=float(lines.max()), cut=int(np.sum(1 - ep.ended)),
+                wall_s=time.perf_counter() - t)
+            fe = results[method]["final_eval"]
+            print(f"  {method}: final θ over {fe['games']} fresh games: {fe['mean']:.1f} ± {fe['se']:.1f} "
+                  f"(SE) lines/game, median {fe['median']:.0f}, max {fe['max']:.0f}, "
+                  f"{fe['cut']} cut at the limit ({fe['wall_s']:.0f}s)", flush=True)
 
     cap_text = "uncapped" if uncapped else f"≤ {args.max_pieces} pieces each"
     print(f"\nmean greedy lines per game ({args.eval_games} games, {cap_text})")
@@ -258,6 +278,11 @@ def main(argv=None):
     plt.close(fig)
     results["figure"] = path
     results["wall"] = time.perf_counter() - t_start
+    import json
+    with open(os.path.join(args.out, "tetris_pg.json"), "w") as f:
+        json.dump({"args": vars(args), "wall_s": results["wall"],
+                   **{m: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()}
+                      for m, r in results.items() if isinstance(r, dict)}}, f, indent=1)
     print(f"\nfigure: {path}   (total {results['wall']:.0f}s)")
     return results
 
