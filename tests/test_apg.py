@@ -9,8 +9,6 @@ the expectation is the myopic gradient Σ_t [−2RKΣ_t, −2Rσ²] with Σ_t th
 numpy recursion written here. Statistical tolerance: |z| < 4 per parameter (3 parameters).
 """
 import functools
-import importlib.util
-import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +24,7 @@ from pgjax.objectives import OBJECTIVES
 from pgjax.policies import gaussian_mlp_policy, linear_gaussian_policy
 from pgjax.rollout import clip_to_box
 from pgjax.train import HParams, TrainConfig, default_optimizer, make_train
+from experiment_scripts import load_experiment
 
 T, SIGMA, M = 10, 0.5, 4000
 SYS = lqr.double_integrator()
@@ -58,10 +57,7 @@ def _exact_grad_gamma1():
 def _exact_grad(gamma):
     if gamma == 1.0:
         return _exact_grad_gamma1()
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "lqr_policy_gradient.py"
-    spec = importlib.util.spec_from_file_location("lqr_policy_gradient", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_experiment("lqr_policy_gradient")
     assert mod.SIGMA == SIGMA and np.allclose(mod.system()[5], W)
     return mod.exact_reference(T, gamma)[1]
 

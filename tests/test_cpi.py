@@ -6,6 +6,7 @@ import pytest
 
 from pgjax import cpi
 from pgjax.envs import tabular
+from experiment_scripts import load_experiment
 
 # Jitted once: eager Dirichlet sampling compiles op by op and is slow on a loaded CPU.
 random_mdp = jax.jit(tabular.random_mdp, static_argnums=(1, 2, 3, 4))
@@ -196,12 +197,7 @@ def test_vmap_over_alpha_and_input_checks():
 
 
 def test_experiment_fast(tmp_path):
-    import importlib.util
-    import pathlib
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "cpi.py"
-    spec = importlib.util.spec_from_file_location("cpi_experiment", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_experiment("cpi")
     mod.main(["--fast", "--out", str(tmp_path)])
     assert (tmp_path / "cpi.png").exists()
 
@@ -276,13 +272,7 @@ def test_fit_linear_q_is_weighted_ridge():
 
 
 def test_tetris_experiment_fast(tmp_path):
-    import importlib.util
-    import pathlib
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "cpi_tetris.py"
-    spec = importlib.util.spec_from_file_location("cpi_tetris_experiment", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    res = mod.main(["--fast", "--out", str(tmp_path)])
+    res = load_experiment("cpi_tetris").main(["--fast", "--out", str(tmp_path)])
     assert (tmp_path / "cpi_tetris.png").exists()
     J = np.asarray(res["J"])
     assert J.shape == (4, 4) and np.all(np.isfinite(J)) and np.all(J >= 0)

@@ -3,8 +3,6 @@
 References are independent: plain-numpy Riccati, scipy's DARE and Lyapunov solvers, jax.grad,
 central finite differences, numpy policy iteration and statistical (Monte-Carlo) tests.
 """
-import importlib.util
-import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +11,7 @@ import pytest
 import scipy.linalg as sla
 
 from pgjax import lqr
+from experiment_scripts import load_experiment
 
 SYSTEMS = (lqr.double_integrator(), lqr.random_stable_system())
 IDS = [s.name for s in SYSTEMS]
@@ -357,10 +356,7 @@ def test_lqr_env_return_matches_exact_finite_horizon_cost():
 
 
 def test_lqr_riccati_experiment_fast(tmp_path):
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "lqr_riccati.py"
-    spec = importlib.util.spec_from_file_location("lqr_riccati", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_experiment("lqr_riccati")
     results = mod.main(["--fast", "--out", str(tmp_path)])
     assert (tmp_path / "lqr_convergence.png").exists()
     assert results["iterations"]["double_integrator"]["gauss_newton"] <= 10

@@ -8,8 +8,6 @@ alarm has probability ≈ 2·10⁻⁴ per estimator), and N·tr Cov of batch-N e
 single-trajectory tr Cov (variance ∝ 1/N) within ±30% (≈ 3 standard errors of the estimate).
 """
 import functools
-import importlib.util
-import pathlib
 
 import jax
 import jax.numpy as jnp
@@ -20,17 +18,14 @@ from jax.flatten_util import ravel_pytree
 from pgjax import estimators as est
 from pgjax import lqr
 from pgjax.rollout import reset, rollout
+from experiment_scripts import load_experiment
 
 T = 10
 M = 20000  # trajectories
 
 
 def _experiment():
-    path = pathlib.Path(__file__).resolve().parents[1] / "experiments" / "lqr_policy_gradient.py"
-    spec = importlib.util.spec_from_file_location("lqr_policy_gradient", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_experiment("lqr_policy_gradient")
 
 
 EXP = _experiment()

@@ -7,7 +7,6 @@ enumerated with the analytic Gibbs score, numpy.linalg.solve / a Krylov-subspace
 solve, and a plain Python line search. All in float64 (``jax.enable_x64`` scoped per test).
 """
 import functools
-import importlib.util
 import os
 
 import jax
@@ -18,6 +17,7 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax import natural
 from pgjax.policies import categorical, categorical_mlp_policy, gaussian, gaussian_mlp_policy, gibbs, gibbs_policy
+from experiment_scripts import load_experiment
 
 N = 7  # batch of states
 
@@ -463,10 +463,7 @@ def test_wrong_ranks_and_batch_sizes_raise_clear_errors():
 # --------------------------------------------------------------------------- experiment fast mode
 
 def test_correlated_features_experiment_fast(tmp_path):
-    path = os.path.join(os.path.dirname(__file__), "..", "experiments", "correlated_features.py")
-    spec = importlib.util.spec_from_file_location("correlated_features", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
+    module = load_experiment("correlated_features")
     res = module.main(["--fast", "--states", "16", "--updates", "5", "--out", str(tmp_path)])
     np.testing.assert_allclose(res["vanilla_holes_ratio"], 100.0, rtol=1e-8)
     np.testing.assert_allclose(res["vanilla_height_ratio"], 1.0, rtol=1e-8)

@@ -8,25 +8,16 @@
 * ``experiments/tetris_policy_gradient.py --fast``: both methods run, the numbers are finite, lines per
   game lie in [0, cap·4/width], and the natural step's quadratic KL equals the budget ε (closed form).
 """
-import importlib.util
-import pathlib
 
 import jax
 import jax.numpy as jnp
 import numpy as np
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "experiments" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from experiment_scripts import load_experiment
 
 
-CF = _load("correlated_features")
-TPG = _load("tetris_policy_gradient")
+
+CF = load_experiment("correlated_features")
+TPG = load_experiment("tetris_policy_gradient")
 
 
 def test_tetris_sampler_shapes_and_mask():
