@@ -60,10 +60,7 @@ def cpi_iteration(env, policy, scale, args, mix, alpha, key):
     w = cpi.fit_linear_q(phi.reshape(-1, phi.shape[-1]), g.reshape(-1), keep.reshape(-1), args.ridge)
     starts = (traj.time == 0) * keep
     J = jnp.sum(g * starts) / jnp.maximum(jnp.sum(starts), 1.0)
-    games_ended = jnp.sum(traj.terminated)
-    return cpi.add_greedy_component(mix, w, alpha), dict(J=J, J_games=jnp.sum(starts),
-                                                          train_lines_per_piece=jnp.mean(traj.reward),
-                                                          games_ended=games_ended)
+    return cpi.add_greedy_component(mix, w, alpha), dict(J=J)
 
 
 def main(argv=None):

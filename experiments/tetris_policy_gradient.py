@@ -225,10 +225,12 @@ def main(argv=None):
     batch_fn = jax.jit(functools.partial(gradient_batch, env, policy, num_steps=args.steps, gamma=args.gamma))
     eval_limit = args.eval_limit if uncapped else args.max_pieces
 
+    def play(th, k, games):   # first-game Episodes of `games` fresh games of the greedy policy
+        return evaluate_episodes(env, policy, th, k, games, eval_limit, chunk=min(eval_limit, 1000))
+
     @jax.jit
     def eval_fn(th, k):   # (mean lines/game, mean pieces/game, games cut at the limit)
-        ep = evaluate_episodes(env, policy, th, k, args.eval_games, eval_limit,
-                               chunk=min(eval_limit, 1000))
+        ep = play(th, k, args.eval_games)
         return jnp.mean(ep.returns), jnp.mean(ep.lengths), jnp.sum(1.0 - ep.ended)
     results = {}
     for method in args.methods.split(","):
@@ -236,9 +238,8 @@ def main(argv=None):
         results[method] = dict(updates=marks, lines=curve, theta=theta, wall=wall)
         if args.final_eval_games:
             t = time.perf_counter()
-            ep = jax.device_get(jax.jit(lambda th, k: evaluate_episodes(
-                env, policy, th, k, args.final_eval_games, eval_limit, chunk=min(eval_limit, 1000)))(
-                jnp.asarray(theta), jax.random.PRNGKey(10_000 + args.seed)))
+            ep = jax.device_get(jax.jit(play, static_argnums=2)(
+                jnp.asarray(theta), jax.random.PRNGKey(10_000 + args.seed), args.final_eval_games))
             lines = np.asarray(ep.returns)
             results[method]["final_eval"] = dict(
                 games=int(lines.size), mean=float(lines.mean()), se=float(lines.std(ddof=1) / np.sqrt(lines.size)),

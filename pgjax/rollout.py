@@ -136,9 +136,8 @@ def evaluate_episodes(env, policy: Policy, params, key: jax.Array, num_envs: int
 
     Steps in ``lax.scan`` chunks of ``chunk`` inside a ``lax.while_loop`` that stops once every
     episode has ended, so episodes of unknown and widely varying length (Tetris games with a good
-    policy) cost no more than the longest one, rounded up to a chunk (so is ``max_steps``). Jittable;
-    not differentiable
-    (while_loop). Returns ``Episodes`` of ``[num_envs]`` arrays.
+    policy) cost no more than the longest one, rounded up to a chunk (so is ``max_steps``).
+    Jittable; not differentiable (while_loop). Returns ``Episodes`` of ``[num_envs]`` arrays.
     """
     if int(max_steps) < 1 or int(chunk) < 1:
         raise ValueError(f"max_steps and chunk must be >= 1, got {max_steps}, {chunk}")
