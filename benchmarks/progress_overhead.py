@@ -19,6 +19,7 @@ from tqdm import tqdm
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from pgjax.cli import build_config  # noqa: E402
 from pgjax.train import make_parts, make_train, seed_keys  # noqa: E402
+from pgjax.xla_cpu import enable_sweep_hang_workaround  # noqa: E402
 
 
 def main(argv=None):
@@ -31,6 +32,8 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--bar", action="store_true", help="draw the tqdm bar (default: updated but not drawn)")
     a = p.parse_args(argv)
+    if a.seeds > 1:  # as `pgjax train --seeds N` does, before JAX's first computation
+        enable_sweep_hang_workaround()
     ns = argparse.Namespace(env=a.env, estimator=a.estimator, backend="mjx", steps=None,
                             lr=None, gamma=None, lam=None, ent_coef=None, num_envs=None,
                             num_steps=None, iterations=a.chunks * a.eval_every,

@@ -11,7 +11,12 @@ timed; the run is timed ``--repeats`` times, interleaved, best kept. Keys are
 final params are compared with the sequential ones (max abs difference; they differ only by
 float32 rounding of batched vs unbatched kernels). Goal: ≥ 2× at the small batch, ≥ 1× at the
 large one. XLA's CPU threading is left at its defaults (the affinity is printed); to try one core,
-run under ``taskset -c 0``.
+run under ``taskset -c 0``. Both sides run with ``pgjax.xla_cpu.SWEEP_HANG_FLAG`` (as
+``pgjax train --seeds N`` does): without it the vmapped program deadlocked XLA:CPU here.
+
+The speed-up's ceiling is printed too: a bare ``lax.scan`` of MJX's ``env.step`` (random
+actions, no learning), timed at B envs and at seeds × B envs (the two sides' batch per step).
+If MJX's steps/s at seeds × B is no higher than at B, vmapping seeds cannot speed up the rollout.
 
     .venv/bin/python benchmarks/seed_sweep.py            # < 5 min on 2 idle cores
     .venv/bin/python benchmarks/seed_sweep.py --fast     # a tiny run that checks it all works
@@ -19,6 +24,7 @@ run under ``taskset -c 0``.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -32,8 +38,10 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from pgjax import cli  # noqa: E402
+from pgjax import cli, envs  # noqa: E402
 from pgjax.train import make_train, seed_keys  # noqa: E402
+from pgjax.xla_cpu import enable_sweep_hang_workaround  # noqa: E402
+from rollout import bare_scan, interleaved_best  # noqa: E402
 
 EQUAL_ATOL = 1e-3   # vmapped vs sequential final params: float32 rounding only, no other difference
 
@@ -46,8 +54,8 @@ def build(env_name, backend, num_envs, num_steps, iterations, eval_envs, episode
     return cfg
 
 
-def bench_batch(cfg, keys, repeats):
-    """Compile both programs, time them interleaved, compare their final params."""
+def bench_batch(cfg, keys, repeats, group):
+    """Compile the programs, time them interleaved, compare their final params."""
     train = make_train(cfg)
     t = time.perf_counter()
     seq = jax.jit(train).lower(keys[0]).compile()
@@ -55,6 +63,8 @@ def bench_batch(cfg, keys, repeats):
     t = time.perf_counter()
     vm = jax.jit(jax.vmap(train)).lower(keys).compile()
     compile_vm = time.perf_counter() - t
+    # sweep_seeds(..., seed_batch=group): `group` seeds vmapped per call, the groups in turn
+    gr = jax.jit(jax.vmap(train)).lower(keys[:group]).compile() if group else None
 
     # Host copies of the keys: iterating over a device array dispatches a slice per seed, and on
     # this 2-core machine an executable waiting on such a not-yet-ready input deadlocked XLA:CPU's
@@ -68,8 +78,18 @@ def bench_batch(cfg, keys, repeats):
     def run_vm():
         return jax.block_until_ready(vm(keys))
 
-    best_seq = best_vm = float("inf")
+    group_keys = [keys[i:i + group] for i in range(0, len(keys), group)] if group else []
+    group_keys = [jax.block_until_ready(k) for k in group_keys]
+
+    def run_grouped():
+        return [jax.block_until_ready(gr(k)) for k in group_keys]
+
+    best_seq = best_vm = best_gr = float("inf")
     for _ in range(repeats):
+        if gr is not None:
+            t = time.perf_counter()
+            run_grouped()
+            best_gr = min(best_gr, time.perf_counter() - t)
         t = time.perf_counter()
         out_seq = run_seq()
         best_seq = min(best_seq, time.perf_counter() - t)
@@ -88,6 +108,8 @@ def bench_batch(cfg, keys, repeats):
             "num_steps": cfg.num_steps, "eval_envs": cfg.eval_envs, "eval_steps": cfg.eval_steps,
             "compile_seq_s": compile_seq, "compile_vmap_s": compile_vm,
             "seq_s": best_seq, "vmap_s": best_vm, "speedup": best_seq / best_vm,
+            "seed_batch": group, "grouped_s": best_gr if gr is not None else None,
+            "grouped_speedup": best_seq / best_gr if gr is not None else None,
             "train_env_steps": train_steps, "eval_env_steps": eval_steps,
             "seq_train_steps_per_s": train_steps / best_seq, "vmap_train_steps_per_s": train_steps / best_vm,
             "max_abs_param_diff": max(jax.tree.leaves(diffs)), "max_abs_param": scale,
@@ -95,7 +117,21 @@ def bench_batch(cfg, keys, repeats):
             "eval_return_mean": float(eval_vm.mean())}
 
 
+def env_step_scaling(env_name, backend, batches, steps_per_batch, reps=3):
+    """Bare MJX rollout throughput (env steps/s) at each batch size, best of ``reps``, interleaved."""
+    env = envs.make(env_name, backend=backend)
+    calls = []
+    for b in batches:
+        num_steps = max(8, steps_per_batch // b)
+        state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), b))
+        fn = jax.jit(functools.partial(bare_scan, env, num_steps=num_steps, action_size=env.action_size))
+        calls.append((fn, (state, jax.random.PRNGKey(1))))
+    best = interleaved_best(calls, reps)
+    return {b: max(8, steps_per_batch // b) * b / t for b, t in zip(batches, best)}
+
+
 def main(argv=None):
+    enable_sweep_hang_workaround()  # before JAX's first computation
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="inverted_pendulum")
     p.add_argument("--backend", default="mjx")
@@ -108,6 +144,8 @@ def main(argv=None):
     p.add_argument("--eval-envs", type=int, default=4)
     p.add_argument("--episode-length", type=int, default=1000)
     p.add_argument("--repeats", type=int, default=1, help="timed runs of each side (best kept)")
+    p.add_argument("--seed-batch", type=int, default=1,
+                   help="also time sweep_seeds(..., seed_batch=K): K seeds vmapped per call (0 = skip)")
     p.add_argument("--only", default="small,large", help="which batches to run: small, large or both")
     p.add_argument("--cache", default=None,
                    help="persistent XLA compilation cache dir (default off; --fast: .jax_cache)")
@@ -128,6 +166,8 @@ def main(argv=None):
                  "repeats"):
         if getattr(a, name) <= 0:
             p.error(f"--{name.replace('_', '-')} must be positive")
+    if a.seed_batch < 0 or (a.seed_batch and a.seeds % a.seed_batch):
+        p.error(f"--seed-batch must be 0 or divide --seeds={a.seeds}")
 
     aff = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
     hw = {"processor": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
@@ -139,6 +179,9 @@ def main(argv=None):
           f"loadavg={hw['loadavg']}", flush=True)
     if a.cache:
         print(f"compilation cache: {a.cache} (compile figures are not cold)", flush=True)
+    sizes = sorted({b for _, b in batches} | {b * a.seeds for _, b in batches})
+    print(f"bare {a.env} env.step scan at B = {sizes} envs ...", flush=True)
+    scaling = env_step_scaling(a.env, a.backend, sizes, 2_000 if a.fast else 40_000)
     keys = seed_keys(a.seed, a.seeds)
     rows = []
     for label, b in batches:
@@ -146,35 +189,49 @@ def main(argv=None):
         print(f"[{label}] {a.seeds} seeds × {b} envs × {a.num_steps} steps × {a.iterations} iterations "
               f"({cfg.num_epochs}×{cfg.num_minibatches} minibatch epochs): compiling and timing ...",
               flush=True)
-        r = bench_batch(cfg, keys, a.repeats)
+        r = bench_batch(cfg, keys, a.repeats, a.seed_batch)
         r["batch"] = label
         rows.append(r)
-        print(f"[{label}] sequential {r['seq_s']:.2f} s, vmapped {r['vmap_s']:.2f} s → {r['speedup']:.2f}× "
-              f"(compile {r['compile_seq_s']:.1f} / {r['compile_vmap_s']:.1f} s)", flush=True)
+        grouped = (f", seed_batch={a.seed_batch} {r['grouped_s']:.2f} s → {r['grouped_speedup']:.2f}×"
+                   if a.seed_batch else "")
+        print(f"[{label}] sequential {r['seq_s']:.2f} s, vmapped {r['vmap_s']:.2f} s → {r['speedup']:.2f}×"
+              f"{grouped} (compile {r['compile_seq_s']:.1f} / {r['compile_vmap_s']:.1f} s)", flush=True)
     load_end = os.getloadavg() if hasattr(os, "getloadavg") else None
     print()
     print(f"hardware: {hw['processor']}, {hw['cpu_count']} CPUs (affinity {aff}), {hw['jax_devices']}, "
           f"default XLA threading; load average at start {hw['loadavg']}, at end {load_end}")
     print(f"{a.env} ({a.backend}), gae, {a.seeds} seeds, {a.iterations} iterations of {a.num_steps} steps, "
           f"eval {a.eval_envs} envs × {a.episode_length} steps at the end; best of {a.repeats}")
-    print("| per-seed envs | sequential (s) | vmapped (s) | speed-up | goal | train steps/s seq → vmap | "
-          "compile seq / vmap (s) | max abs Δ params | max abs Δ eval |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    gcol = f"sweep_seeds(seed_batch={a.seed_batch}) (s)"
+    print("| per-seed envs | sequential (s) | vmapped (s) | speed-up | goal | " + gcol +
+          " | train steps/s seq → vmap | compile seq / vmap (s) | max abs Δ params | max abs Δ eval |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         goal = 2.0 if r["batch"] == "small" else 1.0
         r["goal"], r["goal_met"] = goal, r["speedup"] >= goal
         r["equal"] = r["max_abs_param_diff"] <= EQUAL_ATOL
         print(f"| {r['num_envs']} | {r['seq_s']:.2f} | {r['vmap_s']:.2f} | {r['speedup']:.2f}× | "
               f"≥ {goal:g}× {'met' if r['goal_met'] else 'NOT met'} | "
+              + (f"{r['grouped_s']:.2f} ({r['grouped_speedup']:.2f}×) | " if r["grouped_s"] else "– | ") +
               f"{r['seq_train_steps_per_s']:,.0f} → {r['vmap_train_steps_per_s']:,.0f} | "
               f"{r['compile_seq_s']:.1f} / {r['compile_vmap_s']:.1f} | {r['max_abs_param_diff']:.1e} "
               f"(of max {r['max_abs_param']:.2g}) | {r['max_abs_eval_diff']:.2g} |")
+    print(f"Ceiling from the env alone (bare {a.env} step scan, random actions, best of 3):")
+    print("| per-seed envs | steps/s at B | steps/s at seeds × B | rollout speed-up ceiling |")
+    print("|---|---|---|---|")
+    for r in rows:
+        b = r["num_envs"]
+        r["bare_steps_per_s"], r["bare_steps_per_s_vmapped"] = scaling[b], scaling[b * a.seeds]
+        r["rollout_ceiling"] = scaling[b * a.seeds] / scaling[b]
+        print(f"| {b} | {scaling[b]:,.0f} | {scaling[b * a.seeds]:,.0f} ({b * a.seeds} envs) | "
+              f"{r['rollout_ceiling']:.2f}× |")
     ok = all(r["equal"] for r in rows)
     print(f"vmapped == sequential (max abs Δ params ≤ {EQUAL_ATOL:g}): {'yes' if ok else 'NO'}")
     os.makedirs(a.out, exist_ok=True)
     path = os.path.join(a.out, "seed_sweep_fast.json" if a.fast else "seed_sweep.json")
     with open(path, "w") as f:
-        json.dump({"args": vars(a), "hardware": hw, "loadavg_end": load_end, "rows": rows}, f, indent=1)
+        json.dump({"args": vars(a), "hardware": hw, "loadavg_end": load_end, "rows": rows,
+                   "bare_env_steps_per_s": {str(k): v for k, v in scaling.items()}}, f, indent=1)
     print(f"saved {path}")
     return rows
 

@@ -47,6 +47,7 @@ from pgjax.objectives import OBJECTIVES  # noqa: E402
 from pgjax.policies import gaussian_mlp_policy  # noqa: E402
 from pgjax.rollout import Trajectory, clip_to_box  # noqa: E402
 from pgjax.train import HParams, TrainConfig, default_optimizer, gradient_update, make_train, sweep_seeds  # noqa: E402
+from pgjax.xla_cpu import enable_sweep_hang_workaround  # noqa: E402
 
 METHODS = ("vanilla", "npg", "trpo")        # index = the switch branch
 RULES = (gradient_update, npg_update, trpo_update)
@@ -282,6 +283,7 @@ def main(argv=None):
     parser.add_argument("--cache", default=".jax_cache", help="persistent XLA compilation cache dir ('' = off)")
     parser.add_argument("--out", default=os.path.join("experiments", "out"))
     args = parser.parse_args(argv)
+    enable_sweep_hang_workaround()  # seeds are vmapped; before JAX's first computation
     if args.cache:
         jax.config.update("jax_compilation_cache_dir", args.cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)

@@ -175,13 +175,15 @@ def run(cfg, d: dict, a: argparse.Namespace) -> dict:
         jax.config.update("jax_compilation_cache_dir", a.cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     config_record = {"argv": sys.argv[1:], "env": a.env, "backend": a.backend, "estimator": a.estimator,
-                     "seed": a.seed, "seeds": a.seeds, "resolved": {k: (list(v) if isinstance(v, tuple) else v)
+                     "seed": a.seed, "seeds": a.seeds, "seed_batch": a.seed_batch,
+                     "resolved": {k: (list(v) if isinstance(v, tuple) else v)
                                                                    for k, v in d.items()},
                      "hparams": cfg.hparams._asdict(), "num_envs": cfg.num_envs,
                      "num_steps": cfg.num_steps, "num_iterations": cfg.num_iterations,
                      "eval_every": cfg.eval_every, "eval_envs": cfg.eval_envs,
                      "episodic": cfg.episodic, "num_epochs": cfg.num_epochs,
                      "num_minibatches": cfg.num_minibatches, "versions": io.package_versions(),
+                     "xla_flags": os.environ.get("XLA_FLAGS", ""),
                      "rerun": "pgjax " + " ".join(sys.argv[1:])}
     io.write_json(os.path.join(a.out, "config.json"), config_record)
 
@@ -190,11 +192,17 @@ def run(cfg, d: dict, a: argparse.Namespace) -> dict:
     hp = cfg.hparams
     v_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
     v_chunk = jax.jit(jax.vmap(run_chunk, in_axes=(0, None)), donate_argnums=0)
+    # --seed-batch k: groups of k vmapped seeds, run one after another (one compiled program)
+    k = a.seed_batch or a.seeds
     t0 = time.perf_counter()
-    runner = v_init(keys, hp)
-    compiled = v_chunk.lower(runner, hp).compile()
-    jax.block_until_ready(runner)
+    runners = [v_init(keys[i:i + k], hp) for i in range(0, a.seeds, k)]
+    compiled = v_chunk.lower(runners[0], hp).compile()
+    jax.block_until_ready(runners)
     compile_s = time.perf_counter() - t0
+
+    def all_params():
+        return jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(r.params) for r in runners])
+
     num_chunks = cfg.num_iterations // cfg.eval_every
     steps_per_iter = cfg.num_envs * cfg.num_steps
     steps_per_chunk = steps_per_iter * cfg.eval_every
@@ -205,8 +213,9 @@ def run(cfg, d: dict, a: argparse.Namespace) -> dict:
     interrupted = False
     try:
         for c in range(num_chunks):
-            runner, m = compiled(runner, hp)
-            m = jax.device_get(m)
+            outs = [compiled(r, hp) for r in runners]
+            runners = [o[0] for o in outs]
+            m = jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(o[1]) for o in outs])
             iter_chunks.append(m["iter"])
             eval_chunks.append(m["eval_return"])
             elapsed = time.perf_counter() - t_run
@@ -215,7 +224,7 @@ def run(cfg, d: dict, a: argparse.Namespace) -> dict:
                             train=f"{float(np.mean(m['iter']['train_return'][:, -1])):.1f}",
                             sps=f"{(c + 1) * steps_per_chunk * a.seeds / elapsed:,.0f}")
             if a.checkpoint_every and (c + 1) % a.checkpoint_every == 0:
-                io.save_checkpoint(os.path.join(a.out, "checkpoint.npz"), runner.params)
+                io.save_checkpoint(os.path.join(a.out, "checkpoint.npz"), all_params())
     except KeyboardInterrupt:
         interrupted = True
         print("\ninterrupted: writing artefacts for the completed chunks", file=sys.stderr)
@@ -225,7 +234,7 @@ def run(cfg, d: dict, a: argparse.Namespace) -> dict:
         raise UsageError("interrupted before the first chunk finished; nothing to write")
     iters = {k: np.concatenate([ch[k] for ch in iter_chunks], axis=1) for k in iter_chunks[0]}
     evals = np.stack(eval_chunks, axis=1)                    # [S, C, E]
-    io.save_checkpoint(os.path.join(a.out, "checkpoint.npz"), runner.params)
+    io.save_checkpoint(os.path.join(a.out, "checkpoint.npz"), all_params())
     io.write_metrics_csv(os.path.join(a.out, "metrics.csv"), iters, evals, steps_per_iter,
                          cfg.eval_every)
     io.plot_learning_curve(os.path.join(a.out, "learning_curve.png"), evals, steps_per_chunk,
@@ -276,6 +285,9 @@ def _add_train_args(p: argparse.ArgumentParser, demo: bool = False) -> None:
         p.add_argument("--seeds", type=int, default=DEMO["seeds"], help="seeds, vmapped (default 8)")
         p.add_argument("--steps", type=int, default=None, help="env steps per seed (shorten the demo)")
     p.add_argument("--seed", type=int, default=0, help="base seed; seed i uses fold_in(seed, i)")
+    p.add_argument("--seed-batch", type=int, default=None,
+                   help="vmap this many seeds at a time, groups one after another (default: all; "
+                        "on a CPU, 1 is faster for large --num-envs, see BUILD_NOTES)")
     p.add_argument("--eval-envs", type=int, default=8, help="separate eval envs per seed")
     p.add_argument("--out", default=None, help="output dir (default runs/<env>-<estimator>-<timestamp>)")
     p.add_argument("--checkpoint-every", type=int, default=5, help="chunks between checkpoints (0 = end only)")
@@ -317,8 +329,13 @@ def main(argv=None) -> int:
                       "eval_every", "epochs", "minibatches", "episode_length"):
                 setattr(a, k, None)
             a.out = a.out or "runs/demo"
-        _positive(a, ["seeds", "steps", "lr", "max_kl", "num_envs", "num_steps", "iterations", "eval_every",
-                      "epochs", "minibatches", "episode_length", "eval_envs"])
+        if (a.seed_batch or a.seeds) > 1:  # before JAX's first computation; see pgjax/xla_cpu.py
+            from pgjax.xla_cpu import enable_sweep_hang_workaround
+            enable_sweep_hang_workaround()
+        _positive(a, ["seeds", "seed_batch", "steps", "lr", "max_kl", "num_envs", "num_steps",
+                      "iterations", "eval_every", "epochs", "minibatches", "episode_length", "eval_envs"])
+        if a.seed_batch is not None and a.seeds % a.seed_batch:
+            raise UsageError(f"--seed-batch must divide --seeds={a.seeds}, got {a.seed_batch}")
         for n in ("gamma", "lam"):
             v = getattr(a, n, None)
             if v is not None and not 0 <= v <= 1:

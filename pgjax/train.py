@@ -269,11 +269,30 @@ def seed_keys(seed: int, num_seeds: int) -> jax.Array:
     return jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(seed), i))(jnp.arange(num_seeds))
 
 
-def sweep_seeds(train, seed: int, num_seeds: int, hparams: Optional[HParams] = None):
+def sweep_seeds(train, seed: int, num_seeds: int, hparams: Optional[HParams] = None,
+                seed_batch: Optional[int] = None):
     """Run ``train`` for ``num_seeds`` seeds vmapped in one jitted program; leaves gain a leading
     ``[num_seeds]`` axis. Seed i uses ``seed_keys(seed, num_seeds)[i]``, so a single run of that key
-    reproduces it."""
+    reproduces it.
+
+    ``seed_batch=k`` vmaps k seeds at a time and runs the ``num_seeds / k`` groups one after
+    another (same results): on a CPU, MJX's step costs about the same per env from ~64 envs up,
+    so vmapping seeds of a large per-seed batch gains nothing and was 0.73× the speed of a loop
+    here at 16 seeds × 256 envs (BUILD_NOTES.md, "Seed sweep"). On XLA:CPU call
+    ``pgjax.xla_cpu.enable_sweep_hang_workaround()`` before JAX's first computation."""
+    if seed_batch is None:
+        seed_batch = num_seeds
+    if seed_batch <= 0 or num_seeds % seed_batch:
+        raise ValueError(f"seed_batch must be a positive divisor of num_seeds={num_seeds}, got {seed_batch}")
+    from pgjax.xla_cpu import warn_if_sweep_may_hang
+    warn_if_sweep_may_hang(seed_batch)
     keys = seed_keys(seed, num_seeds)
     if hparams is None:
-        return jax.jit(jax.vmap(train))(keys)
-    return jax.jit(jax.vmap(train, in_axes=(0, None)))(keys, hparams)
+        run = jax.jit(jax.vmap(train))
+        groups = [run(keys[i:i + seed_batch]) for i in range(0, num_seeds, seed_batch)]
+    else:
+        run = jax.jit(jax.vmap(train, in_axes=(0, None)))
+        groups = [run(keys[i:i + seed_batch], hparams) for i in range(0, num_seeds, seed_batch)]
+    if len(groups) == 1:
+        return groups[0]
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *groups)

@@ -42,10 +42,10 @@ def test_bad_input_in_a_subprocess_has_no_traceback():
     assert "valid estimators: reinforce" in r.stderr and "Traceback" not in r.stderr
 
 
-def _tiny(out, seed=0):
+def _tiny(out, seed=0, extra=()):
     return main(["train", "--env", "tabular", "--estimator", "gae", "--seeds", "2", "--seed", str(seed),
                  "--iterations", "20", "--eval-every", "10", "--num-envs", "8", "--out", str(out),
-                 "--quiet", "--cache", ""])
+                 "--quiet", "--cache", "", *extra])
 
 
 def test_tiny_run_writes_all_artefacts(tmp_path):
@@ -77,6 +77,24 @@ def test_same_command_same_seed_gives_identical_metrics(tmp_path):
     a, b, c = ((tmp_path / d / "metrics.csv").read_text() for d in "abc")
     assert a == b
     assert a != c
+
+
+def test_seed_batches_match_all_seeds_vmapped(tmp_path):
+    """--seed-batch 1 runs the 2 seeds one after another: the same runs, up to float32 rounding
+    of batched vs unbatched kernels."""
+    assert _tiny(tmp_path / "all", seed=4) == 0
+    assert _tiny(tmp_path / "one", seed=4, extra=["--seed-batch", "1"]) == 0
+    rows = {}
+    for d in ("all", "one"):
+        with open(tmp_path / d / "metrics.csv") as f:
+            rows[d] = list(csv.DictReader(f))
+    assert len(rows["all"]) == len(rows["one"]) == 40
+    for ra, rb in zip(rows["all"], rows["one"]):
+        assert ra["seed"] == rb["seed"] and ra["iteration"] == rb["iteration"]
+        for col in ("loss", "train_return", "eval_return"):
+            if ra[col] != "":
+                np.testing.assert_allclose(float(rb[col]), float(ra[col]), rtol=1e-4, atol=1e-5)
+    assert _tiny(tmp_path / "bad", extra=["--seed-batch", "3"]) == 2
 
 
 def test_shortened_demo_learns_inverted_pendulum(tmp_path):

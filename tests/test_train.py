@@ -2,6 +2,9 @@
 learning on a tabular MDP (against its exact J) and on Brax inverted_pendulum."""
 import dataclasses
 import functools
+import subprocess
+import sys
+import warnings
 
 import jax
 import jax.numpy as jnp
@@ -48,6 +51,37 @@ def test_vmapped_seeds_equal_sequential_seeds():
         params_i, metrics_i = jtrain(k)
         np.testing.assert_allclose(params_v["policy"][i], params_i["policy"], atol=1e-6)
         np.testing.assert_allclose(metrics_v["iter"]["loss"][i], metrics_i["iter"]["loss"], atol=1e-6)
+
+
+def test_seed_batches_equal_one_vmapped_sweep():
+    train = make_train(_cfg())
+    params_all, metrics_all = sweep_seeds(train, seed=3, num_seeds=4)
+    params_b, metrics_b = sweep_seeds(train, seed=3, num_seeds=4, seed_batch=2)
+    np.testing.assert_allclose(params_b["policy"], params_all["policy"], atol=1e-6)
+    np.testing.assert_allclose(metrics_b["iter"]["loss"], metrics_all["iter"]["loss"], atol=1e-6)
+    with pytest.raises(ValueError, match="seed_batch"):
+        sweep_seeds(train, seed=3, num_seeds=4, seed_batch=3)
+
+
+def test_sweep_warns_on_cpu_without_the_hang_flag(monkeypatch):
+    from pgjax import xla_cpu
+    monkeypatch.setenv("XLA_FLAGS", "")
+    with pytest.warns(RuntimeWarning, match="enable_sweep_hang_workaround"):
+        xla_cpu.warn_if_sweep_may_hang(2)
+    monkeypatch.setenv("XLA_FLAGS", xla_cpu.SWEEP_HANG_FLAG)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        xla_cpu.warn_if_sweep_may_hang(2)
+    assert xla_cpu.enable_sweep_hang_workaround()  # already in XLA_FLAGS: nothing to add
+
+
+def test_importing_pgjax_leaves_xla_flags_settable():
+    """enable_sweep_hang_workaround only works before JAX's backend exists; no pgjax import may
+    create it (a module-level jnp constant would)."""
+    code = ("import pgjax.train, pgjax.cli, pgjax.rollout, pgjax.natural, pgjax.cpi, pgjax.lqr, "
+            "pgjax.envs.tetris\nfrom jax._src import xla_bridge\n"
+            "assert not xla_bridge.backends_are_initialized()")
+    subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=120)
 
 
 def test_hyperparameter_sweep_by_vmap_equals_single_runs():

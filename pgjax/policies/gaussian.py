@@ -6,6 +6,7 @@ the unclipped sample, as in PureJaxRL and most PPO code).
 """
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import chex
@@ -14,7 +15,7 @@ import jax.numpy as jnp
 
 from pgjax.networks import mlp_apply, mlp_init
 
-_LOG_2PI = jnp.log(2.0 * jnp.pi)
+_LOG_2PI = math.log(2.0 * math.pi)  # a Python float: importing pgjax must not start a JAX backend
 
 
 def init(key: jax.Array, obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64),
