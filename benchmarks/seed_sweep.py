@@ -78,8 +78,7 @@ def bench_batch(cfg, keys, repeats, group):
     def run_vm():
         return jax.block_until_ready(vm(keys))
 
-    group_keys = [keys[i:i + group] for i in range(0, len(keys), group)] if group else []
-    group_keys = [jax.block_until_ready(k) for k in group_keys]
+    group_keys = [jax.block_until_ready(keys[i:i + group]) for i in range(0, len(keys), group or len(keys))]
 
     def run_grouped():
         return [jax.block_until_ready(gr(k)) for k in group_keys]

@@ -176,8 +176,7 @@ def run(cfg, d: dict, a: argparse.Namespace) -> dict:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     config_record = {"argv": sys.argv[1:], "env": a.env, "backend": a.backend, "estimator": a.estimator,
                      "seed": a.seed, "seeds": a.seeds, "seed_batch": a.seed_batch,
-                     "resolved": {k: (list(v) if isinstance(v, tuple) else v)
-                                                                   for k, v in d.items()},
+                     "resolved": {k: (list(v) if isinstance(v, tuple) else v) for k, v in d.items()},
                      "hparams": cfg.hparams._asdict(), "num_envs": cfg.num_envs,
                      "num_steps": cfg.num_steps, "num_iterations": cfg.num_iterations,
                      "eval_every": cfg.eval_every, "eval_envs": cfg.eval_envs,
