@@ -78,7 +78,8 @@ def bench_batch(cfg, keys, repeats, group):
     def run_vm():
         return jax.block_until_ready(vm(keys))
 
-    group_keys = [jax.block_until_ready(keys[i:i + group]) for i in range(0, len(keys), group or len(keys))]
+    group_keys = ([jax.block_until_ready(keys[i:i + group]) for i in range(0, len(keys), group)]
+                  if group else [])
 
     def run_grouped():
         return [jax.block_until_ready(gr(k)) for k in group_keys]
@@ -119,14 +120,14 @@ def bench_batch(cfg, keys, repeats, group):
 def env_step_scaling(env_name, backend, batches, steps_per_batch, reps=3):
     """Bare MJX rollout throughput (env steps/s) at each batch size, best of ``reps``, interleaved."""
     env = envs.make(env_name, backend=backend)
+    num_steps = {b: max(8, steps_per_batch // b) for b in batches}
     calls = []
     for b in batches:
-        num_steps = max(8, steps_per_batch // b)
         state = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), b))
-        fn = jax.jit(functools.partial(bare_scan, env, num_steps=num_steps, action_size=env.action_size))
+        fn = jax.jit(functools.partial(bare_scan, env, num_steps=num_steps[b], action_size=env.action_size))
         calls.append((fn, (state, jax.random.PRNGKey(1))))
     best = interleaved_best(calls, reps)
-    return {b: max(8, steps_per_batch // b) * b / t for b, t in zip(batches, best)}
+    return {b: num_steps[b] * b / t for b, t in zip(batches, best)}
 
 
 def main(argv=None):

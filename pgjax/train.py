@@ -287,12 +287,9 @@ def sweep_seeds(train, seed: int, num_seeds: int, hparams: Optional[HParams] = N
     from pgjax.xla_cpu import warn_if_sweep_may_hang
     warn_if_sweep_may_hang(seed_batch)
     keys = seed_keys(seed, num_seeds)
-    if hparams is None:
-        run = jax.jit(jax.vmap(train))
-        groups = [run(keys[i:i + seed_batch]) for i in range(0, num_seeds, seed_batch)]
-    else:
-        run = jax.jit(jax.vmap(train, in_axes=(0, None)))
-        groups = [run(keys[i:i + seed_batch], hparams) for i in range(0, num_seeds, seed_batch)]
+    hp = () if hparams is None else (hparams,)
+    run = jax.jit(jax.vmap(train, in_axes=(0,) + (None,) * len(hp)))
+    groups = [run(keys[i:i + seed_batch], *hp) for i in range(0, num_seeds, seed_batch)]
     if len(groups) == 1:
         return groups[0]
     return jax.tree.map(lambda *xs: jnp.concatenate(xs), *groups)
