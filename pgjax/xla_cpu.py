@@ -5,8 +5,9 @@ On jaxlib 0.10.2's CPU runtime, the whole-run program of 16 seeds vmapped over M
 run) hung in ``block_until_ready`` — every thread parked, one worker in
 ``CpuPjRtRawLoadedExecutable::Execute -> BlockUntilReady`` — in 3 of 3 processes here, and in 0 of
 3 processes (11 timed runs) with XLA's concurrency-optimised thunk scheduler turned off
-(BUILD_NOTES.md, "Seed sweep"). The flag cost +6–9 % on a single-seed 256-env program, so pgjax sets
-it only where the hang was seen: runs of more than one seed. XLA reads ``XLA_FLAGS`` once, when
+(BUILD_NOTES.md, "Seed sweep"). The flag cost +6 to +61 % on single-seed programs here
+(``benchmarks/xla_flag_cost.py``), so pgjax sets it only where the hang was seen: runs of more
+than one seed. XLA reads ``XLA_FLAGS`` once, when
 JAX creates its first backend, so the flag must be set before the first computation.
 """
 from __future__ import annotations
