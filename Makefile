@@ -6,12 +6,13 @@ STAMP := $(VENV)/.installed
 
 BRAX_VENV := benchmarks/.venv-brax
 
-.PHONY: venv test demo bench bench-fast clean
+.PHONY: venv test demo bench bench-fast clean lock
 
-$(STAMP): pyproject.toml
+# constraints.txt pins the whole resolved set the project was measured with (`make lock` regenerates it).
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test]'
 	touch $(STAMP)
 
 venv: $(STAMP)
@@ -23,7 +24,7 @@ demo: $(STAMP)
 	$(PY) -m pgjax demo --out runs/demo
 
 # Brax's own trainers need jax 0.9 (jax 0.10 removed device_put_replicated): a separate venv.
-$(BRAX_VENV)/.installed: benchmarks/setup_brax_venv.sh
+$(BRAX_VENV)/.installed: benchmarks/setup_brax_venv.sh benchmarks/brax_pins.sh benchmarks/constraints-brax.txt
 	PYTHON=$(PYTHON) bash benchmarks/setup_brax_venv.sh
 
 bench: $(STAMP) $(BRAX_VENV)/.installed
@@ -37,6 +38,10 @@ bench: $(STAMP) $(BRAX_VENV)/.installed
 bench-fast: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/seed_sweep.py --fast
 	$(PY) benchmarks/vs_brax_ppo.py --fast
+
+# Re-resolve both dependency sets in fresh venvs; then `make test` and `make bench` before committing.
+lock:
+	PYTHON=$(PYTHON) bash .ci/lock.sh
 
 clean:
 	rm -rf $(VENV) $(BRAX_VENV) runs .pytest_cache

@@ -301,8 +301,24 @@ def _positive(a, names):
             raise UsageError(f"--{n.replace('_', '-')} must be positive, got {v}")
 
 
+class _VersionAction(argparse.Action):
+    """``pgjax --version``: pgjax's version and those of the libraries it was measured with."""
+    def __init__(self, option_strings, dest, **kw):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from pgjax import io
+        versions = io.package_versions()
+        print(f"pgjax {versions.pop('pgjax')}")
+        for name, v in versions.items():
+            print(f"  {name} {v or 'not installed'}")
+        parser.exit()
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="pgjax", description="Policy-gradient training with pgjax.")
+    parser.add_argument("--version", action=_VersionAction,
+                        help="print the versions of pgjax and of the libraries it uses, and exit")
     sub = parser.add_subparsers(dest="cmd", required=True)
     p_train = sub.add_parser("train", help="train N seeds vmapped in one jitted program",
                              description="Train N seeds vmapped in one jitted program and write artefacts.")

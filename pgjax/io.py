@@ -9,10 +9,13 @@ from importlib import metadata
 
 import numpy as np
 
-PACKAGES = ("pgjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "numpy")
+PACKAGES = ("pgjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "numpy",
+            "flax", "orbax-checkpoint", "scipy", "matplotlib")
+"""The libraries whose versions a run records (``config.json``) and ``pgjax --version`` prints."""
 
 
 def package_versions() -> dict:
+    """``{"python": ..., name: version or None}`` for pgjax and the libraries in ``PACKAGES``."""
     out = {"python": platform.python_version()}
     for name in PACKAGES:
         try:

@@ -7,7 +7,11 @@ from __future__ import annotations
 
 from typing import Callable, Dict
 
-from pgjax.envs.wrappers import RecordNextObs, wrap_for_training
+from pgjax.envs._quiet import import_mjx_quietly
+
+import_mjx_quietly()  # before brax (imported by the wrappers) pulls in mujoco.mjx
+
+from pgjax.envs.wrappers import RecordNextObs, wrap_for_training  # noqa: E402
 
 BRAX_ENVS = ("inverted_pendulum", "inverted_double_pendulum", "reacher", "hopper", "ant",
              "halfcheetah", "walker2d", "swimmer", "pusher", "humanoid", "humanoidstandup")

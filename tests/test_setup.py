@@ -1,0 +1,64 @@
+"""The installed set: every Brax backend the CLI offers builds and steps an env, the installed
+versions equal constraints.txt, and `pgjax --version` / config.json report them."""
+import os
+import re
+import subprocess
+import sys
+from importlib import metadata
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pgjax import envs
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+@pytest.mark.parametrize("backend", envs.BRAX_BACKENDS)
+def test_every_brax_backend_builds_and_steps_an_env(backend):
+    """mujoco 4.1.0 + brax 0.14.2 fail here for spring/positional/generalized (MjModel.geom_solmix)."""
+    env = envs.make("inverted_pendulum", episode_length=10, backend=backend)
+    state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+    step = jax.jit(env.step)
+    for _ in range(3):
+        state = step(state, jnp.full((env.action_size,), 0.5))
+    obs = np.asarray(state.obs)
+    assert obs.shape == (4,) and np.all(np.isfinite(obs))
+    assert float(np.abs(obs).sum()) > 0  # the action moved the cart: the physics ran
+
+
+def _pins(path):
+    pins = {}
+    for line in open(path):
+        line = line.split("#")[0].strip()
+        if line:
+            name, version = line.split("==")
+            pins[re.sub(r"[-_.]+", "-", name).lower()] = version
+    return pins
+
+
+def test_installed_versions_equal_the_constraints_file():
+    pins = _pins(os.path.join(ROOT, "constraints.txt"))
+    for name in ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "numpy"):
+        assert name in pins, f"constraints.txt does not pin {name}"
+    wrong = {n: (v, metadata.version(n)) for n, v in pins.items() if metadata.version(n) != v}
+    assert not wrong, f"installed versions differ from constraints.txt (pinned, installed): {wrong}"
+
+
+def test_version_flag_prints_pgjax_and_library_versions():
+    r = subprocess.run([sys.executable, "-m", "pgjax", "--version"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=120)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    assert lines[0] == f"pgjax {metadata.version('pgjax')}"
+    for name in ("jax", "brax", "mujoco", "mujoco-mjx", "optax"):
+        assert f"  {name} {metadata.version(name)}" in lines
+
+
+def test_cli_prints_no_warp_import_noise():
+    r = subprocess.run([sys.executable, "-m", "pgjax", "list"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "Failed to import" not in r.stdout + r.stderr
