@@ -142,44 +142,55 @@ def batch_mean_baseline(returns: Array, leave_one_out: bool = True) -> Array:
     return jnp.broadcast_to(total / n, returns.shape)
 
 
-def eligibility_trace_loss(log_probs: Array, rewards: Array, gamma) -> Array:
+def _trace_discounts(done: Array, gamma, like: Array) -> Array:
+    """γ(1 − done_{t−1}) for t = 0..T−1 (done_{−1} = 0): the factor on e before adding step t's score."""
+    prev = jnp.concatenate([jnp.zeros((1,), like.dtype), done[:-1].astype(like.dtype)])
+    return gamma * (1.0 - prev)
+
+
+def eligibility_trace_loss(log_probs: Array, rewards: Array, done: Array, gamma) -> Array:
     """Alg. 21 (REINFORCE with an eligibility trace) as a scan whose ``jax.grad`` is −Δ_T.
 
-    e ← γe + log π_t (a scalar trace of log-probs; its gradient is Alg. 21's vector trace
-    e ← γe + ∇log π_t by linearity) and Δ ← Δ + (r_t e − Δ)/(t+1). The result equals reward-to-go
-    REINFORCE divided by T (the running average's 1/T). One episode per sequence.
+    e ← γ(1 − done_{t−1}) e + log π_t (a scalar trace of log-probs, restarted after each episode end;
+    its gradient is Alg. 21's vector trace e ← γe + ∇log π_t by linearity) and
+    Δ ← Δ + (r_t e − Δ)/(t+1), the running average counting over the whole sequence. T·Δ_T equals
+    ``reward_to_go_loss`` with the same ``done`` and discount γ (the running average's 1/T).
     """
-    _check_seq(log_probs=log_probs, rewards=rewards)
+    _check_seq(log_probs=log_probs, rewards=rewards, done=done)
     rewards = jax.lax.stop_gradient(rewards)
+    keep = _trace_discounts(done, gamma, log_probs)
 
     def fwd(carry, x):
         e, delta, t = carry
-        lp, r = x
-        e = gamma * e + lp
+        lp, r, k = x
+        e = k * e + lp
         delta = delta + (r * e - delta) / (t + 1.0)
         return (e, delta, t + 1.0), None
 
     zero = jnp.zeros((), log_probs.dtype)
-    (_, delta, _), _ = jax.lax.scan(fwd, (zero, zero, zero), (log_probs, rewards))
+    (_, delta, _), _ = jax.lax.scan(fwd, (zero, zero, zero), (log_probs, rewards, keep))
     return -delta
 
 
-def eligibility_trace_gradient(scores, rewards: Array, gamma):
+def eligibility_trace_gradient(scores, rewards: Array, done: Array, gamma):
     """Alg. 21 literally, on a pytree of scores with leading axis ``[T]``: returns Δ_T (a pytree).
 
-    ``scores`` holds ∇θ log π(a_t|s_t) for each t; e ← γe + score_t, Δ ← Δ + (r_t e − Δ)/(t+1).
+    ``scores`` holds ∇θ log π(a_t|s_t) for each t; e ← γ(1 − done_{t−1}) e + score_t (the trace
+    restarts after an episode end), Δ ← Δ + (r_t e − Δ)/(t+1) over the whole sequence.
     """
-    _check_seq(rewards=rewards)
+    _check_seq(rewards=rewards, done=done)
     zeros = jax.tree.map(lambda s: jnp.zeros_like(s[0]), scores)
+    keep = _trace_discounts(done, gamma, rewards)
 
     def fwd(carry, x):
         e, delta, t = carry
-        s, r = x
-        e = jax.tree.map(lambda e_, s_: gamma * e_ + s_, e, s)
+        s, r, k = x
+        e = jax.tree.map(lambda e_, s_: k * e_ + s_, e, s)
         delta = jax.tree.map(lambda d_, e_: d_ + (r * e_ - d_) / (t + 1.0), delta, e)
         return (e, delta, t + 1.0), None
 
-    (_, delta, _), _ = jax.lax.scan(fwd, (zeros, zeros, jnp.zeros((), rewards.dtype)), (scores, rewards))
+    (_, delta, _), _ = jax.lax.scan(fwd, (zeros, zeros, jnp.zeros((), rewards.dtype)),
+                                    (scores, rewards, keep))
     return delta
 
 

@@ -127,7 +127,8 @@ def _time_baseline_loss(policy, params, traj, extras, hp):
 
 def _eligibility_loss(policy, params, traj, extras, hp):
     lp = log_probs(policy, params, traj)
-    per_seq = _seq(lambda l, r: est.eligibility_trace_loss(l, r, hp.gamma), lp, traj.reward)
+    per_seq = _seq(lambda l, r, d: est.eligibility_trace_loss(l, r, d, hp.gamma), lp, traj.reward,
+                   traj.done)
     ent = jnp.mean(entropies(policy, params, traj))
     loss = jnp.mean(per_seq) - hp.ent_coef * ent
     return loss, {"policy_loss": jnp.mean(per_seq), "entropy": ent, "value_loss": jnp.zeros(())}

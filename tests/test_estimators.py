@@ -87,12 +87,54 @@ def test_eligibility_trace_equals_reward_to_go_over_T():
     rew = jax.random.normal(jax.random.PRNGKey(3), (T,))
     gamma = 0.9
     scores = jax.vmap(gibbs.score, in_axes=(None, 0, 0))(theta, feats, acts)
-    delta = est.eligibility_trace_gradient(scores, rew, gamma)
+    done = jnp.zeros(T)
+    delta = est.eligibility_trace_gradient(scores, rew, done, gamma)
     lp = lambda th: jax.vmap(gibbs.log_prob, in_axes=(None, 0, 0))(th, feats, acts)
-    rtg = -jax.grad(lambda th: est.reward_to_go_loss(lp(th), rew, jnp.zeros(T), gamma))(theta)
+    rtg = -jax.grad(lambda th: est.reward_to_go_loss(lp(th), rew, done, gamma))(theta)
     np.testing.assert_allclose(delta * T, rtg, rtol=1e-4, atol=1e-5)
-    via_scan = -jax.grad(lambda th: est.eligibility_trace_loss(lp(th), rew, gamma))(theta)
+    via_scan = -jax.grad(lambda th: est.eligibility_trace_loss(lp(th), rew, done, gamma))(theta)
     np.testing.assert_allclose(via_scan, delta, rtol=1e-4, atol=1e-6)
+
+
+@jax.jit
+def _alg21_and_reward_to_go(theta, feats, acts, rew, done, gamma):
+    """∇ of reward_to_go_loss, ∇ of T·eligibility_trace_loss, and −T·eligibility_trace_gradient."""
+    T = rew.shape[0]
+    lp = lambda th: jax.vmap(gibbs.log_prob, in_axes=(None, 0, 0))(th, feats, acts)
+    scores = jax.vmap(gibbs.score, in_axes=(None, 0, 0))(theta, feats, acts)
+    rtg = jax.grad(lambda th: est.reward_to_go_loss(lp(th), rew, done, gamma))(theta)
+    alg21 = jax.grad(lambda th: T * est.eligibility_trace_loss(lp(th), rew, done, gamma))(theta)
+    literal = -T * est.eligibility_trace_gradient(scores, rew, done, gamma)
+    return rtg, alg21, literal
+
+
+def _assert_alg21_matches_reward_to_go(seed, done, gamma, A=3, d=4):
+    T = done.shape[0]
+    k = jax.random.split(jax.random.PRNGKey(seed), 4)
+    theta = jax.random.normal(k[0], (d,))
+    feats = jax.random.normal(k[1], (T, A, d))
+    acts = jax.random.randint(k[2], (T,), 0, A)
+    rew = jax.random.normal(k[3], (T,))
+    rtg, alg21, literal = _alg21_and_reward_to_go(theta, feats, acts, rew, done, gamma)
+    np.testing.assert_allclose(alg21, rtg, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(literal, rtg, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("gamma", [0.9, 1.0])
+def test_eligibility_trace_restarts_after_an_episode_end(gamma):
+    """T = 6, episode end after step 2: T·Alg. 21 = reward-to-go with the same done (the trace and
+    the return both restart at t = 3; the running average keeps counting to T)."""
+    done = jnp.array([0.0, 0.0, 1.0, 0.0, 0.0, 0.0])
+    _assert_alg21_matches_reward_to_go(0, done, gamma)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3, 4])
+@pytest.mark.parametrize("gamma", [0.7, 1.0])
+def test_eligibility_trace_matches_reward_to_go_over_many_episodes(seed, gamma):
+    T = 12
+    done = jax.random.bernoulli(jax.random.PRNGKey(100 + seed), 0.3, (T,)).astype(jnp.float32)
+    done = done.at[T // 3].set(1.0).at[2 * T // 3].set(1.0)  # at least two ends inside
+    _assert_alg21_matches_reward_to_go(seed, done, gamma)
 
 
 def test_bad_shapes_name_the_argument():
@@ -214,7 +256,7 @@ def test_estimators_are_unbiased_for_the_exact_gradient(sampled):
         "total_return": lambda lp, r, d, s, ns, t: est.reinforce_loss(lp, r, d),
         "reward_to_go": lambda lp, r, d, s, ns, t: est.reward_to_go_loss(lp, r, d),
         "baseline_exact_v": lambda lp, r, d, s, ns, t: est.baseline_loss(lp, r, d, v[t, s]),
-        "alg21_times_T": lambda lp, r, d, s, ns, t: T_H * est.eligibility_trace_loss(lp, r, 1.0),
+        "alg21_times_T": lambda lp, r, d, s, ns, t: T_H * est.eligibility_trace_loss(lp, r, d, 1.0),
         "gae_lambda1_exact_v": lambda lp, r, d, s, ns, t: est.actor_critic_loss(
             lp, est.gae_advantages(r, v[t, s], v_next[t, ns], jnp.zeros_like(r), d, 1.0, 1.0)),
     }
