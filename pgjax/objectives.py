@@ -14,7 +14,8 @@ An ``Objective`` is a pair of pure functions:
 """
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, NamedTuple
+from collections.abc import Callable
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -70,19 +71,38 @@ def _seq(fn, *args):
 
 
 def _normalise(x, on):
-    return (x - jnp.mean(x)) / (jnp.std(x) + 1e-8) if on else x
+    """(x − mean) / std over the whole batch; skipped for fewer than 2 samples (it would give 0)."""
+    if not on or x.size < 2:
+        return x
+    return (x - jnp.mean(x)) / (jnp.std(x) + 1e-8)
 
 
-def _assemble(policy, params, traj, weights, hp, value_targets=None, old_log_probs=None,
-              clip_eps=None):
-    """−mean(log π · sg(ψ)) [PPO-clipped if old_log_probs] + vf_coef · critic loss − ent_coef · H."""
+# --- per-sequence surrogates: (log_probs [T], seq {name: [T]}, hp) -> scalar; jax.grad = −estimate --
+
+def _plain_surrogate(lp, seq, hp):
+    """−Σ_t log π_t · sg(ψ_t) (Eq. 11.4.3 with the weights ψ = ``seq["weights"]``)."""
+    return est.policy_gradient_loss(lp, seq["weights"])
+
+
+def _ppo_clip_surrogate(lp, seq, hp):
+    """PPO's clipped ratio surrogate against ``seq["old_log_probs"]``."""
+    return est.ppo_clip_loss(lp, seq["old_log_probs"], seq["weights"], hp.clip_eps)
+
+
+def _eligibility_surrogate(lp, seq, hp):
+    """T · Alg. 21's −Δ_T (so that, like the others, it is a Σ_t that ``_assemble`` divides by T)."""
+    return lp.shape[0] * est.eligibility_trace_loss(lp, seq["reward"], seq["done"], hp.gamma)
+
+
+def _assemble(policy, params, traj, hp, surrogate, seq, value_targets=None):
+    """mean_b surrogate(log π [T], seq_b, hp) / T + vf_coef · critic loss − ent_coef · H.
+
+    ``surrogate`` is a per-sequence function (``_plain_surrogate``, ``_ppo_clip_surrogate``, ...);
+    ``seq`` is a dict of ``[T, B]`` arrays handed to it one sequence (``[T]``) at a time.
+    """
     lp = log_probs(policy, params, traj)
     T = lp.shape[0]
-    if old_log_probs is None:
-        pg = jnp.mean(_seq(lambda l, w: est.policy_gradient_loss(l, w), lp, weights)) / T
-    else:
-        pg = jnp.mean(_seq(lambda l, o, w: est.ppo_clip_loss(l, o, w, clip_eps), lp, old_log_probs,
-                           weights)) / T
+    pg = jnp.mean(_seq(lambda l, s: surrogate(l, s, hp), lp, seq)) / T
     ent = jnp.mean(entropies(policy, params, traj))
     loss = pg - hp.ent_coef * ent
     aux = {"policy_loss": pg, "entropy": ent, "value_loss": jnp.zeros(())}
@@ -92,6 +112,11 @@ def _assemble(policy, params, traj, weights, hp, value_targets=None, old_log_pro
         loss = loss + hp.vf_coef * vl
         aux["value_loss"] = vl
     return loss, aux
+
+
+def _weighted(policy, params, traj, weights, hp, value_targets=None):
+    """``_assemble`` with the plain surrogate and per-step weights ψ ``[T, B]``."""
+    return _assemble(policy, params, traj, hp, _plain_surrogate, {"weights": weights}, value_targets)
 
 
 def _no_extras(policy, params, traj, hp):
@@ -106,32 +131,28 @@ def _returns_to_go(traj, hp):
 
 def _reinforce_loss(policy, params, traj, extras, hp):
     w = _seq(lambda r, d: est.episode_returns(r, d, hp.gamma), traj.reward, traj.done)
-    return _assemble(policy, params, traj, w, hp)
+    return _weighted(policy, params, traj, w, hp)
 
 
 def _rtg_loss(policy, params, traj, extras, hp):
-    return _assemble(policy, params, traj, _returns_to_go(traj, hp), hp)
+    return _weighted(policy, params, traj, _returns_to_go(traj, hp), hp)
 
 
 def _baseline_loss(policy, params, traj, extras, hp):
     g = _returns_to_go(traj, hp)
     b = jax.lax.stop_gradient(values(params, traj.obs))
-    return _assemble(policy, params, traj, g - b, hp, value_targets=g)
+    return _weighted(policy, params, traj, g - b, hp, value_targets=g)
 
 
 def _time_baseline_loss(policy, params, traj, extras, hp):
     g = _returns_to_go(traj, hp)
     b = est.batch_mean_baseline(g.T, leave_one_out=True).T
-    return _assemble(policy, params, traj, g - b, hp)
+    return _weighted(policy, params, traj, g - b, hp)
 
 
 def _eligibility_loss(policy, params, traj, extras, hp):
-    lp = log_probs(policy, params, traj)
-    per_seq = _seq(lambda l, r, d: est.eligibility_trace_loss(l, r, d, hp.gamma), lp, traj.reward,
-                   traj.done)
-    ent = jnp.mean(entropies(policy, params, traj))
-    loss = jnp.mean(per_seq) - hp.ent_coef * ent
-    return loss, {"policy_loss": jnp.mean(per_seq), "entropy": ent, "value_loss": jnp.zeros(())}
+    return _assemble(policy, params, traj, hp, _eligibility_surrogate,
+                     {"reward": traj.reward, "done": traj.done})
 
 
 # --- critic-based estimators (bootstrapped; rollouts continue across iterations) -----------------
@@ -155,15 +176,16 @@ def _td_prepare(policy, params, traj, hp):
 
 
 def _critic_loss(policy, params, traj, extras, hp):
-    return _assemble(policy, params, traj, extras["advantages"], hp, value_targets=extras["targets"])
+    return _weighted(policy, params, traj, extras["advantages"], hp, value_targets=extras["targets"])
 
 
 def _ppo_loss(policy, params, traj, extras, hp):
-    return _assemble(policy, params, traj, extras["advantages"], hp, value_targets=extras["targets"],
-                     old_log_probs=extras["old_log_probs"], clip_eps=hp.clip_eps)
+    seq = {"weights": extras["advantages"], "old_log_probs": extras["old_log_probs"]}
+    return _assemble(policy, params, traj, hp, _ppo_clip_surrogate, seq,
+                     value_targets=extras["targets"])
 
 
-OBJECTIVES: Dict[str, Objective] = {
+OBJECTIVES: dict[str, Objective] = {
     "reinforce": Objective(_no_extras, _reinforce_loss, True, False),
     "reward_to_go": Objective(_no_extras, _rtg_loss, True, False),
     "baseline": Objective(_no_extras, _baseline_loss, True, True),

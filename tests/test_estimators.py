@@ -10,8 +10,11 @@ import pytest
 from pgjax import envs
 from pgjax import estimators as est
 from pgjax.envs import tabular
+from pgjax.networks import value_init
+from pgjax.objectives import OBJECTIVES
 from pgjax.policies import gibbs
-from pgjax.rollout import reset, rollout
+from pgjax.rollout import Trajectory, reset, rollout
+from pgjax.train import HParams
 from pgjax.policies import gibbs_policy
 
 # ---------------------------------------------------------------- closed forms and relations ----
@@ -312,3 +315,50 @@ def test_discounted_reward_to_go_is_biased_without_gamma_t(sampled):
     assert np.max(np.abs(bias) / se) > 8, (bias, se)
     # the bias is what γᵗ-weighting removes: the undiscounted-state-weighting gradient
     print("bias of the common discounted estimator:", bias, "exact:", exact)
+
+
+# ------------------------------------------------------- objectives over [T, B] batches ----------
+
+def _gibbs_batch(T, B, done, seed=0, A=3, d=4, k=2):
+    """A Gibbs-policy Trajectory ``[T, B]`` with random features/rewards and params with a critic."""
+    ks = jax.random.split(jax.random.PRNGKey(seed), 6)
+    theta = jax.random.normal(ks[0], (d,))
+    obs = {"features": jax.random.normal(ks[1], (T, B, A, d)),
+           "value_features": jax.random.normal(ks[2], (T, B, k))}
+    action = jax.random.randint(ks[3], (T, B), 0, A)
+    params = {"policy": theta, "value": value_init(ks[4], k, (8,))}
+    policy = gibbs_policy(d)
+    lp = jax.vmap(jax.vmap(lambda o, a: policy.log_prob(theta, o, a)))(obs, action)
+    traj = Trajectory(obs=obs, action=action, reward=jax.random.normal(ks[5], (T, B)), log_prob=lp,
+                      terminated=done, truncated=jnp.zeros((T, B)), next_obs=obs,
+                      time=jnp.zeros((T, B), jnp.int32))
+    return policy, params, traj
+
+
+def _policy_grad(name, policy, params, traj, hp):
+    obj = OBJECTIVES[name]
+    extras = obj.prepare(policy, params, traj, hp)
+    grads = jax.grad(lambda p: obj.loss(policy, p, traj, extras, hp)[0])(params)
+    return np.asarray(grads["policy"])
+
+
+@pytest.mark.parametrize("name", ["gae", "ppo"])
+def test_single_sample_batch_is_not_normalised_to_zero(name):
+    """T·B = 1: advantage normalisation would make (A − mean)/std = 0 and the policy loss exactly 0."""
+    policy, params, traj = _gibbs_batch(1, 1, jnp.zeros((1, 1)))
+    g = _policy_grad(name, policy, params, traj, HParams(gamma=0.9, lam=0.95))
+    assert np.all(np.isfinite(g)) and np.linalg.norm(g) > 1e-3, g
+
+
+def test_objective_surrogates_agree_where_the_lecture_says_they_must():
+    """Eligibility (Alg. 21 ×T, trace restarting at done) = reward-to-go, on a batch with episode ends
+    inside the sequences; PPO-clip at the collection params (ratio 1) = the plain GAE surrogate."""
+    T, B = 6, 3
+    done = jnp.zeros((T, B)).at[2, 0].set(1.0).at[1, 1].set(1.0).at[4, 1].set(1.0)
+    policy, params, traj = _gibbs_batch(T, B, done, seed=3)
+    hp = HParams(gamma=0.9, lam=0.8, ent_coef=0.0)
+    np.testing.assert_allclose(_policy_grad("eligibility", policy, params, traj, hp),
+                               _policy_grad("reward_to_go", policy, params, traj, hp),
+                               rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(_policy_grad("ppo", policy, params, traj, hp),
+                               _policy_grad("gae", policy, params, traj, hp), rtol=1e-5, atol=1e-6)
