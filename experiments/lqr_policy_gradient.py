@@ -9,7 +9,8 @@ of one episode from x0 ~ N(0, Σ0):
     Σ_0 = Σ0,  Σ_{t+1} = (A + BK) Σ_t (A + BK)ᵀ + B diag σ² Bᵀ + W,
 
 (the policy noise acts as extra process noise B diag σ² Bᵀ and adds a constant tr(R diag σ²)
-per step); ``jax.grad`` of this closed form in float64 is the exact ∇J. The reference is checked
+per step): ``pgjax.lqr.gaussian_policy_return``, and ``pgjax.lqr.gaussian_policy_gradient``
+(``jax.grad`` of it, float64) is the exact ∇J. The reference is checked
 against ``pgjax.lqr.finite_horizon_policy_cost`` / ``finite_horizon_policy_gradient`` (a backward
 Riccati-type recursion with the noise folded into W), central finite differences, a large Monte
 Carlo of env returns and a large-sample pathwise (reparameterised) gradient.
@@ -47,7 +48,7 @@ PARAM_NAMES = ("K[0,0]", "K[0,1]", "log_std")
 
 
 # --------------------------------------------------------------------------------------------
-# The exact objective and its gradient (float64; call inside ``with jax.enable_x64(True):``)
+# The exact objective and its gradient: pgjax.lqr.gaussian_policy_return / _gradient (float64)
 # --------------------------------------------------------------------------------------------
 
 def system():
@@ -56,47 +57,19 @@ def system():
     return s.A, s.B, s.Q, s.R, s.sigma0, NOISE * np.eye(2), s.K0
 
 
-@functools.partial(jax.jit, static_argnames="horizon")
-def exact_expected_return(params, A, B, Q, R, sigma0, W, horizon: int, gamma=1.0) -> jax.Array:
-    """J(θ) = E Σ_{t<T} γᵗ r_t for u = Kx + σε, x0 ~ N(0, Σ0), by the forward moment recursion.
-
-    ``params = {"K": [m, n], "log_std": [m]}`` (u = K x); ``A [n, n]``, ``B [n, m]``, ``Q``, ``R``,
-    ``sigma0``, ``W [n, n]`` (process noise; zeros for none); scalar. Differentiable in params.
-    """
-    K, sig2 = params["K"], jnp.exp(2.0 * params["log_std"])
-    if K.shape != (B.shape[1], A.shape[0]) or sig2.shape != (B.shape[1],):
-        raise ValueError(f"params must be K [m, n] and log_std [m] for B {B.shape}, got "
-                         f"{K.shape} and {sig2.shape}")
-    A_cl = A + B @ K
-    S = Q + K.T @ R @ K
-    W_eff = W + (B * sig2) @ B.T
-    action_noise_cost = jnp.sum(jnp.diag(R) * sig2)
-
-    def step(Sigma, t):
-        cost = jnp.trace(S @ Sigma) + action_noise_cost
-        return A_cl @ Sigma @ A_cl.T + W_eff, gamma ** t * cost
-
-    _, costs = jax.lax.scan(step, sigma0, jnp.arange(horizon, dtype=sigma0.dtype))
-    return -jnp.sum(costs)
-
-
-@functools.partial(jax.jit, static_argnames="horizon")
-def exact_gradient(params, A, B, Q, R, sigma0, W, horizon: int, gamma=1.0):
-    """∇θ J (a pytree like ``params``) by ``jax.grad`` of ``exact_expected_return``."""
-    return jax.grad(exact_expected_return)(params, A, B, Q, R, sigma0, W, horizon, gamma)
-
-
-def _f64(tree):
-    return jax.tree.map(lambda x: jnp.asarray(np.asarray(x, np.float64)), tree)
+def _problem_and_theta0(horizon: int):
+    """(LQRProblem with W, Σ0, θ0 = {K0, log σ}) as float64 jax arrays; call under enable_x64."""
+    A, B, Q, R, S0, W, K0 = (jnp.asarray(x) for x in system())
+    return (lqr.LQRProblem(A, B, Q, R, horizon, W=W), S0,
+            {"K": K0, "log_std": jnp.log(jnp.full((1,), SIGMA))})
 
 
 def exact_reference(horizon: int, gamma: float = 1.0):
     """(J, ∇J flat [3]) at θ0 = {K0, log σ}, in float64 (numpy outputs)."""
     with jax.enable_x64(True):
-        A, B, Q, R, S0, W, K0 = (jnp.asarray(x) for x in system())
-        params = {"K": K0, "log_std": jnp.log(jnp.full((1,), SIGMA))}
-        J = exact_expected_return(params, A, B, Q, R, S0, W, horizon, gamma)
-        g = ravel_pytree(exact_gradient(params, A, B, Q, R, S0, W, horizon, gamma))[0]
+        prob, S0, params = _problem_and_theta0(horizon)
+        J = lqr.gaussian_policy_return(prob, params, S0, gamma)
+        g = ravel_pytree(lqr.gaussian_policy_gradient(prob, params, S0, gamma))[0]
         return float(J), np.asarray(g)
 
 
@@ -107,18 +80,18 @@ def reference_checks(horizon: int, mc_samples: int, key):
     """
     out = {}
     with jax.enable_x64(True):
-        A, B, Q, R, S0, W, K0 = (jnp.asarray(x) for x in system())
-        params = {"K": K0, "log_std": jnp.log(jnp.full((1,), SIGMA))}
-        J = exact_expected_return(params, A, B, Q, R, S0, W, horizon)
-        g = exact_gradient(params, A, B, Q, R, S0, W, horizon)
+        prob, S0, params = _problem_and_theta0(horizon)
+        A, B, Q, R, W, K0 = prob.A, prob.B, prob.Q, prob.R, prob.W, params["K"]
+        J = lqr.gaussian_policy_return(prob, params, S0)
+        g = lqr.gaussian_policy_gradient(prob, params, S0)
         sig2 = jnp.exp(2 * params["log_std"])
-        prob = lqr.LQRProblem(A, B, Q, R, horizon, W=W + (B * sig2) @ B.T)
-        J_lqr = -(lqr.finite_horizon_policy_cost(prob, K0, S0) + horizon * jnp.sum(jnp.diag(R) * sig2))
-        gK_lqr = -lqr.finite_horizon_policy_gradient(prob, K0, S0)
+        prob_noise = lqr.LQRProblem(A, B, Q, R, horizon, W=W + (B * sig2) @ B.T)
+        J_lqr = -(lqr.finite_horizon_policy_cost(prob_noise, K0, S0) + horizon * jnp.sum(jnp.diag(R) * sig2))
+        gK_lqr = -lqr.finite_horizon_policy_gradient(prob_noise, K0, S0)
         out["J_vs_pgjax.lqr_rel"] = float(abs(J - J_lqr) / abs(J_lqr))
         out["gradK_vs_pgjax.lqr_rel"] = float(jnp.linalg.norm(g["K"] - gK_lqr) / jnp.linalg.norm(gK_lqr))
         flat, unravel = ravel_pytree(params)
-        f = lambda v: exact_expected_return(unravel(v), A, B, Q, R, S0, W, horizon)
+        f = lambda v: lqr.gaussian_policy_return(prob, unravel(v), S0)
         h = 1e-5
         fd = jnp.stack([(f(flat + h * e) - f(flat - h * e)) / (2 * h) for e in jnp.eye(flat.size)])
         gflat = ravel_pytree(g)[0]
@@ -207,7 +180,7 @@ def make_estimates(horizon: int, gamma: float):
         def lp_of(p):
             return jax.vmap(jax.vmap(policy.log_prob, (None, 0, 0)), (None, 0, 0))(p, traj.obs, traj.action)
 
-        return {name: -ravel_pytree(jax.grad(lambda p: fn(lp_of(p), traj))(params))[0]
+        return {name: -ravel_pytree(jax.grad(lambda p, fn=fn: fn(lp_of(p), traj))(params))[0]
                 for name, fn in losses.items()}
 
     @functools.partial(jax.jit, static_argnums=2)
@@ -233,13 +206,12 @@ def bias_variance(horizon: int, gamma: float, ns, reps: int, key, progress=True)
             mean = gs.mean(0)
             var = gs.var(0, ddof=1)
             tr_cov = float(var.sum())
-            rows.append(dict(estimator=name, N=n, R=r,
-                             rel_bias=float(np.linalg.norm(mean - g_exact) / g_norm),
-                             noise_floor=float(np.sqrt(tr_cov / r) / g_norm),
-                             max_z=float(np.max(np.abs(mean - g_exact) / np.sqrt(var / r))),
-                             tr_cov=tr_cov, n_tr_cov=n * tr_cov,
-                             mse=float(np.mean(np.sum((gs - g_exact) ** 2, axis=1))),
-                             rel_mse=float(np.mean(np.sum((gs - g_exact) ** 2, axis=1)) / g_norm**2)))
+            mse = float(np.mean(np.sum((gs - g_exact) ** 2, axis=1)))
+            rows.append({"estimator": name, "N": n, "R": r,
+                         "rel_bias": float(np.linalg.norm(mean - g_exact) / g_norm),
+                         "noise_floor": float(np.sqrt(tr_cov / r) / g_norm),
+                         "max_z": float(np.max(np.abs(mean - g_exact) / np.sqrt(var / r))),
+                         "tr_cov": tr_cov, "n_tr_cov": n * tr_cov, "mse": mse, "rel_mse": mse / g_norm**2})
         if progress:
             print(f"  N={n:>6} ({r} batches): {time.time() - t0:.1f}s", flush=True)
     return rows, g_exact
@@ -280,7 +252,7 @@ def _plot(results, path):
                        label=f"MC noise floor, reward_to_go ({label})")
     n = np.array(sorted({r["N"] for rows in results.values() for r in rows}), float)
     first = next(iter(results.values()))
-    ref = [r for r in first if r["estimator"] == "reinforce"][0]
+    ref = next(r for r in first if r["estimator"] == "reinforce")
     axes[1].loglog(n, ref["n_tr_cov"] / n, "k--", lw=1, label="∝ 1/N")
     axes[0].set_title("relative bias ‖E ĝ − ∇J‖ / ‖∇J‖")
     axes[1].set_title("tr Cov ĝ")

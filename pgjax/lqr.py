@@ -753,3 +753,59 @@ def random_stable_system(seed: int = 0, n: int = 3, m: int = 2,
     B = rng.normal(size=(n, m))
     return ExampleSystem(f"random_stable_{n}x{m}_seed{seed}", A, B, np.eye(n), np.eye(m),
                          np.eye(n), np.zeros((m, n)))
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. Exact return and policy gradient of a linear-Gaussian policy u = Kx + σε (§11.4 on LQR)
+# ---------------------------------------------------------------------------------------------
+
+
+def _check_gaussian_policy(problem: LQRProblem, params, sigma0):
+    n, m = _check_problem(problem)
+    if not isinstance(params, dict) or set(params) != {"K", "log_std"}:
+        raise ValueError("params must be {'K': [m, n], 'log_std': [m]} (linear_gaussian_policy's), "
+                         f"got {params if not isinstance(params, dict) else sorted(params)}")
+    _check_gain(params["K"], n, m)
+    if jnp.shape(params["log_std"]) != (m,):
+        raise ValueError(f"log_std must be [m] = [{m}], got {jnp.shape(params['log_std'])}")
+    _check_square("sigma0", sigma0, n)
+    return n, m
+
+
+@jax.jit
+def gaussian_policy_return(problem: LQRProblem, params, sigma0, gamma=1.0) -> jax.Array:
+    """Exact J(θ) = E Σ_{t<T} γᵗ r_t of u = Kx + σε, r_t = −(x_tᵀQx_t + u_tᵀRu_t), x0 ~ (0, Σ0).
+
+    §11.4's J (its gradient is Eq. 11.4.1) on the LQR problem of Eq. 11.3.1 with noise w_t ~ (0, W),
+    by the forward moment recursion Σ_{t+1} = A_K Σ_t A_Kᵀ + W + B diag σ² Bᵀ (A_K = A + BK):
+    J = −Σ_{t<T} γᵗ [tr((Q + KᵀRK)Σ_t) + tr(R diag σ²)] (− γᵀ tr(Q_f Σ_T)). Convention u = K x.
+    ``params = {"K": [m, n], "log_std": [m]}`` (``linear_gaussian_policy``'s), ``sigma0 [n, n]``,
+    scalar ``gamma``; returns a scalar. σ = 0, γ = 1: −C_T(K) of Fazel et al. (2018).
+    """
+    _check_gaussian_policy(problem, params, sigma0)
+    A, B, R = problem.A, problem.B, problem.R
+    K, sig2 = params["K"], jnp.exp(2.0 * params["log_std"])
+    n = A.shape[0]
+    A_cl = A + B @ K
+    S = problem.Q + K.T @ R @ K
+    W_eff = _zeros_if_none(problem.W, n, K.dtype) + (B * sig2) @ B.T
+    action_noise_cost = jnp.sum(jnp.diag(R) * sig2)
+
+    def step(Sigma, t):
+        cost = jnp.trace(S @ Sigma) + action_noise_cost
+        return A_cl @ Sigma @ A_cl.T + W_eff, gamma ** t * cost
+
+    Sigma_T, costs = jax.lax.scan(step, sigma0, jnp.arange(problem.horizon, dtype=sigma0.dtype))
+    terminal = 0.0 if problem.Qf is None else gamma ** problem.horizon * jnp.trace(problem.Qf @ Sigma_T)
+    return -(jnp.sum(costs) + terminal)
+
+
+@jax.jit
+def gaussian_policy_gradient(problem: LQRProblem, params, sigma0, gamma=1.0):
+    """Exact ∇θ J (Eq. 11.4.1) of ``gaussian_policy_return``, θ = (K, log σ), u = Kx + σε.
+
+    ``jax.grad`` of the closed form; the arguments of ``gaussian_policy_return``; returns a pytree
+    like ``params`` (``K [m, n]``, ``log_std [m]``). Convention u = K x. At γ = 1 the K part is
+    −``finite_horizon_policy_gradient`` with W + B diag σ² Bᵀ (Fazel et al. 2018, Lemma 1).
+    """
+    return jax.grad(gaussian_policy_return, argnums=1)(problem, params, sigma0, gamma)

@@ -3,7 +3,7 @@
 References: on the LQR env with u = Kx + σε (ε reparameterised), E[APG] equals the exact gradient
 of the expected T-step return, computed in float64 by ``jax.grad`` of ``pgjax.lqr``'s closed-form
 finite-horizon cost with the policy noise folded in as process noise B σ² Bᵀ (γ = 1), or of the
-forward-moment closed form of ``experiments/lqr_policy_gradient.py`` (γ < 1; that one is checked
+forward-moment closed form ``pgjax.lqr.gaussian_policy_gradient`` (γ < 1; that one is checked
 against pgjax.lqr and finite differences in ``tests/test_lqr_pg.py``). With truncation length 1
 the expectation is the myopic gradient Σ_t [−2RKΣ_t, −2Rσ²] with Σ_t the state covariance, from a
 numpy recursion written here. Statistical tolerance: |z| < 4 per parameter (3 parameters).
@@ -24,7 +24,6 @@ from pgjax.objectives import OBJECTIVES
 from pgjax.policies import gaussian_mlp_policy, linear_gaussian_policy
 from pgjax.rollout import clip_to_box
 from pgjax.train import HParams, TrainConfig, default_optimizer, make_train
-from experiment_scripts import load_experiment
 
 T, SIGMA, M = 10, 0.5, 4000
 SYS = lqr.double_integrator()
@@ -57,9 +56,11 @@ def _exact_grad_gamma1():
 def _exact_grad(gamma):
     if gamma == 1.0:
         return _exact_grad_gamma1()
-    mod = load_experiment("lqr_policy_gradient")
-    assert mod.SIGMA == SIGMA and np.allclose(mod.system()[5], W)
-    return mod.exact_reference(T, gamma)[1]
+    with jax.enable_x64(True):
+        A, B, Q, R, S0 = (jnp.asarray(x) for x in (SYS.A, SYS.B, SYS.Q, SYS.R, SYS.sigma0))
+        p = {"K": jnp.asarray(SYS.K0), "log_std": jnp.log(jnp.full((1,), SIGMA))}
+        g = lqr.gaussian_policy_gradient(lqr.LQRProblem(A, B, Q, R, T, W=jnp.asarray(W)), p, S0, gamma)
+        return np.asarray(ravel_pytree(g)[0])
 
 
 def _myopic_grad():

@@ -1,11 +1,12 @@
 """Likelihood-ratio gradients on the LQR env vs the exact finite-horizon gradient (Eqs. 11.4.3, 11.5.1).
 
-The exact reference (``experiments/lqr_policy_gradient.py``: forward moment recursion with the
-policy noise as process noise B σ² Bᵀ) is itself checked against ``pgjax.lqr``'s backward
-closed form, central finite differences and a Monte Carlo of env returns; the estimators are then
-tested statistically: z = (mean − exact)/SE with |z| < 4 per parameter (3 parameters: a false
-alarm has probability ≈ 2·10⁻⁴ per estimator), and N·tr Cov of batch-N estimates equals the
-single-trajectory tr Cov (variance ∝ 1/N) within ±30% (≈ 3 standard errors of the estimate).
+The exact reference (``pgjax.lqr.gaussian_policy_return`` / ``gaussian_policy_gradient``: forward
+moment recursion with the policy noise as process noise B σ² Bᵀ) is itself checked against
+``pgjax.lqr``'s backward closed form, central finite differences and a Monte Carlo of env returns;
+the estimators are then tested statistically: z = (mean − exact)/SE with |z| < 4 per parameter
+(3 parameters: a false alarm has probability ≈ 2·10⁻⁴ per estimator), and N·tr Cov of batch-N
+estimates equals the single-trajectory tr Cov (variance ∝ 1/N) within ±30% (≈ 3 standard errors
+of the estimate).
 """
 import functools
 
@@ -15,52 +16,84 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
+from pgjax import envs, lqr
 from pgjax import estimators as est
-from pgjax import lqr
+from pgjax.policies import linear_gaussian_policy
 from pgjax.rollout import reset, rollout
-from experiment_scripts import load_experiment
 
 T = 10
 M = 20000  # trajectories
+SIGMA = 0.5
+SYS = lqr.double_integrator()
+W = 0.01 * np.eye(2)
 
 
-def _experiment():
-    return load_experiment("lqr_policy_gradient")
+def _problem(horizon=T, Qf=None):
+    """float64 LQRProblem of the double integrator with process noise W (call under enable_x64)."""
+    return lqr.LQRProblem(*(jnp.asarray(x) for x in (SYS.A, SYS.B, SYS.Q, SYS.R)), horizon,
+                          Qf=None if Qf is None else jnp.asarray(Qf), W=jnp.asarray(W))
 
 
-EXP = _experiment()
-
-
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _exact(gamma):
-    """(J, ∇J flat [K00, K01, log_std]) in float64."""
-    return EXP.exact_reference(T, gamma)
+    """(J, ∇J flat [K00, K01, log_std]) at θ0 = {K0, log σ} in float64."""
+    with jax.enable_x64(True):
+        params = {"K": jnp.asarray(SYS.K0), "log_std": jnp.log(jnp.full((1,), SIGMA))}
+        S0 = jnp.asarray(SYS.sigma0)
+        J = lqr.gaussian_policy_return(_problem(), params, S0, gamma)
+        g = ravel_pytree(lqr.gaussian_policy_gradient(_problem(), params, S0, gamma))[0]
+        return float(J), np.asarray(g)
 
 
 def test_exact_reference_matches_pgjax_lqr_and_finite_differences():
     with jax.enable_x64(True):
-        A, B, Q, R, S0, W, K0 = (jnp.asarray(x) for x in EXP.system())
-        params = {"K": K0 + 0.1, "log_std": jnp.log(jnp.array([0.7]))}
+        prob, S0 = _problem(), jnp.asarray(SYS.sigma0)
+        B, R = prob.B, prob.R
+        params = {"K": jnp.asarray(SYS.K0) + 0.1, "log_std": jnp.log(jnp.array([0.7]))}
         sig2 = jnp.exp(2 * params["log_std"])
-        J = EXP.exact_expected_return(params, A, B, Q, R, S0, W, T)
-        prob = lqr.LQRProblem(A, B, Q, R, T, W=W + (B * sig2) @ B.T)
-        J_ref = -(lqr.finite_horizon_policy_cost(prob, params["K"], S0) + T * R[0, 0] * sig2[0])
+        J = lqr.gaussian_policy_return(prob, params, S0)
+        prob_noise = prob._replace(W=prob.W + (B * sig2) @ B.T)
+        J_ref = -(lqr.finite_horizon_policy_cost(prob_noise, params["K"], S0) + T * R[0, 0] * sig2[0])
         np.testing.assert_allclose(J, J_ref, rtol=1e-12)
-        g = EXP.exact_gradient(params, A, B, Q, R, S0, W, T)
-        np.testing.assert_allclose(g["K"], -lqr.finite_horizon_policy_gradient(prob, params["K"], S0),
+        g = lqr.gaussian_policy_gradient(prob, params, S0)
+        np.testing.assert_allclose(g["K"], -lqr.finite_horizon_policy_gradient(prob_noise, params["K"], S0),
                                    rtol=1e-10)
+        # with a terminal cost Q_f (γ = 1): the same closed-form identity
+        Qf = 2.0 * np.eye(2)
+        J_f = lqr.gaussian_policy_return(_problem(Qf=Qf), params, S0)
+        J_f_ref = -(lqr.finite_horizon_policy_cost(prob_noise._replace(Qf=jnp.asarray(Qf)), params["K"], S0)
+                    + T * R[0, 0] * sig2[0])
+        np.testing.assert_allclose(J_f, J_f_ref, rtol=1e-12)
+        flat, unravel = ravel_pytree(params)
+        f = jax.jit(lambda v, gamma: lqr.gaussian_policy_return(prob, unravel(v), S0, gamma))
         for gamma in (1.0, 0.9):
-            flat, unravel = ravel_pytree(params)
-            f = jax.jit(lambda v: EXP.exact_expected_return(unravel(v), A, B, Q, R, S0, W, T, gamma))
-            fd = np.array([(f(flat + 1e-6 * e) - f(flat - 1e-6 * e)) / 2e-6 for e in np.eye(3)])
-            g = ravel_pytree(EXP.exact_gradient(params, A, B, Q, R, S0, W, T, gamma))[0]
+            fd = np.array([(f(flat + 1e-6 * e, gamma) - f(flat - 1e-6 * e, gamma)) / 2e-6
+                           for e in np.eye(3)])
+            g = ravel_pytree(lqr.gaussian_policy_gradient(prob, params, S0, gamma))[0]
             np.testing.assert_allclose(g, fd, rtol=1e-6)
+
+
+def test_exact_reference_rejects_malformed_params():
+    with jax.enable_x64(True):
+        prob, S0 = _problem(), jnp.asarray(SYS.sigma0)
+        with pytest.raises(ValueError, match="K must be"):
+            lqr.gaussian_policy_return(prob, {"K": jnp.zeros((2, 1)), "log_std": jnp.zeros(1)}, S0)
+        with pytest.raises(ValueError, match="log_std"):
+            lqr.gaussian_policy_gradient(prob, {"K": jnp.zeros((1, 2)), "log_std": jnp.zeros(2)}, S0)
+        with pytest.raises(ValueError, match="params must be"):
+            lqr.gaussian_policy_return(prob, {"K": jnp.zeros((1, 2))}, S0)
+
+
+def _env_policy(horizon):
+    env = envs.make("lqr", episode_length=horizon, A=SYS.A, B=SYS.B, Q=SYS.Q, R=SYS.R,
+                    sigma0=SYS.sigma0, noise_cov=W)
+    return env, linear_gaussian_policy(jnp.asarray(SYS.K0, jnp.float32), SIGMA)
 
 
 @pytest.fixture(scope="module")
 def batch():
     """M fresh episodes of T steps (float32 env) at θ0 and their per-step log-prob function."""
-    env, policy = EXP._env_policy(T)
+    env, policy = _env_policy(T)
     params = policy.init(jax.random.PRNGKey(0))
     key = jax.random.PRNGKey(42)
     traj = jax.jit(lambda k: rollout(env, policy, params, reset(env, k, M), jax.random.fold_in(k, 1),
