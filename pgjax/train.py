@@ -38,6 +38,8 @@ class HParams(NamedTuple):
     max_grad_norm: float = 0.5
     max_kl: float = 0.01
     damping: float = 0.1
+    fisher_beta: float = 0.2  # running-average weight β of the empirical Fisher (Eq. 11.10.11)
+    npg_lambda: float = 0.5   # λ of the fixed-multiplier natural step Δθ = G̃⁻¹g / 2λ (Eq. 11.10.12)
 
 
 def default_optimizer(hp: HParams, total_updates: int, anneal_lr: bool = False) -> optax.GradientTransformation:
@@ -60,7 +62,10 @@ class TrainConfig:
     num_iterations    updates in the run; eval_every: iterations per chunk (one eval per chunk)
     episodic          reset all envs at the start of every rollout (Monte Carlo estimators)
     num_epochs, num_minibatches: passes and minibatches (split over envs) per rollout
-    optimizer         ``(hp, total_updates, anneal_lr) -> optax.GradientTransformation``
+    optimizer         ``(hp, total_updates, anneal_lr) -> optax.GradientTransformation`` (one
+                      optimiser for all params; ``pgjax.natural_train`` builds natural-gradient ones)
+    optimizer_args    ``(policy, params, traj, extras, hp) -> dict`` of keyword args for
+                      ``optimizer.update`` (e.g. a Fisher-vector product); None = no extra args
     update            ``config -> update rule`` (default ``gradient_update``)
     """
     env: Any
@@ -80,6 +85,7 @@ class TrainConfig:
     action_to_env: Optional[Callable] = None
     anneal_lr: bool = False
     optimizer: Callable[..., optax.GradientTransformation] = default_optimizer
+    optimizer_args: Optional[Callable] = None
     update: Optional[Callable] = None
     hparams: HParams = HParams()
 
@@ -116,10 +122,11 @@ def validate_hparams(hp: HParams) -> None:
     checks = {"lr": lambda v: v > 0, "gamma": lambda v: 0 <= v <= 1, "lam": lambda v: 0 <= v <= 1,
               "ent_coef": lambda v: v >= 0, "vf_coef": lambda v: v >= 0,
               "clip_eps": lambda v: v > 0, "max_grad_norm": lambda v: v > 0,
-              "max_kl": lambda v: v > 0, "damping": lambda v: v >= 0}
+              "max_kl": lambda v: v > 0, "damping": lambda v: v >= 0,
+              "fisher_beta": lambda v: 0 < v <= 1, "npg_lambda": lambda v: v > 0}
     ranges = {"lr": "> 0", "gamma": "in [0, 1]", "lam": "in [0, 1]", "ent_coef": ">= 0",
               "vf_coef": ">= 0", "clip_eps": "> 0", "max_grad_norm": "> 0", "max_kl": "> 0",
-              "damping": ">= 0"}
+              "damping": ">= 0", "fisher_beta": "in (0, 1]", "npg_lambda": "> 0"}
     for name, ok in checks.items():
         v = getattr(hp, name)
         try:
@@ -145,10 +152,28 @@ class Runner(NamedTuple):
     iteration: jax.Array
 
 
+def optimizer_metrics(opt_state) -> dict:
+    """Diagnostics an optimiser keeps in its state: the entries of every ``metrics`` dict found on a
+    node of ``opt_state`` (e.g. ``kl``, ``accepted``, ``step_fraction`` of the natural-gradient
+    transforms in ``pgjax.natural_train``; optax transforms cannot return aux). ``{}`` for Adam."""
+    has = lambda node: isinstance(getattr(node, "metrics", None), dict)
+    out = {}
+    for node in jax.tree.leaves(opt_state, is_leaf=has):
+        if has(node):
+            out.update(node.metrics)
+    return out
+
+
 def gradient_update(config: TrainConfig):
-    """The default update rule: ``num_epochs`` × ``num_minibatches`` optimiser steps on the objective."""
+    """The default update rule: ``num_epochs`` × ``num_minibatches`` optimiser steps on the objective.
+
+    With ``config.optimizer_args`` each step calls ``optimizer.update(grads, opt_state, params,
+    **optimizer_args(policy, params, minibatch, extras, hp))``; ``optimizer_metrics(opt_state)``
+    joins the step's metrics.
+    """
     obj, policy = config.objective, config.policy
     E, M, B = config.num_epochs, config.num_minibatches, config.num_envs
+    make_args = config.optimizer_args or (lambda *_: {})
 
     def update(params, opt_state, traj, hp, key, optimizer):
         extras = obj.prepare(policy, params, traj, hp)
@@ -158,9 +183,11 @@ def gradient_update(config: TrainConfig):
             tr, ex = batch
             (loss, aux), grads = jax.value_and_grad(obj.loss, argnums=1, has_aux=True)(
                 policy, params, tr, ex, hp)
-            updates, opt_state = optimizer.update(grads, opt_state, params)
+            extra_args = make_args(policy, params, tr, ex, hp)
+            updates, opt_state = optimizer.update(grads, opt_state, params, **extra_args)
             params = optax.apply_updates(params, updates)
-            return (params, opt_state), dict(aux, loss=loss, grad_norm=optax.global_norm(grads))
+            return (params, opt_state), dict(aux, loss=loss, grad_norm=optax.global_norm(grads),
+                                             **optimizer_metrics(opt_state))
 
         if E == 1 and M == 1:
             (params, opt_state), aux = step((params, opt_state), (traj, extras))
