@@ -1,8 +1,8 @@
 """§11.11: conservative policy iteration vs approximate policy iteration with noisy Q estimates.
 
-On random tabular MDPs (``pgjax.envs.tabular.random_mdp``), runs ``pgjax.cpi.run_cpi`` with
-Q̂ = Q_π + q_noise·N(0, I) for several α (lecture convention: weight on the old policy; α = 0 is
-approximate policy iteration) and prints, per α, J(π_k)/J* at a few iterations (mean over seeds),
+On random tabular MDPs (``pgjax.exact.random_mdp``), runs ``pgjax.cpi.run_cpi`` with
+Q̂ = Q_π + q_noise·N(0, I) (``pgjax.cpi.noisy_q``) for several α (lecture convention: weight on the
+old policy; α = 0 is approximate policy iteration) and prints, per α, J(π_k)/J* at a few iterations (mean over seeds),
 the fraction of iterations where J decreased, and the fraction of steps whose measured improvement
 was ≥ the Kakade–Langford Theorem 4.1 bound (which must be 1.0). Also one row with Monte-Carlo Q̂ (not in --fast).
 Saves ``cpi.png`` to ``--out``. Float64 via ``jax.enable_x64``. Tetris is not covered.
@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax import cpi
-from pgjax.envs.tabular import random_mdp
+from pgjax.exact import random_mdp
 
 
 def _table(title, header, rows):
@@ -59,12 +59,12 @@ def main(argv=None):
     with jax.enable_x64(True):
         keys = jax.random.split(jax.random.PRNGKey(0), args.seeds)
         stacked = jax.jit(jax.vmap(lambda k: random_mdp(k, args.states, args.actions, dtype=jnp.float64)))(keys)
-        mdps = [jax.tree.map(lambda x: x[i], stacked) for i in range(args.seeds)]
+        mdps = [jax.tree.map(lambda x, i=i: x[i], stacked) for i in range(args.seeds)]
         pi0 = jnp.full((args.states, args.actions), 1.0 / args.actions, jnp.float64)
         j_star = np.array([_optimal_return(m, args.gamma) for m in mdps])
 
         def one(key, mdp, alpha):
-            return cpi.run_cpi(key, mdp, pi0, alpha, args.gamma, args.iters, args.q_noise)
+            return cpi.run_cpi(key, mdp, pi0, alpha, args.gamma, args.iters, cpi.noisy_q(args.q_noise))
 
         run = jax.jit(jax.vmap(jax.vmap(one, (0, 0, None)), (None, None, 0)))
         res = run(jax.random.split(jax.random.PRNGKey(1), args.seeds), stacked, jnp.array(alphas))
@@ -80,7 +80,7 @@ def main(argv=None):
     if not args.fast:  # the Monte-Carlo row compiles a nested scan: skipped in --fast
         with jax.enable_x64(True):
             mc = jax.jit(jax.vmap(lambda k, m: cpi.run_cpi(k, m, pi0, mc_alpha, args.gamma, mc_iters,
-                                                           q_estimator="mc", num_rollouts=4, horizon=30)))
+                                                           cpi.monte_carlo_q(4, 30))))
             res_mc = mc(jax.random.split(jax.random.PRNGKey(2), args.seeds), stacked)
             J_mc = np.asarray(res_mc.J) / j_star[:, None]
             dJ_mc = np.diff(np.asarray(res_mc.J), axis=-1)

@@ -21,25 +21,27 @@ K&L's quantities), so it reads identically in either normalisation; see ``kl_low
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import chex
 import jax
 import jax.numpy as jnp
 
-from pgjax.envs.tabular import TabularMDP
+from pgjax.exact import (
+    TabularMDP,
+    table_advantages,
+    table_return,
+    table_state_distribution,
+    table_values,
+)
+from pgjax.exact import check_policy_table as _check_mdp_table
 from pgjax.policies import Policy
 
 
 def _check_table(name, pi):
     if jnp.ndim(pi) != 2:
         raise ValueError(f"{name} must be a [S, A] policy table, got shape {jnp.shape(pi)}")
-
-
-def _check_mdp_table(mdp: TabularMDP, pi, name="pi"):
-    _check_table(name, pi)
-    if tuple(jnp.shape(pi)) != tuple(mdp.r.shape):
-        raise ValueError(f"{name} has shape {jnp.shape(pi)} but the MDP has r of shape {mdp.r.shape}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -84,45 +86,9 @@ def mixture_update(pi: jax.Array, q_hat: jax.Array, alpha, convention: str = "le
 
 
 # ---------------------------------------------------------------------------------------------
-# Exact evaluation of an explicit policy table (linear solves)
+# Exact evaluation of an explicit policy table: pgjax.exact (table_values, table_return,
+# table_state_distribution, table_advantages), imported above
 # ---------------------------------------------------------------------------------------------
-
-def _transition(mdp, pi):
-    return jnp.einsum("sa,sax->sx", pi, mdp.P)
-
-
-@jax.jit
-def table_values(mdp: TabularMDP, pi: jax.Array, gamma):
-    """``V [S]`` = (I − γP_π)⁻¹ r_π and ``Q [S, A]`` = r + γ P V for a policy table ``pi [S, A]``."""
-    _check_mdp_table(mdp, pi)
-    S = mdp.r.shape[0]
-    v = jnp.linalg.solve(jnp.eye(S, dtype=pi.dtype) - gamma * _transition(mdp, pi),
-                         jnp.sum(pi * mdp.r, axis=1))
-    q = mdp.r + gamma * jnp.einsum("sax,x->sa", mdp.P, v)
-    return v, q
-
-
-@jax.jit
-def table_return(mdp: TabularMDP, pi: jax.Array, gamma) -> jax.Array:
-    """J(π) = p₀ᵀV_π (unnormalised; K&L's η = (1−γ)·J)."""
-    return mdp.p0 @ table_values(mdp, pi, gamma)[0]
-
-
-@jax.jit
-def table_state_distribution(mdp: TabularMDP, pi: jax.Array, gamma) -> jax.Array:
-    """d_π(s) = (1−γ) Σ_t γᵗ Pr(s_t = s | p₀, π), ``[S]`` (sums to 1), by a linear solve."""
-    _check_mdp_table(mdp, pi)
-    S = mdp.r.shape[0]
-    return (1 - gamma) * jnp.linalg.solve((jnp.eye(S, dtype=pi.dtype) - gamma * _transition(mdp, pi)).T,
-                                          mdp.p0)
-
-
-@jax.jit
-def table_advantages(mdp: TabularMDP, pi: jax.Array, gamma) -> jax.Array:
-    """A_π(s, a) = Q_π(s, a) − V_π(s), ``[S, A]``."""
-    v, q = table_values(mdp, pi, gamma)
-    return q - v[:, None]
-
 
 @jax.jit
 def policy_advantage(mdp: TabularMDP, pi: jax.Array, pi_new: jax.Array, gamma) -> jax.Array:
@@ -198,6 +164,30 @@ def mc_q_estimate(key, mdp: TabularMDP, pi: jax.Array, gamma, num_rollouts: int,
     return jnp.mean(rets, axis=-1)
 
 
+def exact_q(key, mdp: TabularMDP, pi: jax.Array, gamma, q: jax.Array) -> jax.Array:
+    """The exact Q_π ``[S, A]`` as its own estimate (a ``run_cpi`` ``q_estimator``; ``key`` unused)."""
+    return q
+
+
+@functools.cache
+def noisy_q(scale: float):
+    """A ``run_cpi`` ``q_estimator``: Q̂ = Q_π + scale·N(0, I) ``[S, A]``, a stand-in for rollout estimates.
+
+    ``scale`` is a python float; equal scales return the same function, so jit compiles once.
+    """
+    def estimate(key, mdp: TabularMDP, pi: jax.Array, gamma, q: jax.Array) -> jax.Array:
+        return q + scale * jax.random.normal(key, q.shape, q.dtype)
+    return estimate
+
+
+@functools.cache
+def monte_carlo_q(num_rollouts: int, horizon: int):
+    """A ``run_cpi`` ``q_estimator``: ``mc_q_estimate`` with ``num_rollouts`` returns of ``horizon`` steps."""
+    def estimate(key, mdp: TabularMDP, pi: jax.Array, gamma, q: jax.Array) -> jax.Array:
+        return mc_q_estimate(key, mdp, pi, gamma, num_rollouts, horizon)
+    return estimate
+
+
 class CPIResult(NamedTuple):
     """Per-iteration traces of ``run_cpi`` (iteration axis first)."""
     J: jax.Array            # [num_iters + 1] exact J(π_k) = p₀ᵀV_{π_k}, k = 0..num_iters
@@ -206,31 +196,33 @@ class CPIResult(NamedTuple):
     pi: jax.Array           # [S, A] final policy
 
 
-@functools.partial(jax.jit, static_argnames=("num_iters", "q_estimator", "num_rollouts", "horizon"))
-def run_cpi(key, mdp: TabularMDP, pi0: jax.Array, alpha, gamma, num_iters: int, q_noise=0.0,
-            q_estimator: str = "noise", num_rollouts: int = 16, horizon: int = 50) -> CPIResult:
+def run_cpi(key, mdp: TabularMDP, pi0: jax.Array, alpha, gamma, num_iters: int,
+            q_estimator: Callable = exact_q) -> CPIResult:
     """Conservative policy iteration (§11.11): π_{k+1} = α·π_k + (1−α)·greedy(Q̂_{π_k}), by lax.scan.
 
-    ``q_estimator``: "noise" → Q̂ = Q_π + q_noise·N(0, I) (q_noise = 0 is exact Q; a stand-in for
-    rollout estimates); "mc" → ``mc_q_estimate`` with ``num_rollouts`` and ``horizon``. α is the
-    lecture's weight on the old policy (α = 0 is approximate policy iteration); it may be traced,
-    so ``jax.vmap`` over α works. pi0: ``[S, A]``. Kakade & Langford (2002).
-    Jitted; ``num_iters``, ``q_estimator``, ``num_rollouts`` and ``horizon`` are static.
+    ``q_estimator(key, mdp, pi, gamma, q) -> q̂ [S, A]`` gives Q̂ from the exact ``q = Q_π`` or by
+    sampling: ``exact_q`` (default), ``noisy_q(scale)``, ``monte_carlo_q(num_rollouts, horizon)``
+    or any such function (static under jit: pass the same object to reuse the compiled program).
+    α is the lecture's weight on the old policy (α = 0 is approximate policy iteration); it may be
+    traced, so ``jax.vmap`` over α works. pi0: ``[S, A]``. Kakade & Langford (2002).
+    Jitted; ``num_iters`` and ``q_estimator`` are static.
     """
     _check_mdp_table(mdp, pi0, "pi0")
-    if q_estimator not in ("noise", "mc"):
-        raise ValueError(f"q_estimator must be 'noise' or 'mc', got {q_estimator!r}")
+    if not callable(q_estimator):
+        raise TypeError("q_estimator must be a function (key, mdp, pi, gamma, q) -> q_hat, e.g. "
+                         f"pgjax.cpi.noisy_q(0.3), got {q_estimator!r}")
     if int(num_iters) < 1:
         raise ValueError(f"num_iters must be >= 1, got {num_iters}")
+    return _run_cpi(key, mdp, pi0, alpha, gamma, int(num_iters), q_estimator)
+
+
+@functools.partial(jax.jit, static_argnames=("num_iters", "q_estimator"))
+def _run_cpi(key, mdp, pi0, alpha, gamma, num_iters, q_estimator):
     alpha_kl = 1 - alpha
 
     def step(pi, k):
         v, q = table_values(mdp, pi, gamma)
-        if q_estimator == "noise":
-            q_hat = q + q_noise * jax.random.normal(k, q.shape, q.dtype)
-        else:
-            q_hat = mc_q_estimate(k, mdp, pi, gamma, num_rollouts, horizon)
-        pi_prime = greedy_policy(q_hat)
+        pi_prime = greedy_policy(q_estimator(k, mdp, pi, gamma, q))
         # Bound statistics from the same v, q (one solve each for V and d_π per iteration).
         a_bar = jnp.sum(pi_prime * (q - v[:, None]), axis=1)
         big_a = table_state_distribution(mdp, pi, gamma) @ a_bar

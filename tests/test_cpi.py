@@ -1,15 +1,18 @@
-"""Tests for pgjax.cpi (§11.11, Kakade & Langford 2002) against independent numpy references."""
+"""Tests for pgjax.cpi (§11.11, Kakade & Langford 2002) and the policy-table functions of
+pgjax.exact it uses, against independent numpy references."""
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-
-from pgjax import cpi
-from pgjax.envs import tabular
 from experiment_scripts import load_experiment
 
+from pgjax import cpi, exact
+
 # Jitted once: eager Dirichlet sampling compiles op by op and is slow on a loaded CPU.
-random_mdp = jax.jit(tabular.random_mdp, static_argnums=(1, 2, 3, 4))
+random_mdp = jax.jit(exact.random_mdp, static_argnums=(1, 2, 3, 4))
 
 GAMMA = 0.9
 S, A = 5, 3  # one shape everywhere so jit caches are shared across tests
@@ -77,7 +80,7 @@ def test_table_values_match_numpy():
             k1, k2 = jax.random.split(jax.random.PRNGKey(seed))
             mdp = random_mdp(k1, S, A, dtype=jnp.float64)
             pi = _random_policy(k2, S, A)
-            v, q = cpi.table_values(mdp, pi, GAMMA)
+            v, q = exact.table_values(mdp, pi, GAMMA)
             v_np, q_np = _np_values(np.asarray(mdp.P), np.asarray(mdp.r), np.asarray(pi), GAMMA)
             np.testing.assert_allclose(v, v_np, rtol=1e-10)
             np.testing.assert_allclose(q, q_np, rtol=1e-10)
@@ -87,8 +90,8 @@ def test_table_values_match_numpy():
             for t in range(400):
                 d += (1 - GAMMA) * GAMMA ** t * p
                 p = p @ P_pi
-            np.testing.assert_allclose(cpi.table_state_distribution(mdp, pi, GAMMA), d, atol=1e-12)
-            np.testing.assert_allclose(cpi.table_return(mdp, pi, GAMMA), np.asarray(mdp.p0) @ v_np, rtol=1e-10)
+            np.testing.assert_allclose(exact.table_state_distribution(mdp, pi, GAMMA), d, atol=1e-12)
+            np.testing.assert_allclose(exact.table_return(mdp, pi, GAMMA), np.asarray(mdp.p0) @ v_np, rtol=1e-10)
 
 
 def test_performance_difference_identity():
@@ -97,9 +100,9 @@ def test_performance_difference_identity():
         k1, k2, k3 = jax.random.split(jax.random.PRNGKey(7), 3)
         mdp = random_mdp(k1, S, A, dtype=jnp.float64)
         pi, pi2 = _random_policy(k2, S, A), _random_policy(k3, S, A)
-        lhs = cpi.table_return(mdp, pi2, GAMMA) - cpi.table_return(mdp, pi, GAMMA)
-        a_bar = jnp.sum(pi2 * cpi.table_advantages(mdp, pi, GAMMA), 1)
-        rhs = cpi.table_state_distribution(mdp, pi2, GAMMA) @ a_bar / (1 - GAMMA)
+        lhs = exact.table_return(mdp, pi2, GAMMA) - exact.table_return(mdp, pi, GAMMA)
+        a_bar = jnp.sum(pi2 * exact.table_advantages(mdp, pi, GAMMA), 1)
+        rhs = exact.table_state_distribution(mdp, pi2, GAMMA) @ a_bar / (1 - GAMMA)
         np.testing.assert_allclose(lhs, rhs, rtol=1e-10)
 
 
@@ -109,7 +112,7 @@ def test_exact_cpi_monotone(alpha):
         for seed in range(4):
             k1, k2, k3 = jax.random.split(jax.random.PRNGKey(100 + seed), 3)
             mdp = random_mdp(k1, S, A, dtype=jnp.float64)
-            res = cpi.run_cpi(k3, mdp, _random_policy(k2, S, A), alpha, GAMMA, ITERS, 0.0)
+            res = cpi.run_cpi(k3, mdp, _random_policy(k2, S, A), alpha, GAMMA, ITERS)
             assert np.all(np.diff(np.asarray(res.J)) >= -1e-10), res.J
 
 
@@ -121,17 +124,17 @@ def test_improvement_exceeds_kl_bound():
             mdp = random_mdp(k1, S, A, dtype=jnp.float64)
             pi = _random_policy(k2, S, A)
             # π′: the exact greedy policy, and an arbitrary random policy (the theorem holds for any π′).
-            for pi_prime in (cpi.greedy_policy(cpi.table_values(mdp, pi, GAMMA)[1]), _random_policy(k3, S, A)):
+            for pi_prime in (cpi.greedy_policy(exact.table_values(mdp, pi, GAMMA)[1]), _random_policy(k3, S, A)):
                 for a_kl in np.linspace(0.0, 1.0, 11):
                     new = cpi.kl_mixture(pi, pi_prime, a_kl)
-                    gain = cpi.table_return(mdp, new, GAMMA) - cpi.table_return(mdp, pi, GAMMA)
+                    gain = exact.table_return(mdp, new, GAMMA) - exact.table_return(mdp, pi, GAMMA)
                     bound = cpi.cpi_bound(mdp, pi, pi_prime, a_kl, GAMMA)
                     assert gain >= bound - 1e-10, (seed, a_kl, gain, bound)
                     checked += 1
             # Bound is first-order tight: gain/α′ and bound/α′ → 𝔸/(1−γ) as α′ → 0.
             a = 1e-5
-            pi_g = cpi.greedy_policy(cpi.table_values(mdp, pi, GAMMA)[1])
-            gain = cpi.table_return(mdp, cpi.kl_mixture(pi, pi_g, a), GAMMA) - cpi.table_return(mdp, pi, GAMMA)
+            pi_g = cpi.greedy_policy(exact.table_values(mdp, pi, GAMMA)[1])
+            gain = exact.table_return(mdp, cpi.kl_mixture(pi, pi_g, a), GAMMA) - exact.table_return(mdp, pi, GAMMA)
             lin = cpi.policy_advantage(mdp, pi, pi_g, GAMMA) / (1 - GAMMA)
             np.testing.assert_allclose(gain / a, lin, rtol=1e-3)
         assert checked == 6 * 2 * 11
@@ -161,7 +164,7 @@ def test_policy_iteration_reaches_optimum():
         for seed in range(4):
             k1, k2, k3 = jax.random.split(jax.random.PRNGKey(300 + seed), 3)
             mdp = random_mdp(k1, S, A, dtype=jnp.float64)
-            res = cpi.run_cpi(k3, mdp, _random_policy(k2, S, A), 0.0, GAMMA, ITERS, 0.0)
+            res = cpi.run_cpi(k3, mdp, _random_policy(k2, S, A), 0.0, GAMMA, ITERS)
             v_star, q_star = _np_value_iteration(np.asarray(mdp.P), np.asarray(mdp.r), GAMMA)
             np.testing.assert_array_equal(np.asarray(res.pi).argmax(1), q_star.argmax(1))
             np.testing.assert_allclose(res.J[-1], np.asarray(mdp.p0) @ v_star, rtol=1e-9)
@@ -187,13 +190,57 @@ def test_vmap_over_alpha_and_input_checks():
         mdp = random_mdp(k1, S, A, dtype=jnp.float64)
         pi0 = _random_policy(k2, S, A)
         alphas = jnp.array([0.0, 0.5, 0.9])
-        Js = jax.vmap(lambda a: cpi.run_cpi(k3, mdp, pi0, a, GAMMA, ITERS, 0.1).J)(alphas)
+        noisy = cpi.noisy_q(0.1)
+        assert cpi.noisy_q(0.1) is noisy  # one function per scale: one compiled program
+        Js = jax.vmap(lambda a: cpi.run_cpi(k3, mdp, pi0, a, GAMMA, ITERS, noisy).J)(alphas)
         for i, a in enumerate(alphas.tolist()):
-            np.testing.assert_allclose(Js[i], cpi.run_cpi(k3, mdp, pi0, a, GAMMA, ITERS, 0.1).J, rtol=1e-10)
+            np.testing.assert_allclose(Js[i], cpi.run_cpi(k3, mdp, pi0, a, GAMMA, ITERS, noisy).J, rtol=1e-10)
         with pytest.raises(ValueError, match="pi0"):
             cpi.run_cpi(k3, mdp, pi0[:2], 0.5, GAMMA, 5)
-        with pytest.raises(ValueError, match="q_estimator"):
-            cpi.run_cpi(k3, mdp, pi0, 0.5, GAMMA, 5, q_estimator="bad")
+        with pytest.raises(TypeError, match="q_estimator"):
+            cpi.run_cpi(k3, mdp, pi0, 0.5, GAMMA, 5, q_estimator=0.1)
+
+
+def test_q_estimator_is_a_function():
+    """run_cpi calls q_estimator(key, mdp, pi, gamma, Q_π): a hand-written one sees the exact Q
+    (J matches the default exact_q run) and any function of that signature plugs in."""
+    with jax.enable_x64(True):
+        k1, k2, k3 = jax.random.split(jax.random.PRNGKey(9), 3)
+        mdp = random_mdp(k1, S, A, dtype=jnp.float64)
+        pi0 = _random_policy(k2, S, A)
+        seen = []
+
+        def spy(key, mdp_, pi, gamma, q):
+            seen.append(q.shape)
+            return q
+
+        res = cpi.run_cpi(k3, mdp, pi0, 0.5, GAMMA, 5, spy)
+        np.testing.assert_allclose(res.J, cpi.run_cpi(k3, mdp, pi0, 0.5, GAMMA, 5).J, rtol=1e-12)
+        assert seen == [(S, A)]  # traced once, inside the scan
+        mc = cpi.run_cpi(k3, mdp, pi0, 0.5, GAMMA, 3, cpi.monte_carlo_q(2, 10))
+        assert np.all(np.isfinite(np.asarray(mc.J)))
+
+
+def test_theta_functions_are_the_table_functions_at_pi_theta():
+    with jax.enable_x64(True):
+        mdp = exact.random_mdp(jax.random.PRNGKey(4), 4, 3, num_features=5, dtype=jnp.float64)
+        theta = jax.random.normal(jax.random.PRNGKey(5), (5,), jnp.float64)
+        pi = exact.policy_table(mdp, theta)
+        q = exact.table_values(mdp, pi, GAMMA)[1]
+        v_np, q_np = _np_values(np.asarray(mdp.P), np.asarray(mdp.r), np.asarray(pi), GAMMA)
+        np.testing.assert_allclose(exact.discounted_values(mdp, theta, GAMMA)[0], v_np, rtol=1e-10)
+        np.testing.assert_allclose(q, q_np, rtol=1e-10)
+        np.testing.assert_allclose(exact.discounted_return(mdp, theta, GAMMA), np.asarray(mdp.p0) @ v_np,
+                                   rtol=1e-10)
+
+
+def test_pure_maths_modules_do_not_import_envs():
+    """ARCHITECTURE.md: pgjax.cpi, pgjax.exact and pgjax.lqr must not pull in envs (nor Brax)."""
+    code = ("import sys, pgjax.cpi, pgjax.exact, pgjax.lqr; "
+            "bad = [m for m in sys.modules if m.startswith(('pgjax.envs', 'pgjax.rollout', 'pgjax.train', "
+            "'brax'))]; print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
+    assert r.returncode == 0, r.stdout + r.stderr
 
 
 def test_experiment_fast(tmp_path):
