@@ -110,7 +110,7 @@ def natural_policy_gradient(max_kl, cg_iters: int = 10) -> optax.GradientTransfo
         _require("kl", kl, "natural_policy_gradient")
         step = natural.trust_region_step(_ascent(grads), fvp, max_kl, cg_iters)
         new = optax.apply_updates(params, step)
-        return step, NaturalState(_metrics(params, kl=kl(new), step_norm=optax.global_norm(step)))
+        return step, NaturalState(_metrics(params, kl=kl(new), step_norm=optax.tree.norm(step)))
 
     return optax.GradientTransformationExtraArgs(init, update)
 
@@ -136,7 +136,7 @@ def trust_region_policy_gradient(max_kl, cg_iters: int = 10, backtrack_coef: flo
         step = jax.tree.map(lambda n, p: n - p, new, params)
         return step, NaturalState(_metrics(
             params, kl=jnp.where(info.accepted, info.kl, 0.0), accepted=info.accepted,
-            step_fraction=info.fraction, step_norm=optax.global_norm(step)))
+            step_fraction=info.fraction, step_norm=optax.tree.norm(step)))
 
     return optax.GradientTransformationExtraArgs(init, update)
 
@@ -198,7 +198,7 @@ def empirical_natural_gradient(beta, damping, step: StepRule,
         delta = unravel(step(g, x).astype(g.dtype))
         new = optax.apply_updates(params, delta)
         return delta, EmpiricalFisherState(fisher, state.count + 1, _metrics(
-            params, kl=kl(new), step_norm=optax.global_norm(delta)))
+            params, kl=kl(new), step_norm=optax.tree.norm(delta)))
 
     return optax.GradientTransformationExtraArgs(init, update)
 
@@ -318,7 +318,7 @@ def _legacy_rule(policy_step: Callable[..., Any]):
             new_params = optax.apply_updates(params, updates)
             new_policy, extra = policy_step(config, params, traj, extras, grads, hp)
             return (dict(new_params, policy=new_policy), opt_state,
-                    dict(aux, loss=loss, grad_norm=optax.global_norm(grads["policy"]), **extra))
+                    dict(aux, loss=loss, grad_norm=optax.tree.norm(grads["policy"]), **extra))
         return update
     return build
 

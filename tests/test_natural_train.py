@@ -1,58 +1,82 @@
-"""Tests for pgjax.natural_train (NPG, Eq. 11.10.12; TRPO, Schulman et al. 2015) inside the training loop.
+"""Tests for pgjax.natural_train: natural-gradient optax transforms inside ``pgjax.train``'s one-optimiser loop.
 
-On pgjax's tabular MDP (4 states, 3 actions, one-hot (s, a) features: a 12-parameter Gibbs policy):
+Every update here runs the new path: ``gradient_update`` with ``TrainConfig(optimizer=npg_optimizer |
+trpo_optimizer | empirical_npg_optimizer, optimizer_args=...)`` — the transform on the policy subtree,
+Adam on the critic, ``optax.partition`` — and is checked against references built independently:
 
-(a) one ``npg_update`` step equals the trust-region natural step built here in numpy: the KL-Fisher
-    F = (1/N) Σ_i Σ_a π(a|s_i) s_{i,a} s_{i,a}ᵀ enumerated over the batch's states with the analytic
-    Gibbs score, (F + δI) x = g by ``numpy.linalg.solve`` (pseudo-inverse when δ = 0), Δθ scaled so
-    that ½Δθᵀ(F + δI)Δθ = max_kl; float64. CG (10 iterations) is exact here: g lies in range(F),
-    which has at most 2 dimensions per state, so F + δI has ≤ 8 distinct eigenvalues on the Krylov
-    space of g and CG terminates in ≤ 8 steps;
-(b) ``trpo_update``: the full step is that same natural step (of the surrogate's gradient), the
-    accepted fraction is the first of 0.8^k whose exact mean KL (numpy) is ≤ max_kl and whose exact
-    surrogate improves, and the reported metric 'kl' is that measured KL;
-(c, d) ``pgjax train --estimator npg|trpo`` runs on the tabular env, writes summary.json, and the
-    trained policy improves the exact finite-horizon J (``tabular.finite_horizon_return``).
-
-The GAE advantages fed to the natural step come from ``OBJECTIVES["gae"].prepare`` (tested in
-tests/test_estimators.py); everything downstream of them is recomputed independently here.
+(a) on pgjax's tabular MDP (4 states, 3 actions, one-hot (s, a) features: a 12-parameter Gibbs policy)
+    one NPG update equals the trust-region natural step built in numpy: the KL-Fisher
+    F = (1/N) Σ_i Σ_a π(a|s_i) s_{i,a} s_{i,a}ᵀ enumerated with the analytic Gibbs score,
+    (F + δI) x = g by ``numpy.linalg.solve`` (pseudo-inverse when δ = 0), Δθ scaled so that
+    ½Δθᵀ(F + δI)Δθ = max_kl; float64. CG (10 iterations) is exact here: g lies in range(F), which has
+    at most 2 dimensions per state, so F + δI has ≤ 8 distinct eigenvalues on the Krylov space of g;
+(b) TRPO: the accepted fraction is the first of 0.8^k whose exact mean KL (numpy) is ≤ max_kl and
+    whose exact surrogate improves; the realised KL is ≤ max_kl and is the reported metric;
+(c) the transforms reproduce the legacy update rules (``npg_update`` / ``trpo_update``, the old
+    "zero the policy's gradient so Adam stays idle" form) to float32 tolerance, on the tabular MDP and
+    on a small Gaussian MLP policy, and the critic's params equal one clip+Adam step on the critic's
+    own gradient (so the critic still learns with Adam while the policy takes the natural step);
+(d) the empirical-Fisher transform's state is the numpy running average of outer products of the
+    scores (Eq. 11.10.11) and its step (1/2λ) G̃⁻¹g by ``numpy.linalg.solve`` (Eq. 11.10.12), or the
+    KL-normalised step; through the training loop its scores are the analytic Gibbs scores;
+(e) ``make_train`` with each natural optimiser improves the tabular MDP's exact finite-horizon J.
 """
-import csv
 import functools
 import inspect
-import json
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 import pytest
 
-from pgjax import cli, envs, io, natural
+from pgjax import envs
+from pgjax import natural_train as nt
 from pgjax.envs import tabular
-from pgjax.natural_train import npg_update, trpo_update
 from pgjax.networks import value_init
 from pgjax.objectives import OBJECTIVES
-from pgjax.policies import gibbs, gibbs_policy
+from pgjax.policies import gaussian_mlp_policy, gibbs, gibbs_policy
 from pgjax.rollout import Trajectory
-from pgjax.train import HParams, TrainConfig, default_optimizer
+from pgjax.train import (
+    HParams,
+    TrainConfig,
+    default_optimizer,
+    gradient_update,
+    make_train,
+    validate_hparams,
+)
 
 H = 5           # episode length (and the horizon of the exact J)
 D = 12          # 4 states × 3 actions, one-hot features
 NUM_ENVS, NUM_STEPS = 16, 5
+HP = {"lr": 0.05, "gamma": 0.9, "lam": 0.9}
+
+OPTIMISERS = {"npg": (nt.npg_optimizer, nt.natural_optimizer_args),
+              "trpo": (nt.trpo_optimizer, nt.natural_optimizer_args),
+              "empirical": (nt.empirical_npg_optimizer, nt.empirical_npg_optimizer_args)}
+LEGACY = {"npg": nt.npg_update, "trpo": nt.trpo_update}
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _env():
     """Built once, outside ``jax.enable_x64`` (its random MDP is drawn with eager float32 ops)."""
     return envs.make("tabular", episode_length=H, num_states=4, num_actions=3, seed=0)
 
 
-def _cfg(update, **kw):
-    base = dict(env=_env(), policy=gibbs_policy(D), objective=OBJECTIVES["gae"], num_envs=NUM_ENVS,
-                num_steps=NUM_STEPS, num_iterations=1, eval_every=1, eval_envs=2, eval_steps=H,
-                update=update, hparams=HParams(lr=0.05, gamma=0.9, lam=0.9))
+def _cfg(method, policy=None, env=None, **kw):
+    optimizer, args = OPTIMISERS[method]
+    base = {"env": env, "policy": policy or gibbs_policy(D), "objective": OBJECTIVES["gae"],
+                "num_envs": NUM_ENVS, "num_steps": NUM_STEPS, "num_iterations": 1, "eval_every": 1, "eval_envs": 2,
+                "eval_steps": H, "optimizer": optimizer, "optimizer_args": args, "hparams": HParams(**HP)}
     base.update(kw)
     return TrainConfig(**base)
+
+
+def _one_step(cfg, params, traj, hp):
+    """One ``gradient_update`` step of ``cfg``'s optimiser from a fresh optimiser state."""
+    opt = cfg.optimizer(hp, 1, False)
+    new, state, aux = gradient_update(cfg)(params, opt.init(params), traj, hp, jax.random.PRNGKey(0), opt)
+    return new, state, aux
 
 
 def _theta(seed, scale=0.7):
@@ -92,22 +116,20 @@ def _to64(tree):
                         else jnp.asarray(x), tree)
 
 
-@functools.lru_cache(maxsize=None)
-def _jitted_update(rule):
-    """jit of (params, traj, hp) -> (new params, metrics, GAE extras) for one update of ``rule``
-    (built once per rule: hp is traced, so every parametrisation reuses the compiled program)."""
-    cfg = _cfg(rule)
-    update = rule(cfg)
+@functools.cache
+def _jitted_update(method):
+    """jit of (params, traj, hp) -> (new params, metrics, GAE extras) for one update of ``method``
+    (hp is traced, so every parametrisation reuses the compiled program)."""
+    cfg = _cfg(method)
 
     def run(params, traj, hp):
-        optimizer = default_optimizer(hp, 1)
-        new, _, aux = update(params, optimizer.init(params), traj, hp, jax.random.PRNGKey(0), optimizer)
+        new, _, aux = _one_step(cfg, params, traj, hp)
         return new, aux, cfg.objective.prepare(cfg.policy, params, traj, hp)
     return jax.jit(run)
 
 
-def _one_update(rule, theta, traj, seed, hp):
-    """One update of ``rule`` in float64 on the numpy batch ``traj`` (drawn at ``theta``).
+def _one_update(method, theta, traj, seed, hp):
+    """One update of ``method`` in float64 on the numpy batch ``traj`` (drawn at ``theta``).
 
     Returns (new policy params, metrics, flat features [N, A, d], actions [N], advantages [N]).
     Call inside ``jax.enable_x64(True)``.
@@ -119,7 +141,7 @@ def _one_update(rule, theta, traj, seed, hp):
     lp = jax.jit(jax.vmap(jax.vmap(lambda o, a: policy.log_prob(th, o, a))))(traj.obs, traj.action)
     traj = traj._replace(log_prob=lp)
     params = {"policy": th, "value": _to64(value_init(jax.random.PRNGKey(seed), 4, (64, 64)))}
-    new, aux, extras = _jitted_update(rule)(params, traj, _to64(hp))
+    new, aux, extras = _jitted_update(method)(params, traj, _to64(hp))
     feats = np.asarray(traj.obs["features"]).reshape(-1, 3, D)
     return (np.asarray(new["policy"]), jax.tree.map(np.asarray, aux), feats,
             np.asarray(traj.action).reshape(-1), np.asarray(extras["advantages"]).reshape(-1))
@@ -172,20 +194,20 @@ def _surrogate(theta_old, theta_new, feats, actions, adv):
 # ----------------------------------------------------------------------------- (a) NPG
 
 @pytest.mark.parametrize("seed, max_kl, damping", [(0, 0.01, 0.1), (1, 0.01, 0.1), (2, 0.05, 0.0)])
-def test_npg_update_equals_enumerated_trust_region_natural_step(seed, max_kl, damping):
+def test_npg_optimizer_equals_enumerated_trust_region_natural_step(seed, max_kl, damping):
     theta = _theta(seed)
     traj = _batch(theta, seed)
     with jax.enable_x64(True):
-        hp = HParams(lr=0.05, gamma=0.9, lam=0.9, max_kl=max_kl, damping=damping)
-        new, aux, feats, actions, adv = _one_update(npg_update, theta, traj, seed, hp)
-        step, fisher, g = _reference_step(theta, feats, actions, adv, max_kl, damping)
+        hp = HParams(**HP, max_kl=max_kl, damping=damping)
+        new, aux, feats, actions, adv = _one_update("npg", theta, traj, seed, hp)
+        step, fisher, _g = _reference_step(theta, feats, actions, adv, max_kl, damping)
     # float64 and CG exact in ≤ 8 iterations (module docstring): agreement to rounding
     np.testing.assert_allclose(new - theta, step, rtol=1e-7, atol=1e-10)
-    np.testing.assert_allclose(aux["grad_norm"], np.linalg.norm(g), rtol=1e-9)
     assert 0.5 * step @ (fisher + damping * np.eye(D)) @ step == pytest.approx(max_kl, rel=1e-9)
-    # reported KL = the exact mean KL of the step, and ≈ its second-order model ½ΔθᵀFΔθ
+    # metrics from the transform's state: the exact mean KL of the step, ≈ its model ½ΔθᵀFΔθ
     kl = _mean_kl(theta, new, feats)
     np.testing.assert_allclose(aux["kl"], kl, rtol=1e-9)
+    np.testing.assert_allclose(aux["step_norm"], np.linalg.norm(step), rtol=1e-7)
     assert kl == pytest.approx(0.5 * step @ fisher @ step, rel=0.15), "½ convention of the KL (Eq. 11.10.9)"
 
 
@@ -196,14 +218,14 @@ def test_npg_update_equals_enumerated_trust_region_natural_step(seed, max_kl, da
     # peaked policies, no damping: the exact KL of the full step exceeds its quadratic model
     # (by 1.8× and 1.3× on these two batches), so the line search has to shorten the step
     (2, 2.0, 0.5, 0.0, True), (6, 2.0, 0.5, 0.0, True)])
-def test_trpo_update_matches_brute_force_line_search(seed, scale, max_kl, damping, backtracks):
+def test_trpo_optimizer_matches_brute_force_line_search(seed, scale, max_kl, damping, backtracks):
     theta = _theta(seed, scale)
-    sig = inspect.signature(natural.trpo_step).parameters
+    sig = inspect.signature(nt.trust_region_policy_gradient).parameters
     coef, iters = sig["backtrack_coef"].default, sig["backtrack_iters"].default
     traj = _batch(theta, seed)
     with jax.enable_x64(True):
-        hp = HParams(lr=0.05, gamma=0.9, lam=0.9, max_kl=max_kl, damping=damping)
-        new, aux, feats, actions, adv = _one_update(trpo_update, theta, traj, seed, hp)
+        hp = HParams(**HP, max_kl=max_kl, damping=damping)
+        new, aux, feats, actions, adv = _one_update("trpo", theta, traj, seed, hp)
         step, _, _ = _reference_step(theta, feats, actions, adv, max_kl, damping)
     surr_old = _surrogate(theta, theta, feats, actions, adv)
     expected = None
@@ -223,9 +245,145 @@ def test_trpo_update_matches_brute_force_line_search(seed, scale, max_kl, dampin
     assert (expected < 1.0) == backtracks, (expected, _mean_kl(theta, theta + step, feats) / max_kl)
 
 
-# ----------------------------------------------------------------------------- (c), (d) learning via the CLI
+# ----------------------------------------------------------------------------- (c) legacy rules, critic
 
-@functools.lru_cache(maxsize=None)
+def _gaussian_batch(policy, theta, key, obs_size=3, T=6, B=8):
+    """A random [T, B] batch for a Gaussian policy: obs ~ N(0, 1), actions sampled at ``theta``."""
+    k_obs, k_next, k_act, k_rew = jax.random.split(key, 4)
+    obs = jax.random.normal(k_obs, (T, B, obs_size))
+    keys = jax.random.split(k_act, T * B).reshape(T, B, 2)
+    act = jax.vmap(jax.vmap(lambda o, k: policy.sample(theta, o, k)))(obs, keys)
+    lp = jax.vmap(jax.vmap(lambda o, a: policy.log_prob(theta, o, a)))(obs, act)
+    trunc = jnp.zeros((T, B)).at[-1].set(1.0)
+    return Trajectory(obs, act, jax.random.normal(k_rew, (T, B)), lp, jnp.zeros((T, B)), trunc,
+                      jax.random.normal(k_next, (T, B, obs_size)), jnp.broadcast_to(jnp.arange(T)[:, None], (T, B)))
+
+
+def _setups():
+    """(policy, params, traj) for the tabular Gibbs policy and a small Gaussian MLP (float32)."""
+    theta = _theta(1)
+    tab = (gibbs_policy(D), {"policy": jnp.asarray(theta, jnp.float32),
+                             "value": value_init(jax.random.PRNGKey(1), 4, (64, 64))},
+           jax.tree.map(jnp.asarray, _batch(theta, 1)))
+    gpol = gaussian_mlp_policy(3, 2, hidden=(8,))
+    gparams = {"policy": gpol.init(jax.random.PRNGKey(2)), "value": value_init(jax.random.PRNGKey(3), 3, (8,))}
+    return {"tabular": tab, "gaussian": (gpol, gparams, _gaussian_batch(gpol, gparams["policy"], jax.random.PRNGKey(4)))}
+
+
+@pytest.mark.parametrize("setup", ["tabular", "gaussian"])
+def test_transforms_reproduce_legacy_rules_and_critic_takes_one_adam_step(setup):
+    policy, params, traj = _setups()[setup]
+    hp = HParams(**HP, max_kl=0.02, damping=0.1)
+
+    @jax.jit
+    def run(params, traj):
+        out = {}
+        for method in ("npg", "trpo"):
+            cfg = _cfg(method, policy=policy)
+            adam = default_optimizer(hp, 1)
+            legacy = LEGACY[method](cfg)(params, adam.init(params), traj, hp, jax.random.PRNGKey(0), adam)
+            out[method] = (_one_step(cfg, params, traj, hp), legacy)
+        # the critic's reference: clip + Adam on the critic's gradient alone, the policy never seen
+        cfg = _cfg("npg", policy=policy)
+        extras = cfg.objective.prepare(policy, params, traj, hp)
+        v_grad = jax.grad(lambda v: cfg.objective.loss(policy, dict(params, value=v), traj, extras, hp)[0])(
+            params["value"])
+        adam = default_optimizer(hp, 1)
+        upd, _ = adam.update(v_grad, adam.init(params["value"]), params["value"])
+        return out, optax.apply_updates(params["value"], upd)
+
+    out, value_ref = run(params, traj)
+    for method, ((new, state, aux), (old, _, old_aux)) in out.items():
+        for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(old)):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=method)
+        for k in ("kl", "accepted", "step_fraction"):
+            if k in old_aux:
+                np.testing.assert_allclose(aux[k], old_aux[k], rtol=1e-4, atol=1e-7, err_msg=(method, k))
+        assert aux["kl"] > 0 and (method == "npg" or aux["accepted"] == 1.0)
+        step = jax.tree.map(lambda a, b: a - b, new["policy"], params["policy"])
+        assert float(optax.tree.norm(step)) > 1e-3, "the policy took a natural step"
+        for a, b in zip(jax.tree.leaves(new["value"]), jax.tree.leaves(value_ref)):
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, err_msg=f"{method}: critic ≠ one Adam step")
+        assert not np.allclose(jax.tree.leaves(new["value"])[0], jax.tree.leaves(params["value"])[0])
+
+
+# ----------------------------------------------------------------------------- (d) empirical Fisher
+
+def test_empirical_fisher_state_is_running_average_and_step_solves_it():
+    """The transform alone, on a 2-leaf pytree (P = 5) and 3 batches of random scores: G̃ after each
+    update equals the numpy running average (first batch: G̃ = Ĝ), the fixed-λ step equals
+    (1/2λ)(G̃ + δI)⁻¹g, and the KL-normalised step has ½Δθᵀ(G̃ + δI)Δθ = ε along the same direction."""
+    beta, lam, damping, eps = 0.3, 2.0, 0.05, 0.01
+    rng = np.random.default_rng(0)
+    params = {"a": np.zeros(3), "b": np.zeros((2,))}
+    with jax.enable_x64(True):
+        fixed = nt.empirical_natural_gradient(beta, damping, nt.lagrange(lam))
+        normed = nt.empirical_natural_gradient(beta, damping, nt.kl_normalised(eps))
+        p64 = _to64(params)
+        s_fixed, s_normed = fixed.init(p64), normed.init(p64)
+        g_ref = None
+        for i in range(3):
+            n = 40 + 10 * i
+            scores = rng.normal(size=(n, 5)) * np.array([1.0, 2.0, 0.5, 1.0, 3.0])
+            g = rng.normal(size=5)
+            f_hat = scores.T @ scores / n
+            g_ref = f_hat if i == 0 else (1 - beta) * g_ref + beta * f_hat
+            args = {"scores": _to64({"a": scores[:, :3], "b": scores[:, 3:]}), "kl": lambda p: jnp.zeros(())}
+            grads = _to64({"a": -g[:3], "b": -g[3:]})     # a loss gradient: ∇J = −grads
+            d_fixed, s_fixed = fixed.update(grads, s_fixed, p64, **args)
+            d_normed, s_normed = normed.update(grads, s_normed, p64, **args)
+            np.testing.assert_allclose(s_fixed.fisher, g_ref, rtol=1e-12)
+            assert int(s_fixed.count) == i + 1
+            x = np.linalg.solve(g_ref + damping * np.eye(5), g)
+            d1 = np.concatenate([d_fixed["a"], d_fixed["b"]])
+            d2 = np.concatenate([d_normed["a"], d_normed["b"]])
+            np.testing.assert_allclose(d1, x / (2 * lam), rtol=1e-10)
+            np.testing.assert_allclose(0.5 * d2 @ (g_ref + damping * np.eye(5)) @ d2, eps, rtol=1e-10)
+            np.testing.assert_allclose(d2 / np.linalg.norm(d2), x / np.linalg.norm(x), atol=1e-12)
+            np.testing.assert_allclose(s_fixed.metrics["step_norm"], np.linalg.norm(d1), rtol=1e-10)
+
+
+def test_empirical_npg_optimizer_in_the_loop_uses_the_gibbs_scores():
+    """Through ``gradient_update``: G̃ after one update is (1/N) Σ s sᵀ over the batch's analytic Gibbs
+    scores (numpy), and Δθ = (1/2λ)(G̃ + δI)⁻¹ g with g the GAE policy gradient (numpy)."""
+    theta = _theta(1)
+    traj = _batch(theta, 1)
+    lam, damping = 0.25, 0.01
+    with jax.enable_x64(True):
+        cfg = _cfg("empirical", optimizer=functools.partial(nt.empirical_npg_optimizer, step=nt.lambda_step))
+        hp = _to64(HParams(**HP, damping=damping, npg_lambda=lam))
+        params = {"policy": jnp.asarray(theta), "value": _to64(value_init(jax.random.PRNGKey(1), 4, (64, 64)))}
+        t64 = _to64(traj)
+        new, state, aux = jax.jit(lambda p, t: _one_step(cfg, p, t, hp))(params, t64)
+        adv = np.asarray(cfg.objective.prepare(cfg.policy, params, t64, hp)["advantages"]).reshape(-1)
+    feats = np.asarray(traj.obs["features"]).reshape(-1, 3, D)
+    actions = np.asarray(traj.action).reshape(-1)
+    s = _scores(theta, feats)[np.arange(len(actions)), actions]        # [N, d]
+    fisher = s.T @ s / len(actions)
+    g = np.mean(s * adv[:, None], axis=0)
+    (inner,) = [n for n in jax.tree.leaves(state, is_leaf=lambda n: isinstance(n, nt.EmpiricalFisherState))
+                if isinstance(n, nt.EmpiricalFisherState)]
+    np.testing.assert_allclose(inner.fisher, fisher, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(new["policy"]) - theta,
+                               np.linalg.solve(fisher + damping * np.eye(D), g) / (2 * lam), rtol=1e-7, atol=1e-10)
+    np.testing.assert_allclose(aux["kl"], _mean_kl(theta, np.asarray(new["policy"]), feats), rtol=1e-9)
+
+
+def test_dense_fisher_size_bound_and_missing_extra_args_are_clear_errors():
+    tx = nt.empirical_natural_gradient(0.2, 1e-3, nt.lagrange(1.0), max_params=10)
+    with pytest.raises(ValueError, match="dense P×P Fisher.*P = 11 > max_params = 10.*npg_optimizer"):
+        tx.init({"w": jnp.zeros(11)})
+    tx = nt.natural_policy_gradient(0.01)
+    with pytest.raises(TypeError, match="'fvp'.*natural_optimizer_args"):
+        tx.update(jnp.zeros(3), tx.init(jnp.zeros(3)), jnp.zeros(3))
+    for bad in ({"fisher_beta": 0.0}, {"fisher_beta": 1.5}, {"npg_lambda": 0.0}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            validate_hparams(HParams(**bad))
+
+
+# ----------------------------------------------------------------------------- (e) learning through make_train
+
+@functools.cache
 def _best_exact_return():
     """J at the end of 300 exact-gradient ascent steps from θ = 0 (a scale for the improvement)."""
     mdp = _env().unwrapped.mdp
@@ -236,42 +394,38 @@ def _best_exact_return():
     return float(tabular.finite_horizon_return(mdp, th, H))
 
 
-@pytest.mark.parametrize("estimator", ["npg", "trpo"])
-def test_cli_natural_estimators_train_tabular_and_improve_exact_return(tmp_path, estimator):
-    """``pgjax train --estimator npg|trpo`` on the tabular env (the MDP of ``_env``: same seed and
-    sizes) exits 0 and writes summary.json; the trained policy of each of 2 seeds closes ≥ 75% of
-    the gap J* − J(0) of the exact J in 40 iterations (J* by exact gradient ascent; measured: ~100%),
-    and TRPO's accepted steps respect max_kl. One CLI run per rule serves (c) and (d): each
-    training program costs ~10 s of compilation on 2 CPU cores."""
-    out = tmp_path / estimator
-    rc = cli.main(["train", "--env", "tabular", "--estimator", estimator, "--episode-length", str(H),
-                   "--num-envs", "32", "--num-steps", "10", "--iterations", "40", "--eval-every", "20",
-                   "--gamma", "0.9", "--lam", "0.9", "--seeds", "2", "--eval-envs", "2",
-                   "--out", str(out), "--quiet", "--cache", ""])
-    assert rc == 0
-    summary = json.loads((out / "summary.json").read_text())
-    config = json.loads((out / "config.json").read_text())
-    assert config["estimator"] == estimator and config["num_iterations"] == 40
-    assert len(summary["eval_return_per_seed"]) == 2 and np.all(np.isfinite(summary["eval_return_per_seed"]))
-
-    hidden = tuple(cli.ENV_DEFAULTS["tabular"]["hidden"])
-    like = jax.eval_shape(lambda k: {"policy": jnp.zeros(D), "value": value_init(k, 4, hidden)},
-                          jax.random.PRNGKey(0))
-    thetas = io.load_checkpoint(str(out / "checkpoint.npz"), like)["policy"]   # [seeds, D]
+@pytest.mark.parametrize("method, objective", [("npg", "gae"), ("trpo", "gae"), ("empirical", "reward_to_go")])
+def test_make_train_with_natural_optimisers_improves_exact_return(method, objective):
+    """40 iterations × 32 envs × 10 steps, 2 vmapped seeds: each trained policy closes ≥ 75 % of the
+    gap J* − J(0) of the exact J (J* by exact gradient ascent); the per-iteration metrics carry the
+    transforms' kl (and TRPO's accepted / step_fraction), and TRPO's accepted steps respect max_kl."""
+    hp = HParams(**HP, max_kl=0.01, damping=0.1, fisher_beta=0.2)
+    cfg = _cfg(method, env=_env(), objective=OBJECTIVES[objective], episodic=objective != "gae",
+               num_envs=32, num_steps=10 if objective == "gae" else H, num_iterations=40, eval_every=20,
+               hparams=hp)
+    params, metrics = jax.jit(jax.vmap(make_train(cfg)))(jax.random.split(jax.random.PRNGKey(0), 2))
     mdp = _env().unwrapped.mdp
     j0 = float(tabular.finite_horizon_return(mdp, jnp.zeros(D), H))
     jstar = _best_exact_return()
-    for th in thetas:
-        j1 = float(tabular.finite_horizon_return(mdp, jnp.asarray(th), H))
-        assert j1 > j0 + 0.75 * (jstar - j0), (estimator, j0, j1, jstar)
-
-    with open(out / "metrics.csv") as f:
-        rows = list(csv.DictReader(f))
-    kl = np.array([float(r["kl"]) for r in rows])
-    max_kl = config["hparams"]["max_kl"]
-    if estimator == "trpo":
-        accepted = np.array([float(r["accepted"]) for r in rows]) > 0
-        assert accepted.mean() > 0.5
-        assert np.all(kl[accepted] <= max_kl * (1 + 1e-5))  # float32 run
+    for th in params["policy"]:
+        j1 = float(tabular.finite_horizon_return(mdp, th, H))
+        assert j1 > j0 + 0.75 * (jstar - j0), (method, j0, j1, jstar)
+    it = jax.tree.map(np.asarray, metrics["iter"])
+    assert it["kl"].shape == (2, 40) and np.all(np.isfinite(it["kl"])) and np.all(it["kl"] >= 0)
+    if method == "trpo":
+        accepted = it["accepted"] > 0
+        assert accepted.mean() > 0.5 and set(np.unique(it["accepted"])) <= {0.0, 1.0}
+        assert np.all(it["kl"][accepted] <= hp.max_kl * (1 + 1e-5))  # float32 run
+        assert np.all((it["step_fraction"] > 0) == accepted)
     else:  # no line search: the measured KL only tracks the quadratic budget
-        assert np.all(kl < 3 * max_kl)
+        assert np.all(it["kl"] < 3 * hp.max_kl)
+
+
+def test_natural_optimizer_args_gives_no_surrogate_without_advantages():
+    """NPG works with any estimator's weights; TRPO's surrogate needs the objective's advantages."""
+    policy, params, traj = _setups()["tabular"]
+    args = nt.natural_optimizer_args(policy, params, traj, {}, HParams())
+    assert set(args) == {"fvp", "kl"}
+    tx = nt.trust_region_policy_gradient(0.01)
+    with pytest.raises(TypeError, match="'surrogate'"):
+        tx.update(jnp.zeros(D), tx.init(params["policy"]), params["policy"], **args)
