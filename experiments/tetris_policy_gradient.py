@@ -10,18 +10,24 @@ Gibbs policy π_θ(a|s) ∝ exp(θᵀ D f(s,a)) (Eq. 11.4.4) over the d = 2·wid
 height and holes divided by the board height; the constant feature, which cancels in the softmax,
 kept). Without D the logits of a random θ span tens of units and the policy is almost greedy.
 
-Both methods see the same samples per update: ``--envs`` games played in parallel for ``--steps``
-placements (the games continue across updates and restart at game over). The gradient estimate
-is reward-to-go with a time-dependent leave-one-out batch-mean baseline (Eq. 11.5.4, discount γ,
-cut at the end of the segment, with no bootstrap), averaged over the B·T samples:
+Both methods run ``pgjax.train``'s loop (``make_parts``: rollout → objective → one optimiser, in
+jitted chunks of ``--eval-every`` updates) and see the same samples per update: ``--envs`` games
+played in parallel for ``--steps`` placements (the games continue across updates and restart at
+game over). The objective is ``OBJECTIVES["time_baseline"]`` on those segments: reward-to-go with
+a time-dependent leave-one-out batch-mean baseline (Eq. 11.5.4, discount γ, cut at the end of the
+segment, with no bootstrap), averaged over the B·T samples:
 
     ĝ = (1/BT) Σ_{i,t} ∇θ log π(a_it|s_it) (G_it − b_t).
 
+The methods differ only in the optimiser (``METHODS``):
+
 * vanilla:  θ ← θ + α ĝ (``optax.sgd``).
-* natural (Kakade 2001, "A natural policy gradient"; lecture Eq. 11.10.11–11.10.12): a running
-  empirical Fisher F ← (1 − β) F + β (1/BT) Σ s sᵀ over the scores s = ∇θ log π (Eq. 11.10.11),
-  x = (F + δI)⁻¹ ĝ by ``jnp.linalg.solve`` (d = 22), and θ ← θ + η x with η = sqrt(2ε / ĝᵀx), so
-  that the quadratic KL model ½ΔθᵀFΔθ of each step is ε (Eq. 11.10.12 with λ set per step).
+* natural (Kakade 2001, "A natural policy gradient"; lecture Eq. 11.10.11–11.10.12):
+  ``pgjax.natural_train.empirical_npg_optimizer`` — a running empirical Fisher
+  F ← (1 − β) F + β (1/BT) Σ s sᵀ over the scores s = ∇θ log π (Eq. 11.10.11) held in the
+  optimiser's state, x = (F + δI)⁻¹ ĝ by ``jnp.linalg.solve`` (d = 22), and θ ← θ + η x with
+  η = sqrt(2ε / ĝᵀx), so that the quadratic KL model ½Δθᵀ(F + δI)Δθ of each step is ε
+  (Eq. 11.10.12 with λ set per step).
 
 Initial θ0: −10 on the scaled max height and holes (= −1 per row of height and per hole in raw
 units), zero elsewhere, so that early games last; vanilla step α = 30 (not tuned: its first steps
@@ -40,14 +46,11 @@ the vanilla gradient stalls.
 from __future__ import annotations
 
 import argparse
-import functools
 import os
 import platform
 import sys
 import time
-from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -55,116 +58,82 @@ import optax
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 from pgjax import envs  # noqa: E402
-from pgjax import estimators as est  # noqa: E402
 from pgjax.envs import tetris  # noqa: E402
+from pgjax.natural_train import empirical_npg_optimizer, empirical_npg_optimizer_args  # noqa: E402
+from pgjax.objectives import OBJECTIVES  # noqa: E402
 from pgjax.policies import gibbs_policy  # noqa: E402
-from pgjax.rollout import evaluate_episodes, reset, rollout  # noqa: E402
+from pgjax.rollout import evaluate_episodes  # noqa: E402
+from pgjax.train import HParams, TrainConfig, make_parts  # noqa: E402
 
 UNCAPPED = 10_000_000   # EpisodeWrapper limit standing in for 'no cap' (float32 step counter)
 
 
-class Batch(NamedTuple):
-    """Per-update statistics: ``grad [d]``, ``fisher [d, d]`` (1/N Σ s sᵀ), ``lines`` cleared, ``games`` ended."""
-    grad: jax.Array
-    fisher: jax.Array
-    lines: jax.Array
-    games: jax.Array
+def vanilla_optimizer(hp: HParams, total_updates: int, anneal_lr: bool = False):
+    """θ ← θ + α ĝ: ``optax.sgd(hp.lr)`` on all params (the objective has no critic: its gradient is 0)."""
+    return optax.sgd(hp.lr)
 
 
-def gradient_batch(env, policy, theta, env_state, key, num_steps: int, gamma: float):
-    """One batch: rollout, reward-to-go − leave-one-out batch baseline (Eq. 11.5.4), ĝ and Σ s sᵀ / N.
+METHODS = {"vanilla": (vanilla_optimizer, None),
+           "natural": (empirical_npg_optimizer, empirical_npg_optimizer_args)}
+"""``--methods`` names -> (``TrainConfig.optimizer``, ``TrainConfig.optimizer_args``)."""
 
-    ``theta [d]``; ``env_state`` batched over B games; returns ``(env_state, Batch)``.
+SEGMENT_TIME_BASELINE = OBJECTIVES["time_baseline"]._replace(needs_episodes=False)
+"""The time-baseline estimator on segments of games that continue across updates (not episodic)."""
+
+
+def make_config(args, env, policy, theta0, optimizer, optimizer_args) -> TrainConfig:
+    """The run as a ``pgjax.train.TrainConfig``: θ0 as the policy's init, no critic (``value_hidden=()``,
+    unused), a token built-in eval (the script evaluates uncapped games itself)."""
+    hp = HParams(lr=args.lr, gamma=args.gamma, max_kl=args.max_kl, damping=args.damping,
+                 fisher_beta=args.beta)
+    return TrainConfig(env=env, policy=policy._replace(init=lambda key: jnp.asarray(theta0)),
+                       objective=SEGMENT_TIME_BASELINE, num_envs=args.envs, num_steps=args.steps,
+                       num_iterations=args.updates, eval_every=args.eval_every, eval_envs=1,
+                       eval_steps=1, value_hidden=(), optimizer=optimizer,
+                       optimizer_args=optimizer_args, hparams=hp)
+
+
+def train(name: str, optimizer, optimizer_args, args, env, policy, theta0, eval_fn, key, log=print):
+    """``args.updates`` updates of ``pgjax.train``'s loop with ``optimizer`` (a ``(hp, total_updates,
+    anneal_lr)`` factory) and its ``optimizer_args``; greedy evaluation every ``args.eval_every``.
+
+    ``eval_fn(theta, key) -> (lines/game, pieces/game, games cut)`` is jitted once and shared by the
+    methods; the eval keys depend only on ``key``, so every method is scored on the same games.
+    Returns ``(eval updates, lines/game, θ, wall s, per-update metrics)``.
     """
-    if theta.ndim != 1:
-        raise ValueError(f"theta must be [d], got shape {theta.shape}")
-    env_state, traj = rollout(env, policy, theta, env_state, key, num_steps)
-    # [T, B] -> per-game sequences [B, T]
-    rewards, done = traj.reward.T, traj.done.T
-    rtg = jax.vmap(lambda r, d: est.reward_to_go(r, gamma * (1.0 - d)))(rewards, done)
-    adv = rtg - est.batch_mean_baseline(rtg)
-    obs = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), traj.obs)
-    scores = jax.vmap(jax.vmap(jax.grad(policy.log_prob), in_axes=(None, 0, 0)), in_axes=(None, 0, 0))(
-        theta, obs, traj.action.T)                                         # [B, T, d]
-    n = rewards.size
-    s = scores.reshape(n, -1)
-    grad = s.T @ adv.reshape(n) / n
-    fisher = s.T @ s / n
-    return env_state, Batch(grad, fisher, jnp.sum(traj.reward), jnp.sum(traj.done))
-
-
-class NaturalState(NamedTuple):
-    """Running empirical Fisher ``fisher [d, d]`` and the number of batches folded into it."""
-    fisher: jax.Array
-    count: jax.Array
-
-
-def natural_step(nat: NaturalState, batch: Batch, beta: float, damping: float, max_kl: float):
-    """Kakade's running-Fisher natural step: F ← (1−β)F + βF̂, x = (F + δI)⁻¹ĝ, Δθ = sqrt(2ε/ĝᵀx)·x (Eq. 11.10.12).
-
-    The first batch sets F = F̂ (no bias towards the zero start). Returns ``(NaturalState, Δθ [d])``.
-    """
-    chex.assert_rank([batch.grad, batch.fisher, nat.fisher], [1, 2, 2])
-    chex.assert_equal_shape([batch.fisher, nat.fisher])
-    w = jnp.where(nat.count == 0, 1.0, beta)
-    fisher = (1.0 - w) * nat.fisher + w * batch.fisher
-    d = fisher.shape[0]
-    x = jnp.linalg.solve(fisher + damping * jnp.eye(d, dtype=fisher.dtype), batch.grad)
-    gx = jnp.vdot(batch.grad, x)
-    step = jnp.where(gx > 0, jnp.sqrt(2.0 * max_kl / jnp.maximum(gx, 1e-30)), 0.0) * x
-    return NaturalState(fisher, nat.count + 1), step
-
-
-def train(method: str, args, env, batch_fn, eval_fn, theta0, key, log=print):
-    """Run ``args.updates`` updates of ``method`` ("vanilla" | "natural"); returns (eval updates, lines/game, θ, s).
-
-    ``batch_fn(theta, env_state, key) -> (env_state, Batch)`` and ``eval_fn(theta, key) -> [games]``
-    are jitted once and shared by both methods (so each is compiled once per run).
-    """
-    if method not in ("vanilla", "natural"):
-        raise ValueError(f"method must be 'vanilla' or 'natural', got {method!r}")
-    k_reset, k_train, k_eval = jax.random.split(key, 3)
-    opt = optax.sgd(args.lr)
-
-    @jax.jit
-    def update(theta, opt_state, nat, batch):
-        if method == "vanilla":
-            upd, opt_state = opt.update(-batch.grad, opt_state)  # optax minimises: pass −ĝ
-            return optax.apply_updates(theta, upd), opt_state, nat
-        nat, step = natural_step(nat, batch, args.beta, args.damping, args.max_kl)
-        return theta + step, opt_state, nat
-
-    theta = jnp.asarray(theta0)
-    opt_state = opt.init(theta)
-    d = theta.shape[0]
-    nat = NaturalState(jnp.zeros((d, d)), jnp.zeros((), jnp.int32))
-    state = reset(env, k_reset, args.envs)
-    marks, curve, t0 = [], [], time.perf_counter()
+    _, k_train, k_eval = jax.random.split(key, 3)
+    cfg = make_config(args, env, policy, theta0, optimizer, optimizer_args)
+    init, run_chunk = make_parts(cfg)
+    run_chunk = jax.jit(run_chunk)
+    runner = jax.jit(init)(k_train, cfg.hparams)
+    marks, curve, chunks, t0 = [], [], [], time.perf_counter()
     eval_keys = jax.random.split(k_eval, args.updates + 1)
-    last = args.updates
-    for u in range(args.updates + 1):
+    u = 0
+    while True:
+        theta = runner.params["policy"]
+        lines, pieces, cut = (float(x) for x in eval_fn(theta, eval_keys[u]))
+        marks.append(u)
+        curve.append(lines)
+        log(f"  {name:<8} update {u:4d}  greedy lines/game {lines:9.1f}  pieces/game {pieces:9.0f}"
+            f"{f'  ({cut:.0f} games cut at the eval limit)' if cut else ''}   "
+            f"({time.perf_counter() - t0:.0f}s)", flush=True)
         out_of_time = args.time_budget and time.perf_counter() - t0 > args.time_budget
-        if u % args.eval_every == 0 or u == args.updates or out_of_time:
-            lines, pieces, cut = (float(x) for x in eval_fn(theta, eval_keys[u]))
-            marks.append(u)
-            curve.append(lines)
-            log(f"  {method:<8} update {u:4d}  greedy lines/game {lines:9.1f}  pieces/game {pieces:9.0f}"
-                f"{f'  ({cut:.0f} games cut at the eval limit)' if cut else ''}   "
-                f"({time.perf_counter() - t0:.0f}s)", flush=True)
         if u == args.updates or out_of_time:
-            last = u
             break
-        state, batch = batch_fn(theta, state, jax.random.fold_in(k_train, u))
-        new_theta, opt_state, nat = update(theta, opt_state, nat, batch)
+        runner, metrics = run_chunk(runner, cfg.hparams)
+        chunks.append(jax.device_get(metrics["iter"]))
         if args.verbose:
-            log(f"    {u:4d} |g| {float(jnp.linalg.norm(batch.grad)):.3g} |Δθ| "
-                f"{float(jnp.linalg.norm(new_theta - theta)):.3g} lines/game(train) "
-                f"{float(batch.lines / jnp.maximum(batch.games, 1)):.1f}", flush=True)
-        theta = new_theta
+            m = chunks[-1]
+            for i in range(args.eval_every):
+                extra = "".join(f" {k} {m[k][i]:.3g}" for k in ("kl", "step_norm") if k in m)
+                log(f"    {u + i:4d} |g| {m['grad_norm'][i]:.3g}{extra} lines/game(train) "
+                    f"{m['train_return'][i]:.1f}", flush=True)
+        u += args.eval_every
     jax.block_until_ready(theta)
-    if last < args.updates:
-        log(f"  {method}: time budget of {args.time_budget:.0f}s spent after {last} updates", flush=True)
-    return np.asarray(marks), np.asarray(curve), np.asarray(theta), time.perf_counter() - t0
+    if u < args.updates:
+        log(f"  {name}: time budget of {args.time_budget:.0f}s spent after {u} updates", flush=True)
+    metrics = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]} if chunks else {}
+    return np.asarray(marks), np.asarray(curve), np.asarray(theta), time.perf_counter() - t0, metrics
 
 
 def main(argv=None):
@@ -222,7 +191,10 @@ def main(argv=None):
                           feature_scale=tetris.bertsekas_scale(args.width, args.height))
     theta0 = tetris.bertsekas_theta(args.width, args.init_holes, args.init_max_height)
     key = jax.random.PRNGKey(args.seed)
-    batch_fn = jax.jit(functools.partial(gradient_batch, env, policy, num_steps=args.steps, gamma=args.gamma))
+    methods = args.methods.split(",")
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise SystemExit(f"unknown --methods {unknown}; choose from {sorted(METHODS)}")
     eval_limit = args.eval_limit if uncapped else args.max_pieces
 
     def play(th, k, games):   # first-game Episodes of `games` fresh games of the greedy policy
@@ -233,9 +205,12 @@ def main(argv=None):
         ep = play(th, k, args.eval_games)
         return jnp.mean(ep.returns), jnp.mean(ep.lengths), jnp.sum(1.0 - ep.ended)
     results = {}
-    for method in args.methods.split(","):
-        marks, curve, theta, wall = train(method, args, env, batch_fn, eval_fn, theta0, key)
-        results[method] = dict(updates=marks, lines=curve, theta=theta, wall=wall)
+    for method in methods:
+        marks, curve, theta, wall, metrics = train(method, *METHODS[method], args, env, policy, theta0,
+                                                   eval_fn, key)
+        results[method] = dict(updates=marks, lines=curve, theta=theta, wall=wall,
+                               **{f"iter_{k}": v for k, v in metrics.items()
+                                  if k in ("grad_norm", "kl", "step_norm", "train_return")})
         if args.final_eval_games:
             t = time.perf_counter()
             ep = jax.device_get(jax.jit(play, static_argnums=2)(

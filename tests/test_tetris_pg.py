@@ -5,16 +5,16 @@
   chain rule: each copy's partial derivative equals the holes partial), and the natural steps (pinv,
   CG) agree across the two parameterisations (to float64 round-off); the sampler's legal-placement
   counts are checked against a hand count per piece (17, 9 or 34 on a 10-wide board).
-* ``experiments/tetris_policy_gradient.py --fast``: both methods run, the numbers are finite, lines per
-  game lie in [0, cap·4/width], and the natural step's quadratic KL equals the budget ε (closed form).
+* ``experiments/tetris_policy_gradient.py --fast``: both methods run through ``pgjax.train`` (the natural
+  one with ``pgjax.natural_train.empirical_npg_optimizer``, whose maths tests/test_natural_train.py
+  checks), the numbers are finite, lines per game lie in [0, cap·4/width], and the natural steps'
+  measured KL is near the budget ε of their quadratic model.
 """
 
-import jax
-import jax.numpy as jnp
 import numpy as np
 from experiment_scripts import load_experiment
 
-
+from pgjax.natural_train import empirical_npg_optimizer
 
 CF = load_experiment("correlated_features")
 TPG = load_experiment("tetris_policy_gradient")
@@ -44,23 +44,6 @@ def test_correlated_features_tetris_fast(tmp_path):
     assert (tmp_path / "correlated_features_tetris.png").exists()
 
 
-def test_natural_step_meets_kl_budget():
-    with jax.enable_x64(True):
-        rng = np.random.default_rng(0)
-        s = jnp.asarray(rng.normal(size=(200, 5)))
-        g = jnp.asarray(rng.normal(size=5))
-        f_hat = s.T @ s / 200
-        batch = TPG.Batch(g, f_hat, jnp.zeros(()), jnp.zeros(()))
-        nat, step = TPG.natural_step(TPG.NaturalState(jnp.zeros((5, 5)), jnp.zeros((), jnp.int32)),
-                                     batch, 0.2, 0.0, 0.01)
-        np.testing.assert_allclose(np.asarray(nat.fisher), np.asarray(f_hat), rtol=1e-12)
-        np.testing.assert_allclose(0.5 * step @ f_hat @ step, 0.01, rtol=1e-9)
-        x = np.linalg.solve(np.asarray(f_hat), np.asarray(g))
-        np.testing.assert_allclose(np.asarray(step) / np.linalg.norm(step), x / np.linalg.norm(x), atol=1e-9)
-        nat2, _ = TPG.natural_step(nat, batch._replace(fisher=2 * f_hat), 0.2, 0.0, 0.01)
-        np.testing.assert_allclose(np.asarray(nat2.fisher), np.asarray(1.2 * f_hat), rtol=1e-12)
-
-
 def test_tetris_policy_gradient_fast(tmp_path):
     r = TPG.main(["--fast", "--updates", "2", "--eval-every", "1", "--out", str(tmp_path)])
     cap_lines = 100 * 4 // 10
@@ -69,4 +52,7 @@ def test_tetris_policy_gradient_fast(tmp_path):
         assert np.all(np.isfinite(lines)) and np.all((lines >= 0) & (lines <= cap_lines)), lines
         assert np.all(np.isfinite(r[method]["theta"]))
     np.testing.assert_allclose(r["vanilla"]["lines"][0], r["natural"]["lines"][0])  # same θ0, same eval keys
+    kl = r["natural"]["iter_kl"]                 # max_kl = 0.02: ½Δθᵀ(F + δI)Δθ of each step
+    assert kl.shape == (2,) and np.all((kl > 0.005) & (kl < 0.06)), kl
+    assert TPG.METHODS["natural"][0] is empirical_npg_optimizer
     assert (tmp_path / "tetris_pg.png").exists()
