@@ -10,7 +10,7 @@ from typing import Any, Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
-from pgjax.policies import Policy
+from pgjax.policies import Policy, clip_to_box  # noqa: F401  (clip_to_box: re-exported, public name)
 
 
 class Trajectory(NamedTuple):
@@ -45,11 +45,6 @@ def reset(env, key: jax.Array, num_envs: int):
     if num_envs <= 0:
         raise ValueError(f"num_envs must be positive, got {num_envs}")
     return jax.vmap(env.reset)(jax.random.split(key, num_envs))
-
-
-def clip_to_box(action):
-    """Clip continuous actions to Brax's [-1, 1] box (the recorded action stays unclipped)."""
-    return jnp.clip(action, -1.0, 1.0)
 
 
 def rollout(env, policy: Policy, params, env_state, key: jax.Array, num_steps: int,

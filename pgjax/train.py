@@ -67,6 +67,8 @@ class TrainConfig:
     optimizer_args    ``(policy, params, traj, extras, hp) -> dict`` of keyword args for
                       ``optimizer.update`` (e.g. a Fisher-vector product); None = no extra args
     update            ``config -> update rule`` (default ``gradient_update``)
+    recipe            how ``pgjax.presets.make_config`` built it (names and resolved settings;
+                      ``config.json`` records it and ``presets.config_from_recipe`` rebuilds it)
     """
     env: Any
     policy: Policy
@@ -88,6 +90,7 @@ class TrainConfig:
     optimizer_args: Optional[Callable] = None
     update: Optional[Callable] = None
     hparams: HParams = HParams()
+    recipe: Optional[dict] = None  # {"env", "method", "settings"} when built by pgjax.presets
 
 
 def validate(config: TrainConfig) -> None:

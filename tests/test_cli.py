@@ -23,9 +23,11 @@ def test_help_works_for_every_subcommand(argv, capsys):
 
 @pytest.mark.parametrize("argv, expect", [
     (["train", "--env", "nope"], "valid envs"),
-    (["train", "--env", "tabular", "--estimator", "nope"], "valid estimators"),
-    (["train", "--env", "tabular", "--gamma", "1.5"], "--gamma"),
-    (["train", "--env", "tabular", "--lr", "-1"], "--lr"),
+    (["train", "--env", "tabular", "--estimator", "nope"], "valid methods"),
+    (["train", "--env", "tabular", "--method", "apg"], "apg needs continuous actions"),
+    (["train", "--env", "tabular", "--lr", "inf"], "lr must be finite"),
+    (["train", "--env", "tabular", "--gamma", "1.5"], "gamma must be in [0, 1]"),
+    (["train", "--env", "tabular", "--lr", "-1"], "lr must be > 0"),
     (["train", "--env", "tabular", "--seeds", "0"], "--seeds"),
     (["train", "--env", "tabular", "--eval-every", "7", "--iterations", "10"], "eval_every"),
 ])
@@ -39,7 +41,7 @@ def test_bad_input_in_a_subprocess_has_no_traceback():
     r = subprocess.run([sys.executable, "-m", "pgjax", "train", "--env", "tabular", "--estimator", "bogus"],
                        capture_output=True, text=True, cwd=ROOT, timeout=300)
     assert r.returncode == 2
-    assert "valid estimators: reinforce" in r.stderr and "Traceback" not in r.stderr
+    assert "valid methods: reinforce" in r.stderr and "Traceback" not in r.stderr
 
 
 def _tiny(out, seed=0, extra=()):
@@ -52,7 +54,9 @@ def test_tiny_run_writes_all_artefacts(tmp_path):
     out = tmp_path / "run"
     assert _tiny(out) == 0
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["env"] == "tabular" and cfg["versions"]["jax"] and "rerun" in cfg
+    assert cfg["env"] == "tabular" and cfg["method"] == "gae" and "rerun" in cfg
+    for name in ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax"):
+        assert cfg["versions"][name]
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 * 20

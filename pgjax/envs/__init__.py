@@ -1,11 +1,14 @@
 """Environments, all in Brax's protocol (``reset(key) -> State``, ``step(state, action) -> State``).
 
-``make(name, **kw)`` returns an *unbatched* env wrapped with a time limit, auto-reset and the
-true-next-observation record (``pgjax.envs.wrappers``); the rollout batches it with ``jax.vmap``.
+``ENVS`` is the one env table: each row says how to build the bare env, what kind of action
+space it has, which policy family fits it (a factory), which Brax physics backends it builds
+with, and whether its dynamics are differentiable (what ``apg`` needs). ``make(name, **kw)``
+returns an *unbatched* env wrapped with a time limit, auto-reset and the true-next-observation
+record (``pgjax.envs.wrappers``); the rollout batches it with ``jax.vmap``.
 """
 from __future__ import annotations
 
-from typing import Callable, Dict
+from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 
 from pgjax.envs._quiet import import_mjx_quietly
 
@@ -13,17 +16,73 @@ import_mjx_quietly()  # before brax (imported by the wrappers) pulls in mujoco.m
 
 from pgjax.envs.wrappers import RecordNextObs, wrap_for_training  # noqa: E402
 
-BRAX_ENVS = ("inverted_pendulum", "inverted_double_pendulum", "reacher", "hopper", "ant",
-             "halfcheetah", "walker2d", "swimmer", "pusher", "humanoid", "humanoidstandup")
 BRAX_BACKENDS = ("mjx", "spring", "positional", "generalized")
 DEFAULT_EPISODE_LENGTH = 1000
 
+# action-space kinds of the env table
+FEATURES = "discrete, described by features"  # a choice among actions given as feature vectors (Gibbs)
+DISCRETE = "discrete"      # a discrete choice, flat observation (categorical MLP)
+CONTINUOUS = "continuous"  # a real vector
 
-def _brax(name: str, backend: str = "mjx", **kw):
-    from brax import envs as brax_envs
-    if backend not in BRAX_BACKENDS:
-        raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BRAX_BACKENDS)}")
-    return brax_envs.get_environment(name, backend=backend, **kw)
+
+class EnvSpec(NamedTuple):
+    """One row of the env table.
+
+    build          ``(**kw) -> bare env`` (Brax rows also take ``backend`` and ``differentiable``)
+    action_space   ``FEATURES``, ``DISCRETE`` or ``CONTINUOUS``
+    policy         ``(bare_env, hidden) -> (Policy, action_to_env or None)``
+    backends       the Brax physics backends it builds with (first = default); () for pgjax's envs
+    differentiable reverse-mode autodiff through ``step`` works (``apg``)
+    mlp_policy     the policy reads ``hidden`` (MLP); Gibbs and linear-Gaussian policies do not
+    help           one line for ``pgjax list``
+    """
+    build: Callable
+    action_space: str
+    policy: Callable
+    backends: Tuple[str, ...]
+    differentiable: bool
+    mlp_policy: bool
+    help: str
+
+
+def _obs_shape(env):
+    import jax
+    return jax.eval_shape(lambda k: env.reset(k).obs, jax.random.PRNGKey(0))
+
+
+def gibbs_for(env, hidden: Sequence[int] = ()):
+    """Gibbs policy over the env's per-action features ``obs["features"] [A, d]`` (Eq. 11.4.4)."""
+    from pgjax.policies import gibbs_policy
+    return gibbs_policy(_obs_shape(env)["features"].shape[-1]), None
+
+
+def bounded_gaussian_for(env, hidden: Sequence[int] = (64, 64)):
+    """Gaussian MLP policy with a tanh-bounded mean; actions clipped to Brax's [-1, 1] box."""
+    from pgjax.policies import clip_to_box, gaussian_mlp_policy
+    return (gaussian_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden),
+                                bounded_mean=True), clip_to_box)
+
+
+def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
+    """u = Kx + σε from K = 0 (the LQR policy class, u = Kx as in §11.3)."""
+    import jax.numpy as jnp
+
+    from pgjax.policies import linear_gaussian_policy
+    n = _obs_shape(env).shape[-1]
+    return linear_gaussian_policy(jnp.zeros((env.action_size, n), jnp.float32), sigma), None
+
+
+def _brax(name: str):
+    def build(backend: str = "mjx", differentiable: bool = False, **kw):
+        from brax import envs as brax_envs
+        if backend not in BRAX_BACKENDS:
+            raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BRAX_BACKENDS)}")
+        env = brax_envs.get_environment(name, backend=backend, **kw)
+        if differentiable:
+            from pgjax.apg import differentiable as make_differentiable
+            env = make_differentiable(env)
+        return env
+    return build
 
 
 def _own(module: str, attr: str) -> Callable:
@@ -34,37 +93,73 @@ def _own(module: str, attr: str) -> Callable:
     return build
 
 
-PGJAX_ENVS: Dict[str, Callable] = {
-    "two_action": _own("bandit", "TwoActionBandit"),
-    "tabular": _own("tabular", "random_env"),
-    "lqr": _own("lqr", "LQREnv"),
-    "tetris": _own("tetris", "Tetris"),
+def _brax_row(name: str, backends=BRAX_BACKENDS, help: str = "") -> EnvSpec:
+    return EnvSpec(_brax(name), CONTINUOUS, bounded_gaussian_for, tuple(backends), True, True,
+                   help or f"Brax {name}")
+
+
+ENVS: Dict[str, EnvSpec] = {
+    "inverted_pendulum": _brax_row("inverted_pendulum", help="Brax/MuJoCo cart-pole, 1000-step balance"),
+    "inverted_double_pendulum": _brax_row("inverted_double_pendulum",
+                                          help="Brax/MuJoCo double pendulum on a cart"),
+    "reacher": _brax_row("reacher", help="Brax/MuJoCo 2-link arm reaching a target"),
+    "hopper": _brax_row("hopper", help="Brax/MuJoCo one-legged hopper (locomotion)"),
+    "walker2d": _brax_row("walker2d", help="Brax/MuJoCo planar biped (locomotion)"),
+    "halfcheetah": _brax_row("halfcheetah", help="Brax/MuJoCo planar cheetah (locomotion)"),
+    "ant": _brax_row("ant", help="Brax/MuJoCo quadruped (locomotion)"),
+    "swimmer": _brax_row("swimmer", ("generalized",), help="Brax/MuJoCo 3-link swimmer (Brax builds it "
+                                                            "with the generalized backend only)"),
+    "pusher": _brax_row("pusher", help="Brax/MuJoCo arm pushing an object"),
+    "humanoid": _brax_row("humanoid", help="Brax/MuJoCo humanoid (locomotion)"),
+    "humanoidstandup": _brax_row("humanoidstandup", help="Brax/MuJoCo humanoid standing up"),
+    "two_action": EnvSpec(_own("bandit", "TwoActionBandit"), FEATURES, gibbs_for, (), False, False,
+                          "the two-action bandit of §11.8 (features 3 and 1, rewards 1 and 100)"),
+    "tabular": EnvSpec(_own("tabular", "random_env"), FEATURES, gibbs_for, (), False, False,
+                       "a random 4-state, 3-action MDP with exact J and ∇J (pgjax.envs.tabular)"),
+    "lqr": EnvSpec(_own("lqr", "LQREnv"), CONTINUOUS, linear_gaussian_for, (), True, False,
+                   "the double-integrator LQR, u = Kx + σε (§11.3; exact ∇J in pgjax.lqr)"),
+    "tetris": EnvSpec(_own("tetris", "Tetris"), FEATURES, gibbs_for, (), False, False,
+                      "10×20 Tetris with afterstate features (Bertsekas–Ioffe / Dellacherie)"),
 }
+"""The env table: ``pgjax list``, the CLI, validation and the README's env table derive from it."""
 
-
-def _pgjax_envs() -> Dict[str, Callable]:
-    return PGJAX_ENVS
+BRAX_ENVS = tuple(n for n, s in ENVS.items() if s.backends)
 
 
 def env_names():
     """All names ``make`` accepts."""
-    return tuple(BRAX_ENVS) + tuple(_pgjax_envs())
+    return tuple(ENVS)
 
 
-def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: str = "mjx",
-         wrap: bool = True, **kw):
+def spec(name: str) -> EnvSpec:
+    """The env table row of ``name`` (``ValueError`` naming the valid envs otherwise)."""
+    if name not in ENVS:
+        raise ValueError(f"unknown env {name!r}; valid envs: {', '.join(ENVS)}")
+    return ENVS[name]
+
+
+def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optional[str] = None,
+         wrap: bool = True, differentiable: bool = False, **kw):
     """Build env ``name`` (Brax or pgjax's own) with a time limit and auto-reset.
 
-    ``backend`` applies to Brax envs only (default ``mjx``). ``wrap=False`` returns the bare env.
+    ``backend`` applies to Brax envs only (default: the row's first backend, ``mjx``);
+    ``differentiable=True`` makes an MJX env reverse-mode differentiable (``pgjax.apg``).
+    ``wrap=False`` returns the bare env.
     """
-    own = _pgjax_envs()
-    if name in BRAX_ENVS:
-        env = _brax(name, backend, **kw)
-    elif name in own:
-        env = own[name](**kw)
+    row = spec(name)
+    if row.backends:
+        backend = row.backends[0] if backend is None else backend
+        if backend not in row.backends:
+            raise ValueError(f"env {name!r} does not build with backend {backend!r}; "
+                             f"valid backends: {', '.join(row.backends)}")
+        env = row.build(backend=backend, differentiable=differentiable, **kw)
     else:
-        raise ValueError(f"unknown env {name!r}; valid envs: {', '.join(env_names())}")
+        if backend is not None:
+            raise ValueError(f"env {name!r} is pgjax's own and takes no physics backend")
+        env = row.build(**kw)
     return wrap_for_training(env, episode_length) if wrap else env
 
 
-__all__ = ["make", "env_names", "wrap_for_training", "RecordNextObs", "BRAX_ENVS", "BRAX_BACKENDS"]
+__all__ = ["make", "spec", "env_names", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
+           "BRAX_ENVS", "BRAX_BACKENDS", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
+           "bounded_gaussian_for", "linear_gaussian_for"]

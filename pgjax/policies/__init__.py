@@ -30,6 +30,11 @@ class Policy(NamedTuple):
     discrete: bool
 
 
+def clip_to_box(action):
+    """Clip continuous actions to Brax's [-1, 1] box (the recorded action stays unclipped)."""
+    return jnp.clip(action, -1.0, 1.0)
+
+
 def gibbs_policy(num_features: int, feature_scale=None) -> Policy:
     """Gibbs policy over the obs dict ``{"features": [A, d], "mask": [A]}`` (mask optional).
 
@@ -85,5 +90,5 @@ def linear_gaussian_policy(K0, sigma) -> Policy:
         discrete=False)
 
 
-__all__ = ["Policy", "gibbs", "categorical", "gaussian", "linear_gaussian", "gibbs_policy",
+__all__ = ["Policy", "clip_to_box", "gibbs", "categorical", "gaussian", "linear_gaussian", "gibbs_policy",
            "categorical_mlp_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]

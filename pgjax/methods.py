@@ -1,0 +1,133 @@
+"""The method table: one row per training method (estimator + update rule).
+
+Each row holds the functions the training loop receives (objective, update rule, optimiser
+factory) and what the edge needs to know about them: whether the method is episodic (Monte Carlo
+returns over whole episodes), whether it takes several minibatch epochs per rollout, what it
+needs from the env, which ``HParams`` leaves it reads, and its help text and lecture reference.
+``pgjax list``, the CLI's choices, the presets' validation and the README's method table all
+derive from ``METHODS``; the loop itself never sees a name.
+
+Adding a method: write its objective (``pgjax.objectives``) or update rule, then add one row.
+"""
+from __future__ import annotations
+
+from typing import Callable, Dict, FrozenSet, NamedTuple, Optional, Tuple
+
+from pgjax import natural_train
+from pgjax.objectives import OBJECTIVES, Objective
+from pgjax.train import default_optimizer, gradient_update
+
+# what a method may need from the env (``pgjax.envs.EnvSpec``)
+CONTINUOUS_ACTIONS = "continuous actions"
+DIFFERENTIABLE = "differentiable dynamics"
+
+
+class Method(NamedTuple):
+    """One row of the method table.
+
+    objective       a ``pgjax.objectives.Objective`` (surrogate loss and its per-rollout prepare)
+    update          ``config -> update rule`` (``pgjax.train.gradient_update`` for optax steps)
+    optimizer       ``(hp, total_updates, anneal_lr) -> optax.GradientTransformation``
+    minibatched     reads ``num_epochs`` and ``num_minibatches`` (else one step per rollout)
+    needs           env capabilities it requires (``CONTINUOUS_ACTIONS``, ``DIFFERENTIABLE``)
+    knobs           the ``HParams`` fields it reads
+    help, lecture   one line for ``pgjax list``; the lecture equation / paper
+    functions       the public functions behind it (the README's table)
+    """
+    objective: Objective
+    help: str
+    lecture: str
+    functions: str
+    knobs: Tuple[str, ...]
+    update: Callable = gradient_update
+    optimizer: Callable = default_optimizer
+    minibatched: bool = False
+    needs: FrozenSet[str] = frozenset()
+
+    @property
+    def episodic(self) -> bool:
+        """Monte Carlo: every rollout restarts the envs and covers one episode per env."""
+        return self.objective.needs_episodes
+
+    @property
+    def uses_critic(self) -> bool:
+        return self.objective.uses_critic
+
+
+_SGD = ("lr", "max_grad_norm", "gamma", "ent_coef")   # every optax-stepped method
+_CRITIC = ("vf_coef",)
+
+
+def _apg_update(config):
+    from pgjax.apg import apg_update
+    return apg_update(config)
+
+
+METHODS: Dict[str, Method] = {
+    "reinforce": Method(
+        OBJECTIVES["reinforce"], "REINFORCE, total return", "Eq. 11.4.3, Alg. 20",
+        "`estimators.reinforce_loss`, `episode_returns`", _SGD),
+    "reward_to_go": Method(
+        OBJECTIVES["reward_to_go"], "REINFORCE with reward-to-go", "Eq. 11.5.1",
+        "`estimators.reward_to_go`, `reward_to_go_loss`", _SGD),
+    "baseline": Method(
+        OBJECTIVES["baseline"], "reward-to-go minus a learned V(s) baseline", "Eq. 11.5.4",
+        "`estimators.baseline_loss` with a learned V(s)", _SGD + _CRITIC),
+    "time_baseline": Method(
+        OBJECTIVES["time_baseline"], "reward-to-go minus a time-indexed leave-one-out batch baseline",
+        "Eq. 11.5.4", "`estimators.baseline_loss` + `batch_mean_baseline`", _SGD),
+    "eligibility": Method(
+        OBJECTIVES["eligibility"], "eligibility-trace REINFORCE", "Alg. 21",
+        "`estimators.eligibility_trace_loss` / `eligibility_trace_gradient`", _SGD),
+    "actor_critic": Method(
+        OBJECTIVES["actor_critic"], "actor-critic with a TD(0) critic", "Eq. 11.8.8",
+        "`estimators.actor_critic_loss` with TD(0) advantages", _SGD + _CRITIC, minibatched=True),
+    "gae": Method(
+        OBJECTIVES["gae"], "GAE(γ, λ) actor-critic", "Eq. 11.8.8 + Schulman et al. 2016",
+        "`estimators.gae_advantages` + `actor_critic_loss`", _SGD + _CRITIC + ("lam",),
+        minibatched=True),
+    "ppo": Method(
+        OBJECTIVES["ppo"], "GAE actor-critic with PPO's clipped surrogate",
+        "Schulman et al. 2017 (beyond the lecture)", "`estimators.ppo_clip_loss` on GAE advantages",
+        _SGD + _CRITIC + ("lam", "clip_eps"), minibatched=True),
+    "npg": Method(
+        OBJECTIVES["gae"], "natural policy gradient on GAE advantages, KL-normalised step",
+        "Eqs. 11.10.7–11.10.12", "`natural.gauss_newton_kl_fvp`, `natural_gradient`, "
+        "`trust_region_step`", _SGD + _CRITIC + ("lam", "max_kl", "damping"),
+        update=natural_train.npg_update),
+    "trpo": Method(
+        OBJECTIVES["gae"], "TRPO: natural step + backtracking line search on surrogate and KL",
+        "§11.10 + Schulman et al. 2015", "`natural.trpo_step`, `kl_fvp`, `mean_kl`",
+        _SGD + _CRITIC + ("lam", "max_kl", "damping"), update=natural_train.trpo_update),
+    "apg": Method(  # the objective only shapes the loop's own rollout (metrics); apg re-simulates
+        OBJECTIVES["gae"], "analytic policy gradient through the differentiable env",
+        "§11.3 (back-propagation through the dynamics)", "`apg.apg_update`, `apg_loss`", _SGD,
+        update=_apg_update, needs=frozenset({CONTINUOUS_ACTIONS, DIFFERENTIABLE})),
+}
+"""The method table (see ``Method``)."""
+
+
+def method(name: str) -> Method:
+    """The row of ``name`` (``ValueError`` naming the valid methods otherwise)."""
+    if name not in METHODS:
+        raise ValueError(f"unknown method {name!r}; valid methods: {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+def refusal(method_name: str, env_name: str) -> Optional[str]:
+    """Why ``method_name`` cannot train on ``env_name`` (one line), or None when it can."""
+    from pgjax import envs
+    m, e = method(method_name), envs.spec(env_name)
+    if CONTINUOUS_ACTIONS in m.needs and e.action_space != envs.CONTINUOUS:
+        return (f"{method_name} needs continuous actions (a reparameterised Gaussian policy); "
+                f"{env_name}'s actions are {e.action_space}")
+    if DIFFERENTIABLE in m.needs and not e.differentiable:
+        return f"{method_name} needs differentiable dynamics; {env_name}'s step is not differentiable"
+    return None
+
+
+def markdown_table() -> str:
+    """The README's method table, generated from ``METHODS``."""
+    rows = ["| `--method` | what | function(s) | lecture |", "|---|---|---|---|"]
+    rows += [f"| `{n}` | {m.help} | {m.functions} | {m.lecture} |" for n, m in METHODS.items()]
+    return "\n".join(rows)
