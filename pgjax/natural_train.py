@@ -35,8 +35,7 @@ its state (a ``metrics`` dict: ``kl`` — the measured mean KL(π_old‖π_new) 
 copies every such dict into the iteration's metrics.
 
 KL convention: the ½ of TRPO App. C (the lecture's Eq. 11.10.9 omits it; ``pgjax.natural``). With
-δ > 0 the realised KL of the normalised step is below max_kl (≈ 0.43·max_kl on the tabular test MDP,
-0.65–0.8· on the Brax pendulums at δ = 0.1).
+δ > 0 the realised KL of the normalised step is below max_kl (measured figures: BUILD_NOTES.md).
 """
 from __future__ import annotations
 
@@ -87,6 +86,8 @@ def _ascent(grads):
 
 
 def _require(name, value, transform):
+    if value is None and name == "params":
+        raise TypeError(f"{transform}.update needs params (the KL and the step are taken at them)")
     if value is None:
         raise TypeError(f"{transform}.update needs the extra arg {name!r} (see pgjax.natural_train: "
                         f"natural_optimizer_args / empirical_npg_optimizer_args build it)")
@@ -106,8 +107,8 @@ def natural_policy_gradient(max_kl, cg_iters: int = 10) -> optax.GradientTransfo
         return NaturalState(_metrics(params, kl=0.0, step_norm=0.0))
 
     def update(grads, state, params=None, *, fvp=None, kl=None, **_):
-        _require("fvp", fvp, "natural_policy_gradient")
-        _require("kl", kl, "natural_policy_gradient")
+        for name, v in (("params", params), ("fvp", fvp), ("kl", kl)):
+            _require(name, v, "natural_policy_gradient")
         step = natural.trust_region_step(_ascent(grads), fvp, max_kl, cg_iters)
         new = optax.apply_updates(params, step)
         return step, NaturalState(_metrics(params, kl=kl(new), step_norm=optax.tree.norm(step)))
@@ -129,7 +130,7 @@ def trust_region_policy_gradient(max_kl, cg_iters: int = 10, backtrack_coef: flo
         return NaturalState(_metrics(params, kl=0.0, accepted=0.0, step_fraction=0.0, step_norm=0.0))
 
     def update(grads, state, params=None, *, fvp=None, kl=None, surrogate=None, **_):
-        for name, v in (("fvp", fvp), ("kl", kl), ("surrogate", surrogate)):
+        for name, v in (("params", params), ("fvp", fvp), ("kl", kl), ("surrogate", surrogate)):
             _require(name, v, "trust_region_policy_gradient")
         new, info = natural.trpo_step(surrogate, kl, params, _ascent(grads), fvp, max_kl, cg_iters,
                                       backtrack_coef, backtrack_iters)
@@ -184,8 +185,8 @@ def empirical_natural_gradient(beta, damping, step: StepRule,
                                     _metrics(params, kl=0.0, step_norm=0.0))
 
     def update(grads, state, params=None, *, scores=None, kl=None, **_):
-        _require("scores", scores, "empirical_natural_gradient")
-        _require("kl", kl, "empirical_natural_gradient")
+        for name, v in (("params", params), ("scores", scores), ("kl", kl)):
+            _require(name, v, "empirical_natural_gradient")
         g, unravel = ravel_pytree(_ascent(grads))
         s = jax.vmap(lambda t: ravel_pytree(t)[0])(scores)
         if s.ndim != 2 or s.shape[1] != g.size:
