@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BRAX_VENV := benchmarks/.venv-brax
 
-.PHONY: venv test demo bench bench-fast clean lock
+.PHONY: venv test demo bench bench-fast clean lock lint
 
 # constraints.txt pins the whole resolved set the project was measured with (`make lock` regenerates it).
 $(STAMP): pyproject.toml constraints.txt
@@ -19,6 +19,9 @@ venv: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -n 2 --dist loadfile --durations=15 tests
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
 
 demo: $(STAMP)
 	$(PY) -m pgjax demo --out runs/demo

@@ -28,6 +28,8 @@ class Method(NamedTuple):
     objective       a ``pgjax.objectives.Objective`` (surrogate loss and its per-rollout prepare)
     update          ``config -> update rule`` (``pgjax.train.gradient_update`` for optax steps)
     optimizer       ``(hp, total_updates, anneal_lr) -> optax.GradientTransformation``
+    optimizer_args  ``(policy, params, traj, extras, hp) -> dict`` of extra args of its update
+                    (natural-gradient transforms: the batch's Fisher products, KL, surrogate)
     minibatched     reads ``num_epochs`` and ``num_minibatches`` (else one step per rollout)
     needs           env capabilities it requires (``CONTINUOUS_ACTIONS``, ``DIFFERENTIABLE``)
     knobs           the ``HParams`` fields it reads
@@ -41,6 +43,7 @@ class Method(NamedTuple):
     knobs: Tuple[str, ...]
     update: Callable = gradient_update
     optimizer: Callable = default_optimizer
+    optimizer_args: Optional[Callable] = None
     minibatched: bool = False
     needs: FrozenSet[str] = frozenset()
 
@@ -92,13 +95,21 @@ METHODS: Dict[str, Method] = {
         _SGD + _CRITIC + ("lam", "clip_eps"), minibatched=True),
     "npg": Method(
         OBJECTIVES["gae"], "natural policy gradient on GAE advantages, KL-normalised step",
-        "Eqs. 11.10.7–11.10.12", "`natural.gauss_newton_kl_fvp`, `natural_gradient`, "
-        "`trust_region_step`", _SGD + _CRITIC + ("lam", "max_kl", "damping"),
-        update=natural_train.npg_update),
+        "Eqs. 11.10.7–11.10.12", "`natural_train.natural_policy_gradient`, "
+        "`natural.gauss_newton_kl_fvp`, `natural_gradient`, `trust_region_step`",
+        _SGD + _CRITIC + ("lam", "max_kl", "damping"), optimizer=natural_train.npg_optimizer,
+        optimizer_args=natural_train.natural_optimizer_args),
     "trpo": Method(
         OBJECTIVES["gae"], "TRPO: natural step + backtracking line search on surrogate and KL",
-        "§11.10 + Schulman et al. 2015", "`natural.trpo_step`, `kl_fvp`, `mean_kl`",
-        _SGD + _CRITIC + ("lam", "max_kl", "damping"), update=natural_train.trpo_update),
+        "§11.10 + Schulman et al. 2015", "`natural_train.trust_region_policy_gradient`, "
+        "`natural.trpo_step`, `mean_kl`", _SGD + _CRITIC + ("lam", "max_kl", "damping"),
+        optimizer=natural_train.trpo_optimizer, optimizer_args=natural_train.natural_optimizer_args),
+    "npg_empirical": Method(
+        OBJECTIVES["time_baseline"], "the lecture's NPG: running-average empirical Fisher, "
+        "KL-normalised step, on baselined reward-to-go", "Eqs. 11.10.11–11.10.12",
+        "`natural_train.empirical_natural_gradient`, `empirical_npg_optimizer`",
+        _SGD + ("max_kl", "damping", "fisher_beta"), optimizer=natural_train.empirical_npg_optimizer,
+        optimizer_args=natural_train.empirical_npg_optimizer_args),
     "apg": Method(  # the objective only shapes the loop's own rollout (metrics); apg re-simulates
         OBJECTIVES["gae"], "analytic policy gradient through the differentiable env",
         "§11.3 (back-propagation through the dynamics)", "`apg.apg_update`, `apg_loss`", _SGD,

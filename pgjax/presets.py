@@ -46,7 +46,9 @@ HPARAM_HELP = {"lr": "learning rate", "gamma": "discount γ", "lam": "GAE λ",
                "ent_coef": "entropy bonus", "vf_coef": "critic loss weight",
                "clip_eps": "PPO clipping ε", "max_grad_norm": "global gradient-norm clip",
                "max_kl": "npg/trpo KL budget per step, ½ΔθᵀFΔθ",
-               "damping": "npg/trpo Fisher damping δ (F + δI)"}
+               "damping": "npg/trpo Fisher damping δ (F + δI)",
+               "fisher_beta": "npg_empirical: running-average weight β of the empirical Fisher",
+               "npg_lambda": "npg_empirical with the fixed-λ step: Δθ = G̃⁻¹g / 2λ"}
 SETTINGS: Dict[str, tuple] = dict(STRUCTURE, **{
     f: (float, HPARAM_HELP.get(f, f.replace("_", " "))) for f in HParams._fields})
 """Every setting a preset or an override may name: ``{name: (type, help)}``."""
@@ -218,7 +220,8 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
         eval_steps=s["episode_length"], episodic=m.episodic,
         num_epochs=s.get("num_epochs", 1), num_minibatches=s.get("num_minibatches", 1),
         value_hidden=tuple(hidden), action_to_env=act, anneal_lr=s.get("anneal_lr", False),
-        optimizer=m.optimizer, update=m.update, hparams=HParams(**hp_fields),
+        optimizer=m.optimizer, optimizer_args=m.optimizer_args, update=m.update,
+        hparams=HParams(**hp_fields),
         recipe={"env": env, "method": method, "settings": _jsonable(s)})
     try:
         validate(cfg)
