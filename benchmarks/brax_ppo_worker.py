@@ -24,10 +24,11 @@ import argparse
 import json
 import math
 import os
-import platform
 import statistics
 import sys
 import time
+
+import common  # standard library at import (no pgjax in this venv)
 
 
 class _ThresholdReached(Exception):
@@ -88,7 +89,6 @@ def parse_args(argv=None):
 
 def main(argv=None):
     a = parse_args(argv)
-    import jax
     from brax import envs
     from brax.training.agents.ppo import train as ppo
 
@@ -155,12 +155,7 @@ def main(argv=None):
         # with fewer epochs, steps per epoch / the fastest epoch.
         "train_steps_per_s": _median(steady_sps) if steady_sps
         else (steps_per_epoch / min(epoch_s) if epoch_s else None),
-        "hardware": {"processor": platform.processor() or platform.machine(),
-                     "cpu_count": os.cpu_count(),
-                     "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-                     "jax_devices": [str(d) for d in jax.devices()]},
-        "versions": {"jax": jax.__version__, "brax": __import__("brax").__version__,
-                     "python": platform.python_version()},
+        "hardware": common.hardware_record(measure_speed=False),   # versions: this venv's
     }
     text = json.dumps(result, indent=1)
     if a.json:

@@ -22,18 +22,16 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
-import sys
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from pgjax import natural  # noqa: E402
-from pgjax.policies import categorical_mlp_policy, gaussian_mlp_policy  # noqa: E402
+from pgjax import natural
+from pgjax.policies import categorical_mlp_policy, gaussian_mlp_policy
 
 OBS_SIZE, NUM_ACTIONS = 32, 8
 # two hidden layers of width h: P = h² + 42h + 8 -> 1.2e3, 4.3e3, 1.0e5, 1.0e6
@@ -117,9 +115,9 @@ def main(argv=None):
     args = parser.parse_args(argv)
     widths = WIDTHS_FAST if args.fast else WIDTHS_FULL
     reps = args.reps or (5 if args.fast else 7)
+    hw = common.hardware_record(measure_speed=not args.fast)
+    print(common.hardware_line(hw), flush=True)
     t0 = time.perf_counter()
-
-    print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, devices {jax.devices()}")
     print(f"jax {jax.__version__}, float32, {args.policy} MLP {OBS_SIZE}->h->h->{NUM_ACTIONS}, N={args.batch}, "
           f"min of {reps} interleaved reps (the machine is shared: min is the least disturbed run)")
     rows = []
@@ -155,13 +153,9 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, f"fisher_{args.policy}{'_fast' if args.fast else ''}.json")
     with open(path, "w") as f:
-        json.dump(dict(hardware=dict(processor=platform.processor(), cpus=os.cpu_count(),
-                                     devices=[str(d) for d in jax.devices()]),
-                       batch=args.batch, policy=args.policy, reps=reps, rows=rows), f, indent=1)
+        json.dump(dict(hardware=hw, batch=args.batch, policy=args.policy, reps=reps, rows=rows), f, indent=1)
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     ps = [r["params"] for r in rows]
     for n in names[1:6]:

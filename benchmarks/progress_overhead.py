@@ -7,19 +7,16 @@ vmapped; compile excluded from both; measured side by side in one process.
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import sys
 import time
 
+import common
 import jax
 import numpy as np
 from tqdm import tqdm
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 from pgjax.cli import build_config  # noqa: E402
-from pgjax.train import make_parts, make_train, seed_keys  # noqa: E402
-from pgjax.xla_cpu import enable_sweep_hang_workaround  # noqa: E402
+from pgjax.train import make_parts, make_train, seed_keys
+from pgjax.xla_cpu import enable_sweep_hang_workaround
 
 
 def main(argv=None):
@@ -40,7 +37,7 @@ def main(argv=None):
                             eval_every=a.eval_every, epochs=None, minibatches=None,
                             episode_length=None, eval_envs=8)
     cfg, _ = build_config(ns)
-    print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {jax.devices()}")
+    print(common.hardware_line(common.hardware_record()), flush=True)
     keys = seed_keys(0, a.seeds)
     hp = cfg.hparams
     # Both compiled ahead of time, exactly as the CLI does for the chunk (donated runner state).

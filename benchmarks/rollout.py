@@ -11,19 +11,16 @@ side in one process; outputs depend on the final physics state and are blocked o
 from __future__ import annotations
 
 import argparse
-import os
-import platform
-import sys
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 
-sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
-from pgjax import envs  # noqa: E402
-from pgjax.policies import Policy, gaussian_mlp_policy  # noqa: E402
-from pgjax.policies.gaussian import diag_gaussian_log_prob  # noqa: E402
-from pgjax.rollout import clip_to_box, reset, rollout  # noqa: E402
+from pgjax import envs
+from pgjax.policies import Policy, gaussian_mlp_policy
+from pgjax.policies.gaussian import diag_gaussian_log_prob
+from pgjax.rollout import clip_to_box, reset, rollout
 
 
 def random_policy(action_size: int) -> Policy:
@@ -78,8 +75,7 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=100)
     p.add_argument("--reps", type=int, default=3)
     a = p.parse_args(argv)
-    print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"jax {jax.__version__} on {jax.devices()}")
+    print(common.hardware_line(common.hardware_record()), flush=True)
     print(f"B={a.batch}, T={a.steps}, backend={a.backend}, best of {a.reps} interleaved reps")
     rows = []
     for name in a.envs:
@@ -100,10 +96,10 @@ def main(argv=None):
         print(f"[{name}] bare {n / t_bare:,.0f} steps/s, pgjax {n / t_rec:,.0f}, pgjax+MLP {n / t_mlp:,.0f}",
               flush=True)
     print()
-    print("| env | bare scan steps/s | pgjax rollout steps/s | ratio | with 2×32 MLP policy | ratio |")
-    print("|---|---|---|---|---|---|")
-    for name, b, r, mm in rows:
-        print(f"| {name} | {b:,.0f} | {r:,.0f} | {r / b:.3f} | {mm:,.0f} | {mm / b:.3f} |")
+    print(common.markdown_table(
+        ["env", "bare scan steps/s", "pgjax rollout steps/s", "ratio", "with 2×32 MLP policy", "ratio"],
+        [[name, f"{b:,.0f}", f"{r:,.0f}", f"{r / b:.3f}", f"{mm:,.0f}", f"{mm / b:.3f}"]
+         for name, b, r, mm in rows]))
 
 
 if __name__ == "__main__":

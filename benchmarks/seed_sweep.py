@@ -27,21 +27,19 @@ import argparse
 import functools
 import json
 import os
-import platform
-import sys
 import time
 
+import common
+import jax
+import jax.numpy as jnp
+import numpy as np
+from rollout import bare_scan, interleaved_best
+
+from pgjax import cli, envs
+from pgjax.train import make_train, seed_keys
+from pgjax.xla_cpu import enable_sweep_hang_workaround
+
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, ".."))
-
-import jax  # noqa: E402
-import jax.numpy as jnp  # noqa: E402
-import numpy as np  # noqa: E402
-
-from pgjax import cli, envs  # noqa: E402
-from pgjax.train import make_train, seed_keys  # noqa: E402
-from pgjax.xla_cpu import enable_sweep_hang_workaround  # noqa: E402
-from rollout import bare_scan, interleaved_best  # noqa: E402
 
 EQUAL_ATOL = 1e-3   # vmapped vs sequential final params: float32 rounding only, no other difference
 
@@ -159,9 +157,7 @@ def main(argv=None):
         a.eval_envs, a.episode_length = 2, 50
         batches = [("small", a.small)]
         a.cache = a.cache if a.cache is not None else ".jax_cache"
-    if a.cache:  # compile times are then not cold; the timed runs are unaffected
-        jax.config.update("jax_compilation_cache_dir", os.path.abspath(a.cache))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    common.use_compilation_cache(a.cache)  # compile times are then not cold; timed runs unaffected
     for name in ("seeds", "small", "large", "num_steps", "iterations", "eval_envs", "episode_length",
                  "repeats"):
         if getattr(a, name) <= 0:
@@ -169,14 +165,8 @@ def main(argv=None):
     if a.seed_batch < 0 or (a.seed_batch and a.seeds % a.seed_batch):
         p.error(f"--seed-batch must be 0 or divide --seeds={a.seeds}")
 
-    aff = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None
-    hw = {"processor": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
-          "affinity": aff, "jax": jax.__version__, "jax_devices": [str(d) for d in jax.devices()],
-          "XLA_FLAGS": os.environ.get("XLA_FLAGS", ""),
-          "loadavg": os.getloadavg() if hasattr(os, "getloadavg") else None}
-    print(f"hardware: processor={hw['processor']!r} cpu_count={hw['cpu_count']} affinity={aff} "
-          f"jax={hw['jax']} devices={hw['jax_devices']} XLA_FLAGS={hw['XLA_FLAGS']!r} "
-          f"loadavg={hw['loadavg']}", flush=True)
+    hw = common.hardware_record(measure_speed=not a.fast)  # the speed is measured under the flag
+    print(common.hardware_line(hw), flush=True)
     if a.cache:
         print(f"compilation cache: {a.cache} (compile figures are not cold)", flush=True)
     sizes = sorted({b for _, b in batches} | {b * a.seeds for _, b in batches})
@@ -196,10 +186,9 @@ def main(argv=None):
                    if a.seed_batch else "")
         print(f"[{label}] sequential {r['seq_s']:.2f} s, vmapped {r['vmap_s']:.2f} s → {r['speedup']:.2f}×"
               f"{grouped} (compile {r['compile_seq_s']:.1f} / {r['compile_vmap_s']:.1f} s)", flush=True)
-    load_end = os.getloadavg() if hasattr(os, "getloadavg") else None
+    load_end = common.loadavg()
     print()
-    print(f"hardware: {hw['processor']}, {hw['cpu_count']} CPUs (affinity {aff}), {hw['jax_devices']}, "
-          f"default XLA threading; load average at start {hw['loadavg']}, at end {load_end}")
+    print(f"{common.hardware_line(hw)}; default XLA threading; load average at end {load_end}")
     print(f"{a.env} ({a.backend}), gae, {a.seeds} seeds, {a.iterations} iterations of {a.num_steps} steps, "
           f"eval {a.eval_envs} envs × {a.episode_length} steps at the end; best of {a.repeats}")
     gcol = f"sweep_seeds(seed_batch={a.seed_batch}) (s)"

@@ -13,13 +13,7 @@ from __future__ import annotations
 
 import argparse
 import faulthandler
-import os
-import sys
 import time
-
-HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, ".."))
-sys.path.insert(0, HERE)
 
 
 def main(argv=None):
@@ -34,13 +28,15 @@ def main(argv=None):
     from pgjax.xla_cpu import enable_sweep_hang_workaround
     if not a.no_workaround:
         enable_sweep_hang_workaround()
+    import common
     import jax
     import jax.numpy as jnp
     import numpy as np
     from seed_sweep import build
+
     from pgjax.train import make_train, seed_keys
 
-    print(f"jax {jax.__version__}, {os.cpu_count()} CPUs, XLA_FLAGS={os.environ.get('XLA_FLAGS', '')!r}")
+    print(common.hardware_line(common.hardware_record(measure_speed=False)), flush=True)
     train = make_train(build("inverted_pendulum", "mjx", a.num_envs, 32, a.iterations, 4, 1000))
     keys = seed_keys(0, a.seeds)
     t = time.perf_counter()

@@ -25,9 +25,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import subprocess
 import time
+
+import common  # standard library only at import: the Jumanji worker's venv has it too
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_JUMANJI_PY = os.path.join(HERE, ".venv-jumanji", "bin", "python")
@@ -165,13 +166,6 @@ def _parse_size(s):
     return int(w), int(h)
 
 
-def _hardware():
-    import jax
-    return (f"processor={platform.processor() or platform.machine()!r} cpu_count={os.cpu_count()} "
-            f"affinity={len(os.sched_getaffinity(0)) if hasattr(os, 'sched_getaffinity') else '?'} "
-            f"jax={jax.__version__} devices={jax.devices()}")
-
-
 # (obs features, auto-reset): the third drops the features, the game engine alone.
 ENV_VARIANTS = (("dellacherie", True), ("bertsekas", True), ("dellacherie", False), (None, False))
 
@@ -182,9 +176,7 @@ def _variant(feature_set, auto_reset):
 
 
 def _plot(rows, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     env_rows = [r for r in rows if r[0].startswith("game steps/s")]
     fig, ax = plt.subplots(figsize=(7, 0.5 + 0.45 * len(env_rows)))
     labels, ours, peers = zip(*env_rows)
@@ -226,7 +218,8 @@ def main(argv=None):
         print(json.dumps(res))
         return res
 
-    print(_hardware(), flush=True)
+    hw = common.hardware_record(measure_speed=not args.fast)
+    print(common.hardware_line(hw), flush=True)
     print(f"batch={args.batch} steps={args.steps} repeats={args.repeats} (best of repeats)", flush=True)
     rows, results = [], {}
     for w, h in args.sizes:
@@ -267,7 +260,7 @@ def main(argv=None):
         print(f"| {name} | {ours:,.0f} | {peer_s} | {ratio} |")
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "tetris.json"), "w") as f:
-        json.dump({"hardware": _hardware(), "args": vars(args), "results": results}, f, indent=1,
+        json.dump({"hardware": hw, "args": vars(args), "results": results}, f, indent=1,
                   default=str)
     _plot(rows, os.path.join(args.out, "tetris.png"))
     print(f"wrote {os.path.join(args.out, 'tetris.json')} and tetris.png", flush=True)

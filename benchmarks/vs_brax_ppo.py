@@ -33,15 +33,15 @@ import argparse
 import json
 import math
 import os
-import platform
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
 
+import common
+
 HERE = os.path.dirname(os.path.abspath(__file__))
-sys.path.insert(0, os.path.join(HERE, ".."))
 DEFAULT_BRAX_PY = os.path.join(HERE, ".venv-brax", "bin", "python")
 WORKER = os.path.join(HERE, "brax_ppo_worker.py")
 
@@ -59,14 +59,6 @@ FAST_BRAX = dict(num_timesteps=1920, num_envs=32, batch_size=32, num_minibatches
                  num_eval_envs=4, episode_length=200)
 FAST_PGJAX = dict(num_envs=16, num_steps=8, iterations=6, eval_every=2, episode_length=200,
                   eval_envs=4)
-
-
-def hardware() -> dict:
-    import jax
-    return {"processor": platform.processor() or platform.machine(), "cpu_count": os.cpu_count(),
-            "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-            "jax": jax.__version__, "jax_devices": [str(d) for d in jax.devices()],
-            "loadavg": os.getloadavg() if hasattr(os, "getloadavg") else None}
 
 
 def first_reaching(curve, threshold):
@@ -251,9 +243,7 @@ def table(results) -> str:
 
 
 def plot(results, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     n = len(results)
     fig, axes = plt.subplots(2, n, figsize=(5.5 * n, 7), squeeze=False)
     for j, (env_name, res) in enumerate(results.items()):
@@ -315,7 +305,8 @@ def rescore(a):
         brax = rethreshold(res["brax"], thr) if res["brax"] else None
         results[env_name] = compare(brax, [rethreshold(r, thr) for r in res["pgjax"]], thr)
     hw = saved["hardware"]
-    print(f"rescored {a.rescore} (measured on {hw['processor']}, {hw['cpu_count']} CPUs, load average at "
+    print(f"rescored {a.rescore} (measured on {hw.get('cpu_model', hw.get('processor'))}, {hw['cpu_count']} "
+          f"CPUs, load average at "
           f"start {hw['loadavg']}, at end {saved.get('loadavg_end')})")
     print(table(results))
     out = os.path.splitext(a.rescore)[0] + "_rescored.json"
@@ -356,13 +347,9 @@ def main(argv=None):
         a.cache = a.cache if a.cache is not None else ".jax_cache"
         a.full = True          # tiny budgets reach no threshold: run every chunk
 
-    import jax
-    if a.cache:
-        jax.config.update("jax_compilation_cache_dir", os.path.abspath(a.cache))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    hw = hardware()
-    print(f"hardware: processor={hw['processor']!r} cpu_count={hw['cpu_count']} affinity={hw['affinity']} "
-          f"jax={hw['jax']} devices={hw['jax_devices']} loadavg={hw['loadavg']}", flush=True)
+    common.use_compilation_cache(a.cache)
+    hw = common.hardware_record(measure_speed=not (a.fast or a.rescore))
+    print(common.hardware_line(hw), flush=True)
     if a.cache:
         print(f"compilation cache: {a.cache} (compile figures are not cold)", flush=True)
     if a.rescore:
@@ -373,10 +360,9 @@ def main(argv=None):
         brax = None if a.skip_brax else run_brax(env_name, a, thr)
         rows = [run_pgjax(env_name, est, a, thr) for est in a.estimators]
         results[env_name] = compare(brax, rows, thr)
-    hw_end = os.getloadavg() if hasattr(os, "getloadavg") else None
+    hw_end = common.loadavg()
     print()
-    print(f"hardware: {hw['processor']}, {hw['cpu_count']} CPUs (affinity {hw['affinity']}), "
-          f"{hw['jax_devices']}; load average at start {hw['loadavg']}, at end {hw_end}")
+    print(f"{common.hardware_line(hw)}; load average at end {hw_end}")
     print(table(results))
     print("\ncompile: pgjax measured (jit init + AOT compile of run_chunk); Brax estimated (wall − "
           "epochs × steady epoch − evals × steady eval). train env steps/s exclude evals and compile.")

@@ -16,15 +16,14 @@ import subprocess
 import sys
 import time
 
-HERE = os.path.dirname(os.path.abspath(__file__))
+import common
 
 
 def child(batches):
-    sys.path.insert(0, os.path.join(HERE, ".."))
-    sys.path.insert(0, HERE)
     import jax
     import numpy as np
     from seed_sweep import build
+
     from pgjax.train import make_train, seed_keys
 
     keys = [np.asarray(k) for k in np.asarray(seed_keys(0, 8))]
@@ -51,9 +50,10 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.child:
         return child(a.batches)
-    sys.path.insert(0, os.path.join(HERE, ".."))
     from pgjax.xla_cpu import SWEEP_HANG_FLAG
     base = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if f != SWEEP_HANG_FLAG)
+    hw = common.hardware_record()  # this process runs without the flag; the timed runs are children
+    print(common.hardware_line(hw), flush=True)
     results = {"without": [], "with": []}
     for i in range(a.pairs):
         for side, flags in (("without", base), ("with", (base + " " + SWEEP_HANG_FLAG).strip())):
@@ -63,14 +63,15 @@ def main(argv=None):
                                check=True)
             line = [ln for ln in r.stdout.splitlines() if ln.startswith("RESULT ")][-1]
             results[side].append({int(k): v for k, v in json.loads(line[7:]).items()})
-    print(f"\n{os.cpu_count()} CPUs; s per single-seed run, best of 3 per process; flag {SWEEP_HANG_FLAG}")
-    print("| per-seed envs | without (per process) | with (per process) | with / without (best vs best) |")
-    print("|---|---|---|---|")
+    print(f"\n{common.hardware_line(hw)}\ns per single-seed run, best of 3 per process; flag {SWEEP_HANG_FLAG}")
+    rows = []
     for b in a.batches:
         wo = [r[b] for r in results["without"]]
         wi = [r[b] for r in results["with"]]
-        print(f"| {b} | {', '.join(f'{x:.3f}' for x in wo)} | {', '.join(f'{x:.3f}' for x in wi)} | "
-              f"{min(wi) / min(wo):.3f} |")
+        rows.append([b, ", ".join(f"{x:.3f}" for x in wo), ", ".join(f"{x:.3f}" for x in wi),
+                     f"{min(wi) / min(wo):.3f}"])
+    print(common.markdown_table(["per-seed envs", "without (per process)", "with (per process)",
+                                 "with / without (best vs best)"], rows))
     return results
 
 

@@ -29,9 +29,9 @@ from __future__ import annotations
 import argparse
 import functools
 import os
-import platform
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -147,18 +147,8 @@ def learning_curves(env, policy, hp, args, key):
     return out
 
 
-def _table(title, header, rows):
-    print(f"\n{title}")
-    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
-    print("  " + "  ".join(str(h).rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  " + "  ".join(str(c).rjust(w) for c, w in zip(r, widths)))
-
-
 def _plot(stats, horizons, curves, args, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
     names = [n for n in stats if not n.startswith("APG") or n.endswith(f"h={horizons[-1]}")]
     y = np.arange(len(names))
@@ -219,14 +209,12 @@ def main(argv=None):
         ap.error(f"--iterations must be a multiple of {args.eval_every}")
     T = args.num_steps
     horizons = sorted({max(1, T // 4), T} if f else {h for h in (10, 25, 50) if h < T} | {T})
-    if args.cache:
-        jax.config.update("jax_compilation_cache_dir", args.cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    common.use_compilation_cache(args.cache)
     os.makedirs(args.out, exist_ok=True)
     t_start = time.time()
+    print(common.hardware_line(common.hardware_record(measure_speed=not f)), flush=True)
     print(f"inverted_pendulum ({args.backend}), B={args.num_envs}, T={args.num_steps}, "
-          f"R={args.batches}; {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"{jax.devices()}", flush=True)
+          f"R={args.batches}", flush=True)
 
     env = make_env("inverted_pendulum", args.episode_length, backend=args.backend)
     obs_size = jax.eval_shape(lambda k: env.reset(k).obs, jax.random.PRNGKey(0)).shape[0]
@@ -243,22 +231,24 @@ def main(argv=None):
     is_std = ravel_pytree({"mean": jax.tree.map(jnp.zeros_like, params["policy"]["mean"]),
                            "log_std": jnp.ones_like(params["policy"]["log_std"])})[0] > 0
     stats = gradient_stats(samples, ref, {"μ-net": np.asarray(~is_std), "log σ": np.asarray(is_std)})
-    _table(f"Gradient estimates at θ0 over {args.batches} batches of {args.num_envs}×"
-           f"{args.num_steps} (v = tr Cov/‖E ĝ‖², overall and for the mean-network and log σ "
-           f"parameters; cos: with the mean of '{ref}'; APG with the env reward is exactly 0)",
-           ["method", "non-finite", "‖E ĝ‖", "max ‖ĝ‖", "tr Cov", "v", "v μ-net", "v log σ", "cos"],
-           [[n, f"{s['nonfinite']}/{s['batches']}", f"{s['mean_norm']:.3g}", f"{s['max_norm']:.3g}",
-             f"{s['tr_cov']:.3g}", f"{s['norm_var']:.3g}", f"{s['norm_var[μ-net]']:.3g}",
-             f"{s['norm_var[log σ]']:.3g}", f"{s['cos_ref']:+.2f}"] for n, s in stats.items()])
+    common.print_table(f"Gradient estimates at θ0 over {args.batches} batches of {args.num_envs}×"
+                       f"{args.num_steps} (v = tr Cov/‖E ĝ‖², overall and for the mean-network and log σ "
+                       f"parameters; cos: with the mean of '{ref}'; APG with the env reward is exactly 0)",
+                       ["method", "non-finite", "‖E ĝ‖", "max ‖ĝ‖", "tr Cov", "v", "v μ-net", "v log σ",
+                        "cos"],
+                       [[n, f"{s['nonfinite']}/{s['batches']}", f"{s['mean_norm']:.3g}", f"{s['max_norm']:.3g}",
+                         f"{s['tr_cov']:.3g}", f"{s['norm_var']:.3g}", f"{s['norm_var[μ-net]']:.3g}",
+                         f"{s['norm_var[log σ]']:.3g}", f"{s['cos_ref']:+.2f}"] for n, s in stats.items()])
 
     print("\nlearning curves:", flush=True)
     curves = learning_curves(env, policy, hp, args, k_train)
-    _table(f"Learning curves: eval return (deterministic policy, env reward, max "
-           f"{args.episode_length}) every {args.eval_every} iterations; lr {args.lr}, "
-           f"APG truncation {args.truncation or 'none'}",
-           ["method", *[f"it {(i + 1) * args.eval_every}" for i in range(args.iterations // args.eval_every)],
-            "skipped updates"],
-           [[n, *[f"{v:.1f}" for v in c["eval"]], int(c["nonfinite"].sum())] for n, c in curves.items()])
+    common.print_table(f"Learning curves: eval return (deterministic policy, env reward, max "
+                       f"{args.episode_length}) every {args.eval_every} iterations; lr {args.lr}, "
+                       f"APG truncation {args.truncation or 'none'}",
+                       ["method", *[f"it {(i + 1) * args.eval_every}"
+                                    for i in range(args.iterations // args.eval_every)], "skipped updates"],
+                       [[n, *[f"{v:.1f}" for v in c["eval"]], int(c["nonfinite"].sum())]
+                        for n, c in curves.items()])
 
     path = os.path.join(args.out, "apg_vs_likelihood_ratio.png")
     _plot(stats, horizons, curves, args, path)

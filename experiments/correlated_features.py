@@ -27,16 +27,15 @@ from __future__ import annotations
 
 import argparse
 import os
-import sys
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from pgjax import natural  # noqa: E402
-from pgjax.policies import gibbs_policy  # noqa: E402
+from pgjax import natural
+from pgjax.policies import gibbs_policy
 
 NUM_COPIES = 100
 
@@ -65,7 +64,8 @@ def tetris_states(seed: int, n: int, width: int = 10, height: int = 20, num_game
     Reward of a placement: rows it clears − holes it leaves (a one-step proxy of the long-run value:
     lines score, holes cost future lines; deterministic given the state, so the exact J needs no MC).
     """
-    from pgjax.envs import tetris  # imported here: the synthetic problem does not need the env
+    # imported here: the synthetic problem does not need the env
+    from pgjax.envs import tetris
     keep = 4
     steps = keep * -(-n // num_games)
     w_holes, w_height = TETRIS_PLAY_WEIGHTS
@@ -160,6 +160,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
     num_states = args.states or (64 if args.fast else 512)
     num_updates = args.updates or (25 if args.fast else 150)
+    print(common.hardware_line(common.hardware_record(measure_speed=not args.fast)), flush=True)
     t0 = time.perf_counter()
 
     with jax.enable_x64(True):
@@ -234,9 +235,7 @@ def main(argv=None):
         results.update(curves=curves, natural_curve_gap=gap, vanilla_curve_gap=gap_vanilla, best=best)
 
     os.makedirs(args.out, exist_ok=True)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     styles = {("vanilla", 1): "C0-", ("vanilla", 2): "C0--", ("natural", 1): "C1-", ("natural", 2): "C1:"}
     for key, js in curves.items():

@@ -15,20 +15,13 @@ import argparse
 import os
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from pgjax import cpi
 from pgjax.exact import random_mdp
-
-
-def _table(title, header, rows):
-    print(f"\n{title}")
-    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
-    print("  " + "  ".join(str(h).ljust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  " + "  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
 
 
 def _optimal_return(mdp, gamma, iters=2000):
@@ -54,6 +47,7 @@ def main(argv=None):
         args.iters, args.seeds, args.states = 10, 2, 5
     alphas = [0.0, 0.5, 0.8, 0.9, 0.95]
     os.makedirs(args.out, exist_ok=True)
+    print(common.hardware_line(common.hardware_record(measure_speed=not args.fast)), flush=True)
     t0 = time.time()
 
     with jax.enable_x64(True):
@@ -92,17 +86,17 @@ def main(argv=None):
         tail = J[i][:, args.iters // 2:].std(1).mean()
         rows.append([f"{a:.2f}", *(f"{m[c]:.4f}" for c in cols), f"{np.mean(dJ[i] < -1e-12):.2f}",
                      f"{tail:.4f}", f"{bound_ok[i]:.2f}"])
-    _table(f"J(pi_k)/J* (mean over seeds), noisy Q (q_noise={args.q_noise}); alpha = weight on old policy",
-           ["alpha", *(f"k={c}" for c in cols), "frac dJ<0", "std J 2nd half", "dJ>=KL bound"], rows)
+    common.print_table(f"J(pi_k)/J* (mean over seeds), noisy Q (q_noise={args.q_noise}); "
+                       "alpha = weight on old policy",
+                       ["alpha", *(f"k={c}" for c in cols), "frac dJ<0", "std J 2nd half", "dJ>=KL bound"], rows)
     if not args.fast:
-        _table(f"Monte-Carlo Q (4 rollouts x 30 steps per (s,a)), alpha={mc_alpha}",
-               ["iters", "J0/J*", "J_final/J*", "frac dJ<0", "dJ>=KL bound"],
-               [[mc_iters, f"{J_mc[:, 0].mean():.4f}", f"{J_mc[:, -1].mean():.4f}",
-                 f"{np.mean(dJ_mc < -1e-12):.2f}", f"{np.mean(dJ_mc >= np.asarray(res_mc.bound) - 1e-9):.2f}"]])
+        common.print_table(f"Monte-Carlo Q (4 rollouts x 30 steps per (s,a)), alpha={mc_alpha}",
+                           ["iters", "J0/J*", "J_final/J*", "frac dJ<0", "dJ>=KL bound"],
+                           [[mc_iters, f"{J_mc[:, 0].mean():.4f}", f"{J_mc[:, -1].mean():.4f}",
+                             f"{np.mean(dJ_mc < -1e-12):.2f}",
+                             f"{np.mean(dJ_mc >= np.asarray(res_mc.bound) - 1e-9):.2f}"]])
 
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
     for i, a in enumerate(alphas):
         ax[0].plot(J[i].mean(0), label=f"alpha={a}")

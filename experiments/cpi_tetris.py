@@ -29,20 +29,18 @@ import argparse
 import functools
 import json
 import os
-import platform
-import sys
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from pgjax import cpi, envs  # noqa: E402
-from pgjax import estimators as est  # noqa: E402
-from pgjax.envs import tetris  # noqa: E402
-from pgjax.policies import gibbs_policy  # noqa: E402
-from pgjax.rollout import evaluate_episodes, reset, rollout  # noqa: E402
+from pgjax import cpi, envs
+from pgjax import estimators as est
+from pgjax.envs import tetris
+from pgjax.policies import gibbs_policy
+from pgjax.rollout import evaluate_episodes, reset, rollout
 
 UNCAPPED = 10_000_000
 
@@ -95,7 +93,8 @@ def main(argv=None):
     if not 0 < a.margin < a.steps:
         raise SystemExit(f"--margin must be in (0, --steps), got {a.margin} with --steps {a.steps}")
 
-    print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {jax.devices()}")
+    hw = common.hardware_record(measure_speed=not fast)
+    print(common.hardware_line(hw), flush=True)
     print(f"Tetris {a.width}x{a.height}, Bertsekas features; α ∈ {list(alphas)}; {a.iters} iterations of "
           f"{a.games} games × {a.steps} placements; γ = {a.gamma}; eval: stochastic mixture, "
           f"{a.eval_games} games cut at {a.max_pieces} pieces", flush=True)
@@ -153,9 +152,7 @@ def main(argv=None):
     print(f"(eval games cut at the limit: {cut:.0f}; wall {wall:.0f}s)")
 
     os.makedirs(a.out, exist_ok=True)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, al in enumerate(alphas):
         lab = f"α = {al:g}" + (" (API)" if al == 0 else "")
@@ -171,7 +168,7 @@ def main(argv=None):
     fig_path = os.path.join(a.out, "cpi_tetris.png")
     fig.savefig(fig_path, dpi=120)
     plt.close(fig)
-    res = dict(alphas=alphas.tolist(), J=J.tolist(), evals=evals, wall_s=wall, args=vars(a))
+    res = dict(alphas=alphas.tolist(), J=J.tolist(), evals=evals, wall_s=wall, args=vars(a), hardware=hw)
     with open(os.path.join(a.out, "cpi_tetris.json"), "w") as f:
         json.dump(res, f)
     print(f"figure: {fig_path}")

@@ -32,6 +32,7 @@ import functools
 import os
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -217,26 +218,16 @@ def bias_variance(horizon: int, gamma: float, ns, reps: int, key, progress=True)
     return rows, g_exact
 
 
-def _table(title, header, rows):
-    print(f"\n{title}")
-    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
-    print("  " + "  ".join(str(h).rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  " + "  ".join(str(c).rjust(w) for c, w in zip(r, widths)))
-
-
 def _print_rows(title, rows):
-    _table(title, ["estimator", "N", "batches", "rel bias", "noise floor", "max|z|", "tr Cov",
-                   "N·tr Cov", "MSE", "MSE/‖∇J‖²"],
-           [[r["estimator"], r["N"], r["R"], f"{r['rel_bias']:.3f}", f"{r['noise_floor']:.3f}",
-             f"{r['max_z']:.1f}", f"{r['tr_cov']:.3g}", f"{r['n_tr_cov']:.3g}", f"{r['mse']:.3g}",
-             f"{r['rel_mse']:.3g}"] for r in rows])
+    common.print_table(title, ["estimator", "N", "batches", "rel bias", "noise floor", "max|z|",
+                               "tr Cov", "N·tr Cov", "MSE", "MSE/‖∇J‖²"],
+                       [[r["estimator"], r["N"], r["R"], f"{r['rel_bias']:.3f}", f"{r['noise_floor']:.3f}",
+                         f"{r['max_z']:.1f}", f"{r['tr_cov']:.3g}", f"{r['n_tr_cov']:.3g}", f"{r['mse']:.3g}",
+                         f"{r['rel_mse']:.3g}"] for r in rows])
 
 
 def _plot(results, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for label, rows in results.items():
         names = sorted({r["estimator"] for r in rows}, key=[r["estimator"] for r in rows].index)
@@ -277,9 +268,7 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cache", default=".jax_cache", help="persistent compilation cache ('' = none)")
     args = ap.parse_args(argv)
-    if args.cache:
-        jax.config.update("jax_compilation_cache_dir", args.cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    common.use_compilation_cache(args.cache)
     horizon = args.horizon or (10 if args.fast else 20)
     ns = (10, 100) if args.fast else (10, 100, 1000, 10000)
     reps = 50 if args.fast else 400
@@ -289,11 +278,12 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     t0 = time.time()
 
+    print(common.hardware_line(common.hardware_record(measure_speed=not args.fast)), flush=True)
     print(f"LQR double integrator, T={horizon}, σ={SIGMA}, W={NOISE}·I, x0 ~ N(0, I), "
           f"K0={system()[-1].tolist()}")
     checks = reference_checks(horizon, mc, key)
-    _table(f"Exact reference ∇J checks ({mc} Monte-Carlo samples)", ["check", "value"],
-           [[k, f"{v:.2e}" if "rel" in k else f"{v:+.2f}"] for k, v in checks.items()])
+    common.print_table(f"Exact reference ∇J checks ({mc} Monte-Carlo samples)", ["check", "value"],
+                       [[k, f"{v:.2e}" if "rel" in k else f"{v:+.2f}"] for k, v in checks.items()])
     J, g = exact_reference(horizon)
     print(f"  J(θ0) = {J:.4f}; ∇J = {dict(zip(PARAM_NAMES, np.round(g, 4).tolist()))}")
 

@@ -18,6 +18,7 @@ import argparse
 import os
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -25,14 +26,6 @@ import optax
 import scipy.linalg as sla
 
 from pgjax import lqr
-
-
-def _table(title, header, rows):
-    print(f"\n{title}")
-    widths = [max(len(str(h)), *(len(str(r[i])) for r in rows)) for i, h in enumerate(header)]
-    print("  " + "  ".join(str(h).ljust(w) for h, w in zip(header, widths)))
-    for r in rows:
-        print("  " + "  ".join(str(c).ljust(w) for c, w in zip(r, widths)))
 
 
 def _first_below(values, tol):
@@ -55,8 +48,8 @@ def riccati_errors(systems, horizon):
              "P_infinite_vs_scipy_dare": float(np.max(np.abs(P_inf - P_scipy)))}
         out[s.name] = e
         rows.append([s.name] + [f"{v:.1e}" for v in e.values()])
-    _table(f"1. Riccati via autodiff (horizon {horizon}) — max abs errors",
-           ["system", "K grad-closed", "V grad-closed", "V_0 grad-scipy", "P_inf-scipy"], rows)
+    common.print_table(f"1. Riccati via autodiff (horizon {horizon}) — max abs errors",
+                       ["system", "K grad-closed", "V grad-closed", "V_0 grad-scipy", "P_inf-scipy"], rows)
     return out
 
 
@@ -85,10 +78,10 @@ def open_loop(systems, horizon, steps, momentum=True):
         rows.append([s.name, f"{res['condition_number']:.3g}", res["gd"],
                      f"{res['gd_final_gap']:.1e}", res.get("nesterov", "-"),
                      "-" if nesterov_gap is None else f"{nesterov_gap:.1e}"])
-    _table(f"2. Open-loop gradient descent, T = {horizon}, x0 = 1, {steps} steps "
-           "(iterations to relative gap ≤ 1e-6; -1 = not reached)",
-           ["system", "cond(∇²J)", "GD iters", "GD final gap", "Nesterov iters",
-            "Nesterov final gap"], rows)
+    common.print_table(f"2. Open-loop gradient descent, T = {horizon}, x0 = 1, {steps} steps "
+                       "(iterations to relative gap ≤ 1e-6; -1 = not reached)",
+                       ["system", "cond(∇²J)", "GD iters", "GD final gap", "Nesterov iters",
+                        "Nesterov final gap"], rows)
     return out, curves
 
 
@@ -118,8 +111,9 @@ def policy_optimisation(systems, gd_iters, ng_iters, fazel=True):
                      f"{float(lqr.policy_cost(A, B, Q, R, K_star, S0)):.4g}", res.get("gradient", "-"),
                      res["natural"], res.get("natural_fazel_step", "-"), f"{float(eta_f):.3g}",
                      res["gauss_newton"]])
-    _table("3. Exact policy optimisation from K0 (iterations to ‖K−K*‖/‖K*‖ ≤ 1e-8; -1 = not reached)",
-           ["system", "C(K0)", "C(K*)", "GD", "NG", "NG Fazel η", "Fazel η", "GN (=PI)"], rows)
+    common.print_table("3. Exact policy optimisation from K0 "
+                       "(iterations to ‖K−K*‖/‖K*‖ ≤ 1e-8; -1 = not reached)",
+                       ["system", "C(K0)", "C(K*)", "GD", "NG", "NG Fazel η", "Fazel η", "GN (=PI)"], rows)
     return out, curves
 
 
@@ -140,15 +134,14 @@ def model_based(systems, sample_counts, horizon):
             out[(s.name, n)] = {"rel_err_vs_finite": rel_T, "max_z": z,
                                 "finite_vs_infinite": bias}
             rows.append([s.name, n, f"{rel_T:.2e}", f"{z:.2f}", f"{bias:.1e}"])
-    _table(f"4. Model-based gradient: mean of jax.grad through {horizon}-step rollouts, K = (K0+K*)/2",
-           ["system", "samples", "‖ĝ−∇C_T‖/‖∇C_T‖", "max |z|", "‖∇C_T−∇C‖/‖∇C‖"], rows)
+    common.print_table(f"4. Model-based gradient: mean of jax.grad through {horizon}-step rollouts, "
+                       "K = (K0+K*)/2",
+                       ["system", "samples", "‖ĝ−∇C_T‖/‖∇C_T‖", "max |z|", "‖∇C_T−∇C‖/‖∇C‖"], rows)
     return out
 
 
 def plot(ol_curves, pg_curves, path):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     styles = {"gd": "-", "gradient": "-", "nesterov": "--", "natural": "--",
               "natural_fazel_step": ":", "gauss_newton": "-."}
@@ -174,6 +167,7 @@ def main(argv=None):
     parser.add_argument("--out", default=os.path.join("experiments", "out"))
     args = parser.parse_args(argv)
     os.makedirs(args.out, exist_ok=True)
+    print(common.hardware_line(common.hardware_record(measure_speed=not args.fast)), flush=True)
     systems = (lqr.double_integrator(), lqr.random_stable_system())
     t0 = time.perf_counter()
     with jax.enable_x64(True):

@@ -31,23 +31,29 @@ from __future__ import annotations
 import argparse
 import os
 import statistics
-import sys
 import time
 from typing import NamedTuple
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from pgjax import envs, natural  # noqa: E402
-from pgjax.natural_train import npg_update, trpo_update  # noqa: E402
-from pgjax.networks import value_init  # noqa: E402
-from pgjax.objectives import OBJECTIVES  # noqa: E402
-from pgjax.policies import gaussian_mlp_policy  # noqa: E402
-from pgjax.rollout import Trajectory, clip_to_box  # noqa: E402
-from pgjax.train import HParams, TrainConfig, default_optimizer, gradient_update, make_train, sweep_seeds  # noqa: E402
-from pgjax.xla_cpu import enable_sweep_hang_workaround  # noqa: E402
+from pgjax import envs, natural
+from pgjax.natural_train import npg_update, trpo_update
+from pgjax.networks import value_init
+from pgjax.objectives import OBJECTIVES
+from pgjax.policies import gaussian_mlp_policy
+from pgjax.rollout import Trajectory, clip_to_box
+from pgjax.train import (
+    HParams,
+    TrainConfig,
+    default_optimizer,
+    gradient_update,
+    make_train,
+    sweep_seeds,
+)
+from pgjax.xla_cpu import enable_sweep_hang_workaround
 
 METHODS = ("vanilla", "npg", "trpo")        # index = the switch branch
 RULES = (gradient_update, npg_update, trpo_update)
@@ -58,18 +64,9 @@ ENVS = {"inverted_pendulum": dict(hidden=(32, 32), iterations=60),
         "inverted_double_pendulum": dict(hidden=(64, 64), iterations=60)}
 
 
-class ArmHParams(NamedTuple):
-    """``HParams`` plus the index of the update rule (a pytree leaf, so arms can be vmapped)."""
-    lr: float
-    gamma: float
-    lam: float
-    ent_coef: float
-    vf_coef: float
-    clip_eps: float
-    max_grad_norm: float
-    max_kl: float
-    damping: float
-    method: int
+# ``HParams`` plus the index of the update rule (a pytree leaf, so arms can be vmapped); built from
+# HParams' fields so that it follows them.
+ArmHParams = NamedTuple("ArmHParams", [*((f, float) for f in HParams._fields), ("method", int)])
 
 
 def switch_update(config):
@@ -236,9 +233,7 @@ def print_table(results):
 
 
 def plot(results, path, seeds):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     colors = {"vanilla": "tab:blue", "npg": "tab:orange", "trpo": "tab:green"}
     fig, axes = plt.subplots(1, len(results), figsize=(6 * len(results), 4.2), squeeze=False)
     for ax, (name, res) in zip(axes[0], results.items()):
@@ -284,9 +279,7 @@ def main(argv=None):
     parser.add_argument("--out", default=os.path.join("experiments", "out"))
     args = parser.parse_args(argv)
     enable_sweep_hang_workaround()  # seeds are vmapped; before JAX's first computation
-    if args.cache:
-        jax.config.update("jax_compilation_cache_dir", args.cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    common.use_compilation_cache(args.cache)
     names = args.envs.split(",") if args.envs else (["inverted_pendulum"] if args.fast else list(ENVS))
     for n in names:
         if n not in ENVS:
@@ -296,8 +289,9 @@ def main(argv=None):
     args.max_kls = args.max_kls or ([0.02] if args.fast else [0.02])
     if args.fast:
         args.timing_repeats = min(args.timing_repeats, 2)
+    print(common.hardware_line(common.hardware_record(measure_speed=not args.fast)), flush=True)
     t_start = time.perf_counter()
-    print(f"devices: {jax.devices()}, {os.cpu_count()} CPUs; backend {args.backend}", flush=True)
+    print(f"backend {args.backend}", flush=True)
 
     # Pipeline over 2 threads (XLA compiles and runs without the GIL): each env's program starts
     # compiling as soon as it is traced, so tracing env 2 overlaps compiling env 1, and running

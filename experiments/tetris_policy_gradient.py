@@ -47,23 +47,21 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
-import sys
 import time
 
+import common
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
-from pgjax import envs  # noqa: E402
-from pgjax.envs import tetris  # noqa: E402
-from pgjax.natural_train import empirical_npg_optimizer, empirical_npg_optimizer_args  # noqa: E402
-from pgjax.objectives import OBJECTIVES  # noqa: E402
-from pgjax.policies import gibbs_policy  # noqa: E402
-from pgjax.rollout import evaluate_episodes  # noqa: E402
-from pgjax.train import HParams, TrainConfig, make_parts  # noqa: E402
+from pgjax import envs
+from pgjax.envs import tetris
+from pgjax.natural_train import empirical_npg_optimizer, empirical_npg_optimizer_args
+from pgjax.objectives import OBJECTIVES
+from pgjax.policies import gibbs_policy
+from pgjax.rollout import evaluate_episodes
+from pgjax.train import HParams, TrainConfig, make_parts
 
 UNCAPPED = 10_000_000   # EpisodeWrapper limit standing in for 'no cap' (float32 step counter)
 
@@ -176,9 +174,8 @@ def main(argv=None):
     args.steps = args.steps or (20 if fast else 100)
     args.eval_games = args.eval_games or (8 if fast else 32)
     args.eval_every = args.eval_every or (3 if fast else 15)
+    print(common.hardware_line(common.hardware_record(measure_speed=not fast)), flush=True)
     t_start = time.perf_counter()
-
-    print(f"hardware: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, {jax.devices()}")
     print(f"Tetris {args.width}x{args.height}, Bertsekas features (d = {2 * args.width + 2}), "
           + (f"games uncapped (eval games cut at {args.eval_limit:,} pieces); " if uncapped else
              f"games capped at {args.max_pieces} pieces (≤ {args.max_pieces * 4 // args.width} lines); ")
@@ -238,9 +235,7 @@ def main(argv=None):
               f"({r['theta'][2 * args.width - 1]:.2f}, {r['theta'][2 * args.width]:.2f})")
 
     os.makedirs(args.out, exist_ok=True)
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = common.pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))
     for method, r in results.items():
         ax.plot(r["updates"], r["lines"], "o-", ms=3, label=f"{method} policy gradient")

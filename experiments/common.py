@@ -1,0 +1,24 @@
+"""The experiment scripts' helpers: ``benchmarks/common.py``, loaded by its path and re-exported.
+
+One implementation for both directories, so an experiment's hardware record (cores, load, CPU
+model, versions, the MJX machine-speed calibration) is the benchmarks' record, field for field.
+The scripts are not a package: ``python experiments/x.py`` puts experiments/ (not the repo
+root) on sys.path, so this module loads its sibling directory's file with importlib instead of
+editing sys.path. Import it as ``import common`` (``tests/experiment_scripts.py`` does the same
+for the tests, which load the scripts by path).
+"""
+import importlib.util
+import pathlib
+
+_PATH = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "common.py"
+_spec = importlib.util.spec_from_file_location("pgjax_benchmarks_common", _PATH)
+_impl = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(_impl)
+
+hardware_record = _impl.hardware_record
+hardware_line = _impl.hardware_line
+machine_speed = _impl.machine_speed
+print_table = _impl.print_table
+markdown_table = _impl.markdown_table
+pyplot = _impl.pyplot
+use_compilation_cache = _impl.use_compilation_cache
