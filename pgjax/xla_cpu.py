@@ -3,12 +3,12 @@
 On jaxlib 0.10.2's CPU runtime, the whole-run program of 16 seeds vmapped over MJX envs
 (``jax.jit(jax.vmap(train))``, what ``pgjax.train.sweep_seeds`` and ``pgjax train --seeds N``
 run) hung in ``block_until_ready`` — every thread parked, one worker in
-``CpuPjRtRawLoadedExecutable::Execute -> BlockUntilReady`` — in 3 of 3 processes here, and in 0 of
-3 processes (11 timed runs) with XLA's concurrency-optimised thunk scheduler turned off
-(BUILD_NOTES.md, "Seed sweep"). The flag cost +6 to +61 % on single-seed programs here
-(``benchmarks/xla_flag_cost.py``), so pgjax sets it only where the hang was seen: runs of more
-than one seed. XLA reads ``XLA_FLAGS`` once, when
-JAX creates its first backend, so the flag must be set before the first computation.
+``CpuPjRtRawLoadedExecutable::Execute -> BlockUntilReady`` — unless XLA's concurrency-optimised
+thunk scheduler is turned off (``benchmarks/sweep_hang_repro.py``; counts in BUILD_NOTES.md,
+"Seed sweep"). The flag slows single-seed programs (``benchmarks/xla_flag_cost.py``; figures in
+BUILD_NOTES.md), so pgjax sets it only where the hang was seen: runs of more than one seed. XLA
+reads ``XLA_FLAGS`` once, when JAX creates its first backend, so the flag must be set before the
+first computation.
 """
 from __future__ import annotations
 
