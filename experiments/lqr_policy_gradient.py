@@ -151,22 +151,22 @@ def estimator_losses(gamma: float):
         return jax.vmap(lambda t: est.discount_weights(t, gamma), in_axes=1, out_axes=1)(traj.time)
 
     def reinforce(lp, tr):
-        return per_seq(lambda l, r, d: est.reinforce_loss(l, r, d, gamma), lp, tr.reward, tr.done)
+        return per_seq(lambda lp_, r, d: est.reinforce_loss(lp_, r, d, gamma), lp, tr.reward, tr.done)
 
     def rtg(lp, tr):
-        return per_seq(lambda l, r, d, w: est.reward_to_go_loss(l, r, d, gamma, w),
+        return per_seq(lambda lp_, r, d, w: est.reward_to_go_loss(lp_, r, d, gamma, w),
                        lp, tr.reward, tr.done, w_t(tr))
 
     def time_baseline(lp, tr):
         g = jax.vmap(lambda r, d: est.reward_to_go(r, gamma * (1.0 - d)), in_axes=1)(tr.reward, tr.done)
         b = est.batch_mean_baseline(g, leave_one_out=True).T  # [T, N]
-        return per_seq(lambda l, r, d, b_, w: est.baseline_loss(l, r, d, b_, gamma, w),
+        return per_seq(lambda lp_, r, d, b_, w: est.baseline_loss(lp_, r, d, b_, gamma, w),
                        lp, tr.reward, tr.done, b, w_t(tr))
 
     losses = {"reinforce": reinforce, "reward_to_go": rtg, "time_baseline": time_baseline}
     if gamma < 1.0:
         losses["rtg_unweighted(biased)"] = lambda lp, tr: per_seq(
-            lambda l, r, d: est.reward_to_go_loss(l, r, d, gamma), lp, tr.reward, tr.done)
+            lambda lp_, r, d: est.reward_to_go_loss(lp_, r, d, gamma), lp, tr.reward, tr.done)
     return losses
 
 

@@ -385,7 +385,9 @@ class Tetris(Env):
         return {"features": feats, "mask": mask}
 
     def reset(self, rng: jax.Array) -> State:
-        """Empty board and a first piece drawn from ``rng`` (legacy uint32[2] key); the rest of the key goes to info["rng"]."""
+        """Empty board and a first piece drawn from ``rng`` (legacy uint32[2] key).
+
+        The rest of the key goes to ``info["rng"]``."""
         chex.assert_shape(rng, (2,))
         k_piece, k_next = jax.random.split(rng)
         piece = jax.random.randint(k_piece, (), 0, NUM_PIECES)
