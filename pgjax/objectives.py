@@ -102,7 +102,7 @@ def _assemble(policy, params, traj, hp, surrogate, seq, value_targets=None):
     """
     lp = log_probs(policy, params, traj)
     T = lp.shape[0]
-    pg = jnp.mean(_seq(lambda l, s: surrogate(l, s, hp), lp, seq)) / T
+    pg = jnp.mean(_seq(lambda lp_, s: surrogate(lp_, s, hp), lp, seq)) / T
     ent = jnp.mean(entropies(policy, params, traj))
     loss = pg - hp.ent_coef * ent
     aux = {"policy_loss": pg, "entropy": ent, "value_loss": jnp.zeros(())}
