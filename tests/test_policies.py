@@ -29,7 +29,8 @@ def test_gibbs_masked_score_and_probs():
     assert float(p[1]) == 0.0 and float(p[4]) == 0.0
     # reference: softmax over the allowed rows only
     allowed = np.asarray(feats)[[0, 2, 3]] @ np.asarray(theta)
-    ref = np.exp(allowed - allowed.max()); ref /= ref.sum()
+    ref = np.exp(allowed - allowed.max())
+    ref /= ref.sum()
     np.testing.assert_allclose(np.asarray(p)[[0, 2, 3]], ref, rtol=1e-5)
     for a in (0, 2, 3):
         s = gibbs.score(theta, feats_garbage, a, mask)
@@ -108,5 +109,5 @@ def test_gibbs_rejects_bad_shapes_with_argument_names():
         gibbs.log_prob(jnp.zeros(3), jnp.zeros((4, 2)), 0)
     with pytest.raises(ValueError, match="mask"):
         gibbs.log_prob(jnp.zeros(2), jnp.zeros((4, 2)), 0, jnp.ones(3, bool))
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match="gibbs.log_prob: theta must have rank 1"):
         gibbs.log_prob(jnp.zeros((2, 2)), jnp.zeros((4, 2)), 0)

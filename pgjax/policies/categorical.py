@@ -4,42 +4,52 @@
 """
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
-import chex
 import jax
 import jax.numpy as jnp
 
+from pgjax import _checks as ck
 from pgjax.networks import mlp_apply, mlp_init
 
 
 def init(key: jax.Array, obs_size: int, num_actions: int, hidden: Sequence[int] = (64, 64)):
     """MLP params mapping ``[obs_size]`` to ``[num_actions]`` logits; near-uniform at init."""
+    ck.prng_key("categorical.init", "key", key)
+    ck.python_int("categorical.init", "obs_size", obs_size)
+    ck.python_int("categorical.init", "num_actions", num_actions)
     return mlp_init(key, (obs_size, *hidden, num_actions), final_scale=0.01)
 
 
 def logits(params, obs: jax.Array) -> jax.Array:
     """Unnormalised log-probabilities ``[A]`` for one observation ``[obs_size]``."""
-    chex.assert_rank(obs, 1)
+    obs = ck.mlp_input("categorical.logits", params, obs)
     return mlp_apply(params, obs)
 
 
 def log_prob(params, obs: jax.Array, action) -> jax.Array:
     """log π(a|s) for one observation and an integer action; scalar."""
-    return jax.nn.log_softmax(logits(params, obs))[action]
+    obs = ck.mlp_input("categorical.log_prob", params, obs)
+    z = mlp_apply(params, obs)
+    action = ck.index("categorical.log_prob", "action", action, z.shape[-1])
+    return jax.nn.log_softmax(z)[action]
 
 
 def sample(params, obs: jax.Array, key: jax.Array) -> jax.Array:
     """Draw a ~ π(·|s); int32 scalar."""
-    return jax.random.categorical(key, logits(params, obs)).astype(jnp.int32)
+    obs = ck.mlp_input("categorical.sample", params, obs)
+    key = ck.prng_key("categorical.sample", "key", key)
+    return jax.random.categorical(key, mlp_apply(params, obs)).astype(jnp.int32)
 
 
 def entropy(params, obs: jax.Array) -> jax.Array:
     """H(π(·|s)); scalar."""
-    logp = jax.nn.log_softmax(logits(params, obs))
+    obs = ck.mlp_input("categorical.entropy", params, obs)
+    logp = jax.nn.log_softmax(mlp_apply(params, obs))
     return -jnp.sum(jnp.exp(logp) * logp)
 
 
 def mode(params, obs: jax.Array) -> jax.Array:
     """argmax_a π(a|s), the deterministic evaluation action."""
-    return jnp.argmax(logits(params, obs)).astype(jnp.int32)
+    obs = ck.mlp_input("categorical.mode", params, obs)
+    return jnp.argmax(mlp_apply(params, obs)).astype(jnp.int32)
