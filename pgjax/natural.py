@@ -21,16 +21,21 @@ its Hessian is G; Schulman et al. 2015, App. C). This module uses the ½ convent
 ``trust_region_step`` returns Δθ = sqrt(2ε / gᵀx)·x with x ≈ F⁻¹g, so that ½ΔθᵀFΔθ = ε.
 
 Sign convention: ``grad`` is ∇θ J of an objective to MAXIMISE, and the update functions ascend.
+
+Arguments are checked at the door (``pgjax._checks``): pytree layouts, float leaves (an integer
+``grad`` is a TypeError), a finite ``grad`` and positive ``max_kl``/``step_size`` when concrete.
 """
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple, Optional
+from collections.abc import Callable
+from typing import Any, NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 from jax.scipy.sparse.linalg import cg
+
+from pgjax import _checks as ck
 
 Params = Any
 Fvp = Callable[[Params], Params]
@@ -50,56 +55,70 @@ def _tree_axpy(alpha, x, y):
     return jax.tree.map(lambda xi, yi: yi + alpha * xi, x, y)
 
 
-def _check_like(name: str, tree, ref, ref_name: str = "params") -> None:
+def _pre(fn: str) -> str:
+    return f"{fn}: " if fn else ""
+
+
+def _check_like(name: str, tree, ref, ref_name: str = "params", fn: str = "") -> None:
     """ValueError naming both structures / shapes unless ``tree`` is laid out exactly like ``ref``."""
     ts, rs = jax.tree.structure(tree), jax.tree.structure(ref)
     if ts != rs:
-        raise ValueError(f"{name} must have the same pytree structure as {ref_name}; "
+        raise ValueError(f"{_pre(fn)}{name} must have the same pytree structure as {ref_name}; "
                          f"got {name}: {ts} but {ref_name}: {rs}")
     tshapes = [jnp.shape(x) for x in jax.tree.leaves(tree)]
     rshapes = [jnp.shape(x) for x in jax.tree.leaves(ref)]
     if tshapes != rshapes:
-        raise ValueError(f"{name} leaves must have the shapes of {ref_name}'s leaves; "
+        raise ValueError(f"{_pre(fn)}{name} leaves must have the shapes of {ref_name}'s leaves; "
                          f"got {name}: {tshapes} but {ref_name}: {rshapes}")
 
 
-def _check_params(params) -> None:
-    leaves = jax.tree.leaves(params)
-    if not leaves:
-        raise ValueError("params is an empty pytree")
-    for x in leaves:
-        if not jnp.issubdtype(jnp.result_type(x), jnp.floating):
-            raise ValueError(f"params leaves must be floating-point arrays, got dtype {jnp.result_type(x)}")
+def _check_params(params, fn: str = "", name: str = "params") -> None:
+    """Every leaf of ``params`` is a floating-point array (TypeError naming the leaf)."""
+    ck.float_tree(fn or "pgjax.natural", name, params)
 
 
-def _batch_size(**batched) -> int:
+def _check_grad(fn: str, grad, params=None) -> None:
+    """``grad``: float leaves (an integer gradient is a TypeError), laid out like ``params`` if given,
+    and finite when concrete (CG on a NaN gradient silently returns zeros)."""
+    ck.float_tree(fn, "grad", grad, finite=True)
+    if params is not None:
+        _check_like("grad", grad, params, fn=fn)
+
+
+def _check_callable(fn: str, name: str, f) -> None:
+    if not callable(f):
+        raise TypeError(f"{fn}: {name} must be a function, got {type(f).__name__}")
+
+
+def _batch_size(fn: str = "", **batched) -> int:
     """The common leading (batch) dimension N of every leaf of the named pytrees; ValueError if none."""
     sizes = {}
     for name, tree in batched.items():
         leaves = jax.tree.leaves(tree)
         if not leaves:
-            raise ValueError(f"{name} is empty; it must carry a leading batch axis [N, ...]")
+            raise ValueError(f"{_pre(fn)}{name} is empty; it must carry a leading batch axis [N, ...]")
         for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]:
             where = name + jax.tree_util.keystr(path)
             if jnp.ndim(x) < 1:
-                raise ValueError(f"{where} has shape {jnp.shape(x)}; it must carry a leading batch axis [N, ...]")
+                raise ValueError(f"{_pre(fn)}{where} has shape {jnp.shape(x)}; "
+                                 "it must carry a leading batch axis [N, ...]")
             sizes[where] = jnp.shape(x)[0]
     if len(set(sizes.values())) != 1:
-        raise ValueError(f"all of {', '.join(batched)} must share the leading batch size N; got {sizes}")
+        raise ValueError(f"{_pre(fn)}all of {', '.join(batched)} must share the leading batch size N; "
+                         f"got {sizes}")
     n = next(iter(sizes.values()))
     if n == 0:
-        raise ValueError("the batch is empty (N = 0)")
+        raise ValueError(f"{_pre(fn)}the batch is empty (N = 0)")
     return n
 
 
-def _check_positive(name: str, value) -> None:
-    if isinstance(value, (int, float)) and not value > 0:
-        raise ValueError(f"{name} must be > 0, got {value}")
+def _check_positive(name: str, value, fn: str = "") -> None:
+    """A finite value > 0 (checked when concrete; NaN refused)."""
+    ck.positive(fn or "pgjax.natural", name, value)
 
 
-def _check_int(name: str, value, minimum: int = 1) -> None:
-    if not isinstance(value, int) or value < minimum:
-        raise ValueError(f"{name} must be a Python int >= {minimum}, got {value!r}")
+def _check_int(name: str, value, minimum: int = 1, fn: str = "") -> None:
+    ck.python_int(fn or "pgjax.natural", name, value, minimum)
 
 
 # ----------------------------------------------------------------------------- KL divergences
@@ -110,9 +129,13 @@ def categorical_kl(logits_p: jax.Array, logits_q: jax.Array) -> jax.Array:
     Masked actions carry logits ≈ −1e30 (or −inf, clamped to −1e30): where p(a) = 0 the term is 0,
     and values, gradients and Hessians stay finite as long as q gives mass wherever p does.
     """
-    chex.assert_equal_shape([logits_p, logits_q])
+    logits_p = ck.floating("categorical_kl", "logits_p", logits_p)
+    logits_q = ck.floating("categorical_kl", "logits_q", logits_q)
+    if logits_p.shape != logits_q.shape:
+        raise ValueError(f"categorical_kl: logits_p {logits_p.shape} and logits_q {logits_q.shape} "
+                         "must have the same shape")
     if jnp.ndim(logits_p) < 1:
-        raise ValueError(f"logits must be [..., A], got shape {jnp.shape(logits_p)}")
+        raise ValueError(f"categorical_kl: logits must be [..., A], got shape {jnp.shape(logits_p)}")
     logp = jax.nn.log_softmax(jnp.maximum(logits_p, _NEG), axis=-1)
     logq = jax.nn.log_softmax(jnp.maximum(logits_q, _NEG), axis=-1)
     p = jnp.exp(logp)
@@ -124,10 +147,15 @@ def diag_gaussian_kl(mean_p, log_std_p, mean_q, log_std_q) -> jax.Array:
 
     Σ_j log σ_q/σ_p + (σ_p² + (μ_p − μ_q)²) / (2σ_q²) − ½.
     """
-    chex.assert_equal_shape([mean_p, mean_q])
-    chex.assert_equal_shape([log_std_p, log_std_q])
+    fn = "diag_gaussian_kl"
+    mean_p, log_std_p, mean_q, log_std_q = (
+        ck.floating(fn, k, v) for k, v in (("mean_p", mean_p), ("log_std_p", log_std_p),
+                                           ("mean_q", mean_q), ("log_std_q", log_std_q)))
+    for a, b, na, nb in ((mean_p, mean_q, "mean_p", "mean_q"), (log_std_p, log_std_q, "log_std_p", "log_std_q")):
+        if a.shape != b.shape:
+            raise ValueError(f"{fn}: {na} {a.shape} and {nb} {b.shape} must have the same shape")
     if jnp.ndim(mean_p) < 1:
-        raise ValueError(f"means must be [..., m], got shape {jnp.shape(mean_p)}")
+        raise ValueError(f"{fn}: means must be [..., m], got shape {jnp.shape(mean_p)}")
     var_ratio = jnp.exp(2.0 * (log_std_p - log_std_q))
     mahal = jnp.square(mean_p - mean_q) * jnp.exp(-2.0 * log_std_q)
     return jnp.sum(log_std_q - log_std_p + 0.5 * (var_ratio + mahal - 1.0), axis=-1)
@@ -140,10 +168,12 @@ def _dist_kl(dist_p, dist_q) -> jax.Array:
     return categorical_kl(dist_p, dist_q)
 
 
-def _check_dist_inputs(dist_fn, params, obs) -> int:
+def _check_dist_inputs(dist_fn, params, obs, fn: str = "") -> int:
     """Validate params, the batch axis of ``obs`` and the per-sample ``dist_fn`` output; returns N."""
-    _check_params(params)
-    n = _batch_size(obs=obs)
+    if fn:
+        _check_callable(fn, "dist_fn", dist_fn)
+    _check_params(params, fn)
+    n = _batch_size(fn, obs=obs)
     _check_dist(jax.eval_shape(dist_fn, params, jax.tree.map(lambda x: x[0], obs)))
     return n
 
@@ -167,7 +197,7 @@ def mean_kl(dist_fn: Callable, old_params: Params, obs) -> Callable[[Params], ja
     ``dist_fn(params, obs_i)`` gives logits ``[A]`` or ``(mean [m], log_std [m])``; ``obs`` leaves are
     ``[N, ...]``. This is the measured KL that TRPO constrains (Schulman et al. 2015, Eq. 12).
     """
-    _check_dist_inputs(dist_fn, old_params, obs)
+    _check_dist_inputs(dist_fn, old_params, obs, "mean_kl")
     batched = jax.vmap(dist_fn, in_axes=(None, 0))
     old = jax.lax.stop_gradient(batched(old_params, obs))
 
@@ -178,8 +208,10 @@ def mean_kl(dist_fn: Callable, old_params: Params, obs) -> Callable[[Params], ja
 
 # ----------------------------------------------------------------------------- Fisher-vector products
 
-def _damped(fvp: Fvp, params: Params, damping) -> Fvp:
+def _damped(fvp: Fvp, params: Params, damping, fn: str = "") -> Fvp:
     """Wrap a raw product with the structure check of ``v`` and Tikhonov damping (F + δI) v."""
+    ck.positive(fn or "pgjax.natural", "damping", damping, strict=False)
+
     def damped_fvp(v):
         _check_like("v", v, params)
         fv = fvp(v)
@@ -197,22 +229,25 @@ def empirical_fvp(log_prob_fn: Callable, params: Params, obs, actions, damping=0
     ``jax.vjp``; neither J nor F is formed. ``v`` must be laid out like ``params``.
     (Amari 1998; Kakade 2001; Bagnell & Schneider 2003.)
     """
-    _check_params(params)
-    n = _batch_size(obs=obs, actions=actions)
+    fn = "empirical_fvp"
+    _check_callable(fn, "log_prob_fn", log_prob_fn)
+    _check_params(params, fn)
+    n = _batch_size(fn, obs=obs, actions=actions)
 
     def per_sample(p):
         return jax.vmap(log_prob_fn, in_axes=(None, 0, 0))(p, obs, actions)
 
     out = jax.eval_shape(per_sample, params)
     if out.shape != (n,):
-        raise ValueError(f"log_prob_fn must return a scalar per sample (batched: [{n}]), got shape {out.shape}")
+        raise ValueError(f"{fn}: log_prob_fn must return a scalar per sample (batched: [{n}]), "
+                         f"got shape {out.shape}")
     _, jvp_fn = jax.linearize(per_sample, params)
     _, vjp_fn = jax.vjp(per_sample, params)
 
     def fvp(v):
         (fv,) = vjp_fn(jvp_fn(v) / n)
         return fv
-    return _damped(fvp, params, damping)
+    return _damped(fvp, params, damping, fn)
 
 
 def kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> Fvp:
@@ -224,9 +259,10 @@ def kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> Fvp:
     ``dist_fn(params, obs_i)`` returns logits ``[A]`` (masked entries −1e30 allowed) or
     ``(mean [m], log_std [m])``; ``obs`` leaves are ``[N, ...]``. (Schulman et al. 2015, App. C.)
     """
+    _check_dist_inputs(dist_fn, params, obs, "kl_fvp")
     kl = mean_kl(dist_fn, params, obs)
     _, hvp = jax.linearize(jax.grad(kl), params)
-    return _damped(hvp, params, damping)
+    return _damped(hvp, params, damping, "kl_fvp")
 
 
 def gauss_newton_kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> Fvp:
@@ -238,7 +274,7 @@ def gauss_newton_kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> 
     matrix (Schraudolph 2002; Martens 2014). J v by ``jax.linearize``, Jᵀu by ``jax.vjp``, M u by
     forward-over-reverse on the small distribution-parameter space. Arguments as in ``kl_fvp``.
     """
-    n = _check_dist_inputs(dist_fn, params, obs)
+    n = _check_dist_inputs(dist_fn, params, obs, "gauss_newton_kl_fvp")
 
     def batched(p):
         return jax.vmap(dist_fn, in_axes=(None, 0))(p, obs)
@@ -253,7 +289,7 @@ def gauss_newton_kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> 
         mu = jax.vmap(kl_hvp)(old, jvp_fn(v))
         (fv,) = vjp_fn(jax.tree.map(lambda x: x / n, mu))
         return fv
-    return _damped(fvp, params, damping)
+    return _damped(fvp, params, damping, "gauss_newton_kl_fvp")
 
 
 # ----------------------------------------------------------------------------- explicit Fisher (small P)
@@ -264,15 +300,17 @@ def explicit_empirical_fisher(log_prob_fn: Callable, params: Params, obs, action
     J = ``jax.jacrev`` of the per-sample log-probs ``[N]`` w.r.t. the flat params ``[P]``. Only for
     small P (memory N·P + P²); argument conventions as in ``empirical_fvp``.
     """
-    _check_params(params)
-    n = _batch_size(obs=obs, actions=actions)
+    fn = "explicit_empirical_fisher"
+    _check_callable(fn, "log_prob_fn", log_prob_fn)
+    _check_params(params, fn)
+    n = _batch_size(fn, obs=obs, actions=actions)
     flat, unravel = ravel_pytree(params)
 
     def per_sample(f):
         return jax.vmap(log_prob_fn, in_axes=(None, 0, 0))(unravel(f), obs, actions)
     jac = jax.jacrev(per_sample)(flat)
     if jac.shape != (n, flat.size):
-        raise ValueError(f"log_prob_fn must return a scalar per sample; the Jacobian has shape {jac.shape}")
+        raise ValueError(f"{fn}: log_prob_fn must return a scalar per sample; the Jacobian has shape {jac.shape}")
     return jac.T @ jac / n
 
 
@@ -281,23 +319,29 @@ def explicit_kl_fisher(dist_fn: Callable, params: Params, obs) -> jax.Array:
 
     ``jax.hessian`` over ``ravel_pytree(params)``; argument conventions as in ``kl_fvp``.
     """
+    _check_dist_inputs(dist_fn, params, obs, "explicit_kl_fisher")
     flat, unravel = ravel_pytree(params)
     kl = mean_kl(dist_fn, params, obs)
     return jax.hessian(lambda f: kl(unravel(f)))(flat)
 
 
-def pinv_natural_gradient(grad: Params, fisher_matrix: jax.Array, rcond: Optional[float] = None) -> Params:
+def pinv_natural_gradient(grad: Params, fisher_matrix: jax.Array, rcond: float | None = None) -> Params:
     """G⁺ ∇θJ with the Moore–Penrose pseudo-inverse (§11.10, singular G from duplicated features).
 
     ``grad`` is a pytree with P entries in all, ``fisher_matrix`` ``[P, P]`` symmetric PSD (the order of
     ``ravel_pytree(grad)``). Singular values below ``rcond``·σ_max are dropped (default: jnp's
     10·P·eps), so nothing moves in the null space of G. Returns a pytree like ``grad``.
     """
+    fn = "pinv_natural_gradient"
+    _check_grad(fn, grad)
     flat, unravel = ravel_pytree(grad)
-    chex.assert_rank(fisher_matrix, 2)
+    fisher_matrix = ck.floating(fn, "fisher_matrix", fisher_matrix)
     if fisher_matrix.shape != (flat.size, flat.size):
-        raise ValueError(f"fisher_matrix must be [P, P] with P = {flat.size} (the size of grad), "
+        raise ValueError(f"{fn}: fisher_matrix must be [P, P] with P = {flat.size} (the size of grad), "
                          f"got {fisher_matrix.shape}")
+    ck.finite(fn, "fisher_matrix", fisher_matrix)
+    if rcond is not None:
+        ck.positive(fn, "rcond", rcond, strict=False)
     return unravel(jnp.linalg.pinv(fisher_matrix, rtol=rcond, hermitian=True) @ flat)
 
 
@@ -311,7 +355,15 @@ def natural_gradient(grad: Params, fvp: Fvp, cg_iters: int = 10, tol: float = 1e
     ∇J in its range, CG from 0 stays in range(F) and tends to the pseudo-inverse solution G⁺∇J.
     Note jax's ``cg`` spends one product on the initial residual (b − F·0), so ``cg_iters + 1`` FVPs.
     """
-    _check_int("cg_iters", cg_iters)
+    fn = "natural_gradient"
+    _check_grad(fn, grad)
+    _check_callable(fn, "fvp", fvp)
+    _check_int("cg_iters", cg_iters, fn=fn)
+    ck.positive(fn, "tol", tol, strict=False)
+    return _natural_gradient(grad, fvp, cg_iters, tol)
+
+
+def _natural_gradient(grad: Params, fvp: Fvp, cg_iters: int, tol: float = 1e-10) -> Params:
     x, _ = cg(fvp, grad, tol=tol, maxiter=cg_iters)
     return x
 
@@ -332,8 +384,19 @@ def trust_region_step(grad: Params, fvp: Fvp, max_kl, cg_iters: int = 10) -> Par
     the Krylov space that contains x), so no extra product is needed. Returns zeros when gᵀx ≤ 0.
     (Schulman et al. 2015, App. C.)
     """
-    _check_positive("max_kl", max_kl)
-    x = natural_gradient(grad, fvp, cg_iters)
+    _check_step_args("trust_region_step", grad, fvp, cg_iters)
+    _check_positive("max_kl", max_kl, fn="trust_region_step")
+    return _trust_region_step(grad, fvp, max_kl, cg_iters)
+
+
+def _check_step_args(fn: str, grad, fvp, cg_iters, params=None) -> None:
+    _check_grad(fn, grad, params)
+    _check_callable(fn, "fvp", fvp)
+    _check_int("cg_iters", cg_iters, fn=fn)
+
+
+def _trust_region_step(grad: Params, fvp: Fvp, max_kl, cg_iters: int) -> Params:
+    x = _natural_gradient(grad, fvp, cg_iters)
     return _scale_to_kl(x, _tree_vdot(grad, x), max_kl)
 
 
@@ -362,13 +425,18 @@ def trpo_step(surrogate_fn: Callable[[Params], jax.Array], kl_fn: Callable[[Para
     ``kl_fn(θ)`` the mean KL from the old policy (e.g. ``mean_kl``), ``grad`` = ∇ surrogate at
     ``params``. Returns ``(new_params, TRPOInfo)``. (Schulman et al. 2015, Alg. 1 and App. C.)
     """
-    _check_like("grad", grad, params)
-    _check_positive("max_kl", max_kl)
-    _check_int("backtrack_iters", backtrack_iters)
-    if isinstance(backtrack_coef, (int, float)) and not 0.0 < backtrack_coef < 1.0:
-        raise ValueError(f"backtrack_coef must be in (0, 1), got {backtrack_coef}")
+    fn = "trpo_step"
+    _check_callable(fn, "surrogate_fn", surrogate_fn)
+    _check_callable(fn, "kl_fn", kl_fn)
+    _check_params(params, fn)
+    _check_step_args(fn, grad, fvp, cg_iters, params)
+    _check_positive("max_kl", max_kl, fn=fn)
+    _check_int("backtrack_iters", backtrack_iters, fn=fn)
+    ck.unit_interval(fn, "backtrack_coef", backtrack_coef)
+    if ck.is_concrete(backtrack_coef) and float(backtrack_coef) in (0.0, 1.0):
+        raise ValueError(f"{fn}: backtrack_coef must be in (0, 1), got {backtrack_coef}")
 
-    step = trust_region_step(grad, fvp, max_kl, cg_iters)
+    step = _trust_region_step(grad, fvp, max_kl, cg_iters)
     surr_old = surrogate_fn(params)
     dtype = jnp.result_type(surr_old)
 
@@ -402,14 +470,18 @@ def trpo_step(surrogate_fn: Callable[[Params], jax.Array], kl_fn: Callable[[Para
 
 def npg_update(params: Params, grad: Params, fvp: Fvp, step_size, cg_iters: int = 10) -> Params:
     """θ + α F⁻¹∇θJ with a fixed step size α = 1/(2λ) (Eq. 11.10.12), F⁻¹ by truncated CG; ascent."""
-    _check_like("grad", grad, params)
-    return _tree_axpy(step_size, natural_gradient(grad, fvp, cg_iters), params)
+    _check_params(params, "npg_update")
+    _check_step_args("npg_update", grad, fvp, cg_iters, params)
+    _check_positive("step_size", step_size, fn="npg_update")
+    return _tree_axpy(step_size, _natural_gradient(grad, fvp, cg_iters), params)
 
 
 def trust_region_update(params: Params, grad: Params, fvp: Fvp, max_kl, cg_iters: int = 10) -> Params:
     """θ + Δθ with Δθ = ``trust_region_step`` (second-order KL of the step = ``max_kl``); ascent."""
-    _check_like("grad", grad, params)
-    return _tree_axpy(1.0, trust_region_step(grad, fvp, max_kl, cg_iters), params)
+    _check_params(params, "trust_region_update")
+    _check_step_args("trust_region_update", grad, fvp, cg_iters, params)
+    _check_positive("max_kl", max_kl, fn="trust_region_update")
+    return _tree_axpy(1.0, _trust_region_step(grad, fvp, max_kl, cg_iters), params)
 
 
 __all__ = ["categorical_kl", "diag_gaussian_kl", "mean_kl", "empirical_fvp", "kl_fvp", "gauss_newton_kl_fvp",
