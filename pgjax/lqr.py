@@ -28,11 +28,19 @@ unstable K. Under ``jax.jit``/``grad``/``vmap`` (traced inputs) they cannot rais
 ``+inf`` instead (a scalar cost of inf, and arrays filled with inf), never NaN.
 ``is_stabilising`` is the jit-safe test they use.
 
+Arguments are checked at the door of every public function (``_door``, in Python before any jit):
+array arguments are promoted to floats (integer arrays and nested lists are accepted), shapes are
+checked by argument name against A ``[n, n]`` and B ``[n, m]``, and concrete values too: Q, Q_f, W
+and Σ0 symmetric ⪰ 0, R symmetric ≻ 0, everything finite. Errors are one line naming the function
+and the argument.
+
 Documented test systems (``double_integrator``, ``random_stable_system``) are at the end.
 """
 from __future__ import annotations
 
 import functools
+import inspect
+import threading
 from typing import Callable, NamedTuple, Optional
 
 import chex
@@ -40,6 +48,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
+
+from pgjax import _checks as ck
 
 # ---------------------------------------------------------------------------------------------
 # The problem and argument checks
@@ -69,28 +79,34 @@ jax.tree_util.register_pytree_node(
     lambda horizon, c: LQRProblem(c[0], c[1], c[2], c[3], horizon, c[4], c[5]))
 
 
-def _check_system(A, B, Q, R):
+def _check_system(A, B, Q=None, R=None, fn: str = "", prefix: str = ""):
+    """Shapes A [n, n], B [n, m] (n from A, so a wrong B is reported as B), Q [n, n], R [m, m]."""
+    pre = f"{fn}: {prefix}" if fn else prefix
     for name, x in (("A", A), ("B", B), ("Q", Q), ("R", R)):
-        if jnp.ndim(x) != 2:
-            raise ValueError(f"{name} must be a matrix, got shape {jnp.shape(x)}")
-    n, m = B.shape
-    if A.shape != (n, n):
-        raise ValueError(f"A must be [n, n] with n = B.shape[0] = {n}, got {A.shape}")
-    if Q.shape != (n, n):
-        raise ValueError(f"Q must be [{n}, {n}], got {Q.shape}")
-    if R.shape != (m, m):
-        raise ValueError(f"R must be [{m}, {m}] (m = B.shape[1]), got {R.shape}")
+        if x is not None and jnp.ndim(x) != 2:
+            raise ValueError(f"{pre}{name} must be a matrix, got shape {jnp.shape(x)}")
+    n = jnp.shape(A)[0]
+    if jnp.shape(A) != (n, n):
+        raise ValueError(f"{pre}A must be square [n, n], got {jnp.shape(A)}")
+    if jnp.shape(B)[0] != n:
+        raise ValueError(f"{pre}B must be [n, m] with n = A.shape[0] = {n}, got {jnp.shape(B)}")
+    m = jnp.shape(B)[1]
+    if Q is not None and jnp.shape(Q) != (n, n):
+        raise ValueError(f"{pre}Q must be [{n}, {n}], got {jnp.shape(Q)}")
+    if R is not None and jnp.shape(R) != (m, m):
+        raise ValueError(f"{pre}R must be [{m}, {m}] (m = B.shape[1]), got {jnp.shape(R)}")
     return n, m
 
 
-def _check_square(name, X, n):
+def _check_square(name, X, n, fn: str = ""):
     if X is not None and jnp.shape(X) != (n, n):
-        raise ValueError(f"{name} must be [{n}, {n}], got {jnp.shape(X)}")
+        raise ValueError(f"{fn + ': ' if fn else ''}{name} must be [{n}, {n}], got {jnp.shape(X)}")
 
 
-def _check_gain(K, n, m):
+def _check_gain(K, n, m, name: str = "K", fn: str = ""):
     if jnp.shape(K) != (m, n):
-        raise ValueError(f"K must be [m, n] = [{m}, {n}] (u = K x), got {jnp.shape(K)}")
+        raise ValueError(f"{fn + ': ' if fn else ''}{name} must be [m, n] = [{m}, {n}] (u = K x), "
+                         f"got {jnp.shape(K)}")
 
 
 def _check_horizon(horizon):
@@ -106,6 +122,101 @@ def _check_problem(problem: LQRProblem):
     return n, m
 
 
+_ARRAYS = ("A", "B", "Q", "R", "Qf", "W", "K", "K0", "K_star", "sigma0", "x0", "u", "u0", "noise", "S")
+_PSD = ("Q", "Qf", "W", "sigma0")   # symmetric ⪰ 0 ([n, n]); R is symmetric ≻ 0 ([m, m])
+_GAINS = ("K", "K0", "K_star")      # [m, n], u = K x
+_COUNTS = ("num_steps", "num_iters", "num_samples", "max_iter")
+
+
+def _promote(fn: str, args: dict, prefix: str = "") -> None:
+    """Array arguments (by name) as floats, in place; concrete ones must be finite."""
+    for k in _ARRAYS:
+        if args.get(k) is not None:
+            args[k] = ck.finite(fn, prefix + k, ck.floating(fn, prefix + k, args[k]))
+
+
+def _check_arguments(fn: str, a: dict) -> None:
+    """Promote, shape-check and value-check the bound arguments ``a`` of public function ``fn``."""
+    system, prefix = a, ""
+    if "problem" in a:
+        p = a["problem"]
+        if not isinstance(p, LQRProblem):
+            raise TypeError(f"{fn}: problem must be an LQRProblem, got {type(p).__name__}")
+        system, prefix = {k: getattr(p, k) for k in ("A", "B", "Q", "R", "Qf", "W")}, "problem."
+        _promote(fn, system, prefix)
+        horizon = ck.python_int(fn, "problem.horizon", p.horizon)
+        a["problem"] = LQRProblem(system["A"], system["B"], system["Q"], system["R"], horizon,
+                                  system["Qf"], system["W"])
+    _promote(fn, a)
+    for k in ("horizon", *_COUNTS):
+        if k in a:
+            ck.python_int(fn, k, a[k])
+    if "tol" in a:
+        ck.positive(fn, "tol", a["tol"], strict=False)
+    if a.get("key") is not None:
+        ck.prng_key(fn, "key", a["key"])
+    for k in ("direction", "step_size"):
+        if k in a and not callable(a[k]):
+            if k == "direction":
+                raise TypeError(f"{fn}: direction must be a function (A, B, Q, R, K, sigma0) -> [m, n]")
+            ck.positive(fn, k, a[k])
+    if "A" not in system:                       # psd_sqrt(S)
+        S = a["S"]
+        if jnp.ndim(S) != 2 or S.shape[0] != S.shape[1]:
+            raise ValueError(f"{fn}: S must be a square matrix, got shape {jnp.shape(S)}")
+        ck.symmetric(fn, "S", S, "psd")
+        return
+    A = system["A"]
+    if "B" not in system:                       # solve_discrete_lyapunov(A, S)
+        _check_system(A, jnp.zeros((jnp.shape(A)[0] if jnp.ndim(A) else 0, 0)), fn=fn)
+        _check_square("S", a["S"], A.shape[0], fn)
+        return
+    n, m = _check_system(A, system["B"], system.get("Q"), system.get("R"), fn, prefix)
+    for k in _PSD:
+        X = system.get(k, a.get(k))
+        if X is not None:
+            _check_square(prefix + k if k in system else k, X, n, fn)
+            ck.symmetric(fn, prefix + k if k in system else k, X, "psd")
+    if system.get("R") is not None:
+        ck.symmetric(fn, prefix + "R", system["R"], "pd")
+    for k in _GAINS:
+        if a.get(k) is not None:
+            _check_gain(a[k], n, m, k, fn)
+    if a.get("x0") is not None and jnp.shape(a["x0"]) != (n,):
+        raise ValueError(f"{fn}: x0 must be [n] = [{n}], got {jnp.shape(a['x0'])}")
+    T = a["problem"].horizon if "problem" in a else None
+    for k, width in (("u", m), ("u0", m), ("noise", n)):
+        if a.get(k) is not None and jnp.shape(a[k]) != (T, width):
+            raise ValueError(f"{fn}: {k} must be [T, {'m' if width == m and k != 'noise' else 'n'}] = "
+                             f"[{T}, {width}], got {jnp.shape(a[k])}")
+
+
+_inside_door = threading.local()
+
+
+def _door(fn):
+    """Run ``_check_arguments`` on the call's arguments (by name, in Python, before any jit), then ``fn``.
+
+    Public functions called by a public function (``policy_cost`` → ``evaluate_policy``) skip the
+    door: their arguments were checked by the outer call.
+    """
+    sig = inspect.signature(fn)
+    name = fn.__name__
+
+    @functools.wraps(fn)
+    def public(*args, **kwargs):
+        if getattr(_inside_door, "active", False):
+            return fn(*args, **kwargs)
+        bound = sig.bind(*args, **kwargs)
+        _check_arguments(name, bound.arguments)
+        _inside_door.active = True
+        try:
+            return fn(*bound.args, **bound.kwargs)
+        finally:
+            _inside_door.active = False
+    return public
+
+
 def _sym(X):
     return 0.5 * (X + X.T)
 
@@ -114,6 +225,7 @@ def _zeros_if_none(X, n, dtype):
     return jnp.zeros((n, n), dtype) if X is None else X
 
 
+@_door
 @jax.jit
 def psd_sqrt(S: jax.Array) -> jax.Array:
     """Symmetric square root L of a PSD matrix (L Lᵀ = S), via eigh; tolerates singular S."""
@@ -127,6 +239,7 @@ def psd_sqrt(S: jax.Array) -> jax.Array:
 # ---------------------------------------------------------------------------------------------
 
 
+@_door
 @jax.jit
 def rollout_open_loop(problem: LQRProblem, x0: jax.Array, u: jax.Array) -> jax.Array:
     """States x_0..x_T of x_{t+1} = A x_t + B u_t (Eq. 11.3.1); ``x0 [n]``, ``u [T, m]`` → ``[T+1, n]``."""
@@ -142,6 +255,7 @@ def rollout_open_loop(problem: LQRProblem, x0: jax.Array, u: jax.Array) -> jax.A
     return jnp.concatenate([x0[None], xs])
 
 
+@_door
 @jax.jit
 def open_loop_cost(problem: LQRProblem, x0: jax.Array, u: jax.Array) -> jax.Array:
     """J(u) = Σ_{t<T} x_tᵀQx_t + u_tᵀRu_t (+ x_Tᵀ Q_f x_T) of controls ``u [T, m]`` from ``x0 [n]`` (Eq. 11.3.1)."""
@@ -152,12 +266,14 @@ def open_loop_cost(problem: LQRProblem, x0: jax.Array, u: jax.Array) -> jax.Arra
     return stage + terminal
 
 
+@_door
 @jax.jit
 def open_loop_grad(problem: LQRProblem, x0: jax.Array, u: jax.Array) -> jax.Array:
     """∇_u J by ``jax.grad`` of ``open_loop_cost`` (reverse-mode autodiff); ``u [T, m]`` → ``[T, m]``."""
     return jax.grad(open_loop_cost, argnums=2)(problem, x0, u)
 
 
+@_door
 @jax.jit
 def open_loop_adjoint_grad(problem: LQRProblem, x0: jax.Array, u: jax.Array) -> jax.Array:
     """∇_u J by back-propagation through the block diagram of Fig. 11.3.1 (Eqs. 11.3.3–11.3.6).
@@ -180,6 +296,7 @@ def open_loop_adjoint_grad(problem: LQRProblem, x0: jax.Array, u: jax.Array) -> 
     return grads
 
 
+@_door
 @jax.jit
 def open_loop_hessian(problem: LQRProblem) -> jax.Array:
     """∇²_u J as a ``[T·m, T·m]`` matrix (J is quadratic in u, so it does not depend on u or x0).
@@ -192,6 +309,7 @@ def open_loop_hessian(problem: LQRProblem) -> jax.Array:
     return jax.hessian(flat)(jnp.zeros(T * m, dtype))
 
 
+@_door
 @functools.partial(jax.jit, static_argnames=("num_steps", "optimiser"))
 def optimise_open_loop(problem: LQRProblem, x0: jax.Array, num_steps: int,
                        optimiser: optax.GradientTransformation | None = None,
@@ -223,6 +341,7 @@ def optimise_open_loop(problem: LQRProblem, x0: jax.Array, num_steps: int,
 # ---------------------------------------------------------------------------------------------
 
 
+@_door
 @functools.partial(jax.jit, static_argnames=("horizon",))
 def riccati_via_grad(A, B, Q, R, horizon: int, Qf=None):
     """Finite-horizon LQR gains by zeroing autodiff gradients of the one-step cost-to-go (Eqs. 11.3.7–11.3.12).
@@ -268,6 +387,7 @@ def _riccati_step(A, B, Q, R, V_next):
     return K, _sym(Q + K.T @ R @ K + A_cl.T @ V_next @ A_cl)
 
 
+@_door
 @functools.partial(jax.jit, static_argnames=("horizon",))
 def riccati(A, B, Q, R, horizon: int, Qf=None):
     """Finite-horizon LQR gains from the closed-form Riccati recursion (Eq. 11.3.12).
@@ -309,6 +429,7 @@ def _riccati_fixed_point(A, B, Q, R, tol, max_iter):
     return K, P, delta, iters
 
 
+@_door
 def infinite_horizon(A, B, Q, R, tol: float = 1e-12, max_iter: int = 10000):
     """Infinite-horizon LQR: the Riccati recursion (Eq. 11.3.12) iterated to its fixed point.
 
@@ -339,6 +460,7 @@ def infinite_horizon(A, B, Q, R, tol: float = 1e-12, max_iter: int = 10000):
 # ---------------------------------------------------------------------------------------------
 
 
+@_door
 @jax.jit
 def solve_discrete_lyapunov(A: jax.Array, S: jax.Array) -> jax.Array:
     """X solving X = S + A X Aᵀ exactly, by a Kronecker linear solve (n² × n²; for small n).
@@ -359,6 +481,7 @@ def _stable_certificate(Y):
     return ok & (jnp.linalg.eigvalsh(Y)[0] >= 0.5)
 
 
+@_door
 @jax.jit
 def is_stabilising(A, B, K) -> jax.Array:
     """Whether ρ(A + BK) < 1 (u = K x), as a jit-safe boolean scalar.
@@ -371,6 +494,7 @@ def is_stabilising(A, B, K) -> jax.Array:
     return _stable_certificate(solve_discrete_lyapunov(A_cl, jnp.eye(A.shape[0], dtype=A.dtype)))
 
 
+@_door
 def spectral_radius(A, B, K) -> float:
     """ρ(A + BK) for concrete arrays (numpy; not traceable). Convention u = K x."""
     A_cl = np.asarray(A, np.float64) + np.asarray(B, np.float64) @ np.asarray(K, np.float64)
@@ -423,6 +547,7 @@ def _finite(ev: PolicyEvaluation, x):
     return jnp.where(ev.stable, x, jnp.zeros_like(x))
 
 
+@_door
 def evaluate_policy(A, B, Q, R, K, sigma0) -> PolicyEvaluation:
     """Exact policy evaluation of u = K x for x0 ~ (0, Σ0) (Fazel et al. 2018, §2).
 
@@ -434,6 +559,7 @@ def evaluate_policy(A, B, Q, R, K, sigma0) -> PolicyEvaluation:
     return _evaluate(A, B, Q, R, K, sigma0)
 
 
+@_door
 def policy_cost(A, B, Q, R, K, sigma0) -> jax.Array:
     """C(K) = E_{x0} Σ_{t≥0} x_tᵀ(Q + KᵀRK)x_t = tr(P_K Σ0) (Fazel et al. 2018, §2).
 
@@ -482,6 +608,7 @@ def _from_evaluation(rule):
 
 
 @_from_evaluation(_policy_gradient_from)
+@_door
 def policy_gradient(A, B, Q, R, K, sigma0) -> jax.Array:
     """Exact ∇C(K) = 2 E_K Σ_K (Fazel et al. 2018, Lemma 1, for u = K x).
 
@@ -493,6 +620,7 @@ def policy_gradient(A, B, Q, R, K, sigma0) -> jax.Array:
 
 
 @_from_evaluation(_natural_gradient_from)
+@_door
 def natural_policy_gradient(A, B, Q, R, K, sigma0) -> jax.Array:
     """Natural gradient ∇C(K) Σ_K⁻¹ = 2 E_K (Fazel et al. 2018; u = K x).
 
@@ -503,6 +631,7 @@ def natural_policy_gradient(A, B, Q, R, K, sigma0) -> jax.Array:
 
 
 @_from_evaluation(_gauss_newton_from)
+@_door
 def gauss_newton_step(A, B, Q, R, K, sigma0) -> jax.Array:
     """Gauss–Newton direction (R + BᵀP_K B)⁻¹ E_K (Fazel et al. 2018, ½ absorbed; u = K x).
 
@@ -515,6 +644,7 @@ def gauss_newton_step(A, B, Q, R, K, sigma0) -> jax.Array:
 
 
 @_from_evaluation(_natural_step_from)
+@_door
 def natural_step_size(A, B, Q, R, K, sigma0) -> jax.Array:
     """Natural-gradient step η(K) = 1/(λ_min(H_K) + λ_max(H_K)), H_K = R + BᵀP_K B (u = K x).
 
@@ -528,6 +658,7 @@ def natural_step_size(A, B, Q, R, K, sigma0) -> jax.Array:
 
 
 @_from_evaluation(_gradient_step_from)
+@_door
 def gradient_step_size(A, B, Q, R, K, sigma0) -> jax.Array:
     """Gradient-descent step η(K) = 1/(2‖R + BᵀP_K B‖ ‖Σ_K‖) (u = K x; a heuristic).
 
@@ -538,6 +669,7 @@ def gradient_step_size(A, B, Q, R, K, sigma0) -> jax.Array:
     return _gradient_step_from(evaluate_policy(A, B, Q, R, K, sigma0), B, R, K)
 
 
+@_door
 def fazel_natural_step_size(A, B, Q, R, K0, sigma0) -> jax.Array:
     """Fazel et al.'s (2018, convergence theorem) constant natural-gradient step.
 
@@ -554,6 +686,7 @@ def _rule(fn):
     return getattr(fn, "from_evaluation", None)
 
 
+@_door
 def optimise_policy(direction: Callable, A, B, Q, R, K0, sigma0, step_size, num_iters: int,
                     K_star):
     """Iterate K ← K − η · direction(A, B, Q, R, K, Σ0) from K0 (u = K x), tracking ‖K − K*‖/‖K*‖.
@@ -613,6 +746,7 @@ def iterations_to_tolerance(rel_errors, tol: float = 1e-8) -> int:
 # ---------------------------------------------------------------------------------------------
 
 
+@_door
 @jax.jit
 def finite_horizon_policy_cost(problem: LQRProblem, K, sigma0) -> jax.Array:
     """Exact E Σ_{t<T} x_tᵀ(Q + KᵀRK)x_t (+ x_Tᵀ Q_f x_T) for u = K x, x0 ~ (0, Σ0), w_t ~ (0, W).
@@ -635,6 +769,7 @@ def finite_horizon_policy_cost(problem: LQRProblem, K, sigma0) -> jax.Array:
     return jnp.trace(P_T @ sigma0) + jnp.sum(noise)
 
 
+@_door
 @jax.jit
 def finite_horizon_policy_gradient(problem: LQRProblem, K, sigma0) -> jax.Array:
     """Exact gradient of ``finite_horizon_policy_cost`` in K (u = K x), from the closed form
@@ -666,6 +801,7 @@ def finite_horizon_policy_gradient(problem: LQRProblem, K, sigma0) -> jax.Array:
     return jnp.sum(terms, axis=0)
 
 
+@_door
 @jax.jit
 def rollout_cost(problem: LQRProblem, K, x0, noise=None) -> jax.Array:
     """Cost of one simulated closed-loop rollout of u = K x from ``x0 [n]`` (a differentiable model).
@@ -688,6 +824,7 @@ def rollout_cost(problem: LQRProblem, K, x0, noise=None) -> jax.Array:
     return jnp.sum(costs) + (0.0 if problem.Qf is None else x_T @ problem.Qf @ x_T)
 
 
+@_door
 @functools.partial(jax.jit, static_argnames=("num_samples",))
 def rollout_policy_gradient(problem: LQRProblem, K, sigma0, key: jax.Array, num_samples: int):
     """Monte-Carlo model-based gradient: mean of ∇_K rollout_cost over reparameterised samples.
