@@ -12,8 +12,7 @@ import datetime
 import json
 import os
 import sys
-import time
-from typing import NamedTuple, Optional
+from typing import Optional
 
 DEMO = dict(env="inverted_pendulum", method="gae", seeds=8, out="runs/demo")
 
@@ -26,16 +25,6 @@ class UsageError(Exception):
     """A bad command line: printed as one message, exit status 2, no traceback."""
 
 
-class RunOptions(NamedTuple):
-    """How a run is executed and recorded (not part of the training config)."""
-    seed: int = 0
-    seeds: int = 1
-    seed_batch: Optional[int] = None
-    out: str = "runs/run"
-    checkpoint_every: int = 5
-    quiet: bool = False
-
-
 def _hidden(text: str):
     try:
         return tuple(int(x) for x in text.split(","))
@@ -44,9 +33,14 @@ def _hidden(text: str):
 
 
 def _add_settings_flags(p: argparse.ArgumentParser) -> None:
-    from pgjax.presets import SETTINGS
-    g = p.add_argument_group("settings (default: the env's preset; `pgjax list --presets`)")
-    for key, (typ, what) in SETTINGS.items():
+    from pgjax.presets import SETTINGS, defaults
+    g = p.add_argument_group("settings (default: the env's preset, `pgjax list --presets`; shown: "
+                             "the generic preset)")
+    generic = defaults("", "gae")   # an env without a preset row: HParams defaults + GENERIC
+    for key, (typ, raw) in SETTINGS.items():
+        d = generic.get(key)
+        shown = ",".join(map(str, d)) if isinstance(d, tuple) else "brax envs: mjx" if key == "backend" else d
+        what = f"{raw} (default: preset; generic {shown})"
         flags = [f"--{key.replace('_', '-')}"] + ALIASES.get(key, [])
         if typ is bool:
             g.add_argument(*flags, dest=key, action=argparse.BooleanOptionalAction, default=None,
@@ -59,17 +53,34 @@ def _add_settings_flags(p: argparse.ArgumentParser) -> None:
                    help="env steps per seed; sets num_iterations (rounded up to whole chunks)")
 
 
+def default_cache_dir() -> str:
+    """The persistent XLA compilation cache: $PGJAX_CACHE_DIR, else $XDG_CACHE_HOME/pgjax/xla, else
+    ~/.cache/pgjax/xla (never the directory a command runs from)."""
+    if os.environ.get("PGJAX_CACHE_DIR"):
+        return os.environ["PGJAX_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "pgjax", "xla")
+
+
 def _add_run_flags(p: argparse.ArgumentParser, demo: bool) -> None:
     p.add_argument("--seed", type=int, default=None, help="base seed; seed i uses fold_in(seed, i) (default 0)")
     p.add_argument("--seeds", type=int, default=None,
                    help=f"seeds, vmapped in one program (default {DEMO['seeds'] if demo else 1})")
+    p.add_argument("--seed-index", type=int, default=None, metavar="I",
+                   help="run only seed I of the --seeds run (its metrics equal that seed's rows)")
     p.add_argument("--seed-batch", type=int, default=None,
                    help="vmap this many seeds at a time, groups one after another (default: all; "
                         "on a CPU, 1 is faster for large --num-envs, see BUILD_NOTES)")
     p.add_argument("--out", default=None,
                    help=f"output dir (default {DEMO['out'] if demo else 'runs/<env>-<method>-<timestamp>'})")
-    p.add_argument("--checkpoint-every", type=int, default=5, help="chunks between checkpoints (0 = end only; default 5)")
-    p.add_argument("--cache", default=".jax_cache", help="persistent XLA compilation cache dir ('' = off; default .jax_cache)")
+    p.add_argument("--overwrite", action="store_true", help="replace the run already in --out")
+    p.add_argument("--checkpoint-every", type=int, default=1,
+                   help="chunks between whole-run checkpoints (0 = at the end only; default 1)")
+    p.add_argument("--tensorboard", action="store_true",
+                   help="also write per-chunk metrics as TensorBoard events (needs tensorboardX)")
+    p.add_argument("--cache", default=None,
+                   help="persistent XLA compilation cache dir ('' = off; default $PGJAX_CACHE_DIR "
+                        "or ~/.cache/pgjax/xla)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -93,136 +104,70 @@ def _load_record(path: str) -> dict:
 
 
 def build(a: argparse.Namespace):
-    """The parsed command line → ``(TrainConfig, RunOptions)``; raises ``UsageError``."""
-    from pgjax import presets
+    """The parsed command line → ``(TrainConfig, RunOptions)``; raises ``UsageError``.
+
+    Order: settings validated (no env built), then the output directory checked, then the env and
+    config built — all before anything compiles."""
+    from pgjax import presets, runs
     overrides = _overrides(a)
+    resume = getattr(a, "resume", None)
+    if resume:
+        given = [k for k in ("env", "method", "config", "total_steps", "seed", "seeds", "seed_index",
+                             "seed_batch") if getattr(a, k, None) is not None] + list(overrides)
+        if given or a.out not in (None, resume) or a.overwrite:
+            raise UsageError(f"--resume continues the recorded run as it was; drop --{given[0].replace('_', '-')}"
+                             if given else "--resume takes the run directory; drop --out/--overwrite")
+        a.config, a.out = resume, resume
     record = _load_record(a.config) if getattr(a, "config", None) else None
     env = a.env or (record or {}).get("env")
-    method = a.method or (record or {}).get("method")
+    method = a.method or (record or {}).get("method") or "gae"
     if env is None:
         raise UsageError("--env is required (or --config DIR/config.json)")
-    if method is None:
-        method = "gae"
     run_rec = (record or {}).get("run", {})
+    total_steps = a.total_steps
     if record is not None:
-        if (env, method) != (record["env"], record["method"]):
+        if (a.env or env, a.method or method) != (record["env"], record["method"]):
             raise UsageError("--env/--method differ from the --config record; drop them or the record")
         overrides = dict(record["settings"], **overrides)
-    try:
-        cfg = presets.make_config(env, method, total_steps=a.total_steps, **overrides)
-    except presets.ConfigError as e:
-        raise UsageError(str(e)) from None
-    pick = lambda k, default: getattr(a, k) if getattr(a, k) is not None else run_rec.get(k, default)
+    pick = lambda k, default: getattr(a, k) if getattr(a, k, None) is not None else run_rec.get(k, default)
     seeds = pick("seeds", 1)
-    opts = RunOptions(seed=pick("seed", 0), seeds=seeds,
-                      seed_batch=pick("seed_batch", None), out=a.out,
-                      checkpoint_every=a.checkpoint_every, quiet=a.quiet)
-    if opts.seeds <= 0:
-        raise UsageError(f"--seeds must be positive, got {opts.seeds}")
-    if opts.seed_batch is not None and (opts.seed_batch <= 0 or opts.seeds % opts.seed_batch):
-        raise UsageError(f"--seed-batch must be a positive divisor of --seeds={opts.seeds}, got {opts.seed_batch}")
-    if opts.checkpoint_every < 0:
-        raise UsageError(f"--checkpoint-every must be >= 0, got {opts.checkpoint_every}")
-    if opts.out is None:
-        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        opts = opts._replace(out=os.path.join("runs", f"{env}-{method}-{stamp}"))
+    out = a.out or os.path.join("runs", f"{env}-{method}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
+    opts = runs.RunOptions(seed=pick("seed", 0), seeds=seeds, seed_index=pick("seed_index", None),
+                           seed_batch=pick("seed_batch", None), out=out,
+                           checkpoint_every=a.checkpoint_every, quiet=a.quiet, overwrite=a.overwrite,
+                           resume=bool(resume), tensorboard=a.tensorboard)
+    try:
+        settings = presets.resolve(env, method, total_steps, **overrides)
+        runs.check_options(opts)
+        runs.prepare_out_dir(opts)
+        cfg = presets.build(env, method, settings)
+    except (presets.ConfigError, runs.RunError) as e:
+        raise UsageError(str(e)) from None
+    if resume:
+        recorded = _load_record(resume)
+        if recorded["settings"] != cfg.recipe["settings"]:
+            raise UsageError(f"--resume {resume}: its config.json does not rebuild the same settings")
     return cfg, opts
 
 
-def config_record(cfg, opts: RunOptions) -> dict:
+def config_record(cfg, opts) -> dict:
     """What ``config.json`` holds: the recipe the run was built from, how it ran, and the versions."""
     from pgjax import io
     out = os.path.abspath(opts.out)
-    return dict(cfg.recipe, run={"seed": opts.seed, "seeds": opts.seeds, "seed_batch": opts.seed_batch},
+    return dict(cfg.recipe, run={"seed": opts.seed, "seeds": opts.seeds, "seed_index": opts.seed_index,
+                                 "seed_batch": opts.seed_batch},
                 versions=io.package_versions(), xla_flags=os.environ.get("XLA_FLAGS", ""),
-                argv=sys.argv[1:], rerun=f"pgjax train --config {out}/config.json --out NEW_DIR")
-
-
-def run(cfg, opts: RunOptions) -> dict:
-    """Train ``opts.seeds`` seeds vmapped in one program, chunk by chunk, writing artefacts as it goes."""
-    import jax
-    import numpy as np
-    from tqdm import tqdm
-
-    from pgjax import io
-    from pgjax.train import make_parts, seed_keys
-
-    env_name, method = cfg.recipe["env"], cfg.recipe["method"]
-    os.makedirs(opts.out, exist_ok=True)
-    io.write_json(os.path.join(opts.out, "config.json"), config_record(cfg, opts))
-
-    init, run_chunk = make_parts(cfg)
-    keys = seed_keys(opts.seed, opts.seeds)
-    hp = cfg.hparams
-    v_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
-    v_chunk = jax.jit(jax.vmap(run_chunk, in_axes=(0, None)), donate_argnums=0)
-    # --seed-batch k: groups of k vmapped seeds, run one after another (one compiled program)
-    k = opts.seed_batch or opts.seeds
-    t0 = time.perf_counter()
-    runners = [v_init(keys[i:i + k], hp) for i in range(0, opts.seeds, k)]
-    compiled = v_chunk.lower(runners[0], hp).compile()
-    jax.block_until_ready(runners)
-    compile_s = time.perf_counter() - t0
-
-    def all_params():
-        return jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(r.params) for r in runners])
-
-    num_chunks = cfg.num_iterations // cfg.eval_every
-    steps_per_iter = cfg.num_envs * cfg.num_steps
-    steps_per_chunk = steps_per_iter * cfg.eval_every
-    iter_chunks, eval_chunks = [], []
-    bar = tqdm(total=num_chunks * steps_per_chunk * opts.seeds, unit="step", unit_scale=True,
-               desc=f"{env_name}/{method} ×{opts.seeds} seeds", disable=opts.quiet, dynamic_ncols=True)
-    t_run = time.perf_counter()
-    interrupted = False
-    try:
-        for c in range(num_chunks):
-            outs = [compiled(r, hp) for r in runners]
-            runners = [o[0] for o in outs]
-            m = jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(o[1]) for o in outs])
-            iter_chunks.append(m["iter"])
-            eval_chunks.append(m["eval_return"])
-            elapsed = time.perf_counter() - t_run
-            bar.update(steps_per_chunk * opts.seeds)
-            bar.set_postfix(eval=f"{float(np.mean(m['eval_return'])):.1f}",
-                            train=f"{float(np.mean(m['iter']['train_return'][:, -1])):.1f}",
-                            sps=f"{(c + 1) * steps_per_chunk * opts.seeds / elapsed:,.0f}")
-            if opts.checkpoint_every and (c + 1) % opts.checkpoint_every == 0:
-                io.save_checkpoint(os.path.join(opts.out, "checkpoint.npz"), all_params())
-    except KeyboardInterrupt:
-        interrupted = True
-        print("\ninterrupted: writing artefacts for the completed chunks", file=sys.stderr)
-    bar.close()
-    wall_run = time.perf_counter() - t_run
-    if not iter_chunks:
-        raise UsageError("interrupted before the first chunk finished; nothing to write")
-    iters = {k: np.concatenate([ch[k] for ch in iter_chunks], axis=1) for k in iter_chunks[0]}
-    evals = np.stack(eval_chunks, axis=1)                    # [S, C, E]
-    io.save_checkpoint(os.path.join(opts.out, "checkpoint.npz"), all_params())
-    io.write_metrics_csv(os.path.join(opts.out, "metrics.csv"), iters, evals, steps_per_iter,
-                         cfg.eval_every)
-    io.plot_learning_curve(os.path.join(opts.out, "learning_curve.png"), evals, steps_per_chunk,
-                           f"{env_name} · {method} · {opts.seeds} seeds")
-    per_seed = evals.mean(-1)                                 # [S, C]
-    env_steps = per_seed.shape[1] * steps_per_chunk
-    summary = {"eval_return_per_seed": per_seed[:, -1].tolist(),
-               "eval_return_mean": float(per_seed[:, -1].mean()),
-               "eval_return_std": float(per_seed[:, -1].std()),
-               "best_eval_return_mean": float(per_seed.mean(0).max()),
-               "wall_s": compile_s + wall_run, "compile_s": compile_s, "run_s": wall_run,
-               "env_steps": int(env_steps), "env_steps_all_seeds": int(env_steps * opts.seeds),
-               "env_steps_per_s": env_steps * opts.seeds / wall_run, "seeds": opts.seeds,
-               "interrupted": interrupted}
-    io.write_json(os.path.join(opts.out, "summary.json"), summary)
-    return summary
+                argv=sys.argv[1:], rerun=f"pgjax train --config {out}/config.json --out NEW_DIR",
+                resume=f"pgjax train --resume {out}")
 
 
 def _print_summary(s: dict, out: str) -> None:
-    print(f"eval return (deterministic policy): {s['eval_return_mean']:.1f} ± {s['eval_return_std']:.1f} "
-          f"over {s['seeds']} seeds (best mean {s['best_eval_return_mean']:.1f})")
+    f = lambda v: "nan" if v is None or v != v else f"{v:.1f}"
+    print(f"status: {s['status']}; eval return (deterministic policy): {f(s['eval_return_mean'])} ± "
+          f"{f(s['eval_return_std'])} over {len(s['seeds'])} seeds (best mean {f(s['best_eval_return_mean'])})")
     print(f"env steps: {s['env_steps']:,} per seed, {s['env_steps_per_s']:,.0f} steps/s over all seeds")
     print(f"wall: {s['wall_s']:.1f} s (compile {s['compile_s']:.1f} s + run {s['run_s']:.1f} s)")
-    print(f"artefacts: {out}/{{config.json, metrics.csv, summary.json, learning_curve.png}}")
+    print(f"artefacts: {out}/{{config.json, metrics.csv, summary.json, learning_curve.png, checkpoints/}}")
 
 
 def list_text(presets_too: bool = False) -> str:
@@ -274,6 +219,8 @@ def parser() -> argparse.ArgumentParser:
                    help=f"method (default gae): {', '.join(methods.METHODS)}")
     t.add_argument("--config", default=None, metavar="PATH",
                    help="rebuild a recorded run (DIR or DIR/config.json); flags given override it")
+    t.add_argument("--resume", default=None, metavar="DIR",
+                   help="continue the run in DIR from its newest checkpoint (identical results)")
     _add_settings_flags(t)
     _add_run_flags(t, demo=False)
     d = sub.add_parser("demo", help="GAE actor-critic on Brax inverted_pendulum (MJX), 8 seeds",
@@ -282,40 +229,72 @@ def parser() -> argparse.ArgumentParser:
     d.add_argument("--steps", dest="total_steps", type=int, default=None,
                    help="env steps per seed (shorten the demo)")
     _add_run_flags(d, demo=True)
+    e = sub.add_parser("eval", help="evaluate a saved run's params on fresh episodes",
+                       description="Evaluate the newest checkpoint of a run directory on fresh episodes "
+                                   "(deterministic policy); writes DIR/eval.json.")
+    e.add_argument("run_dir", metavar="DIR")
+    e.add_argument("--episodes", type=int, default=16, help="episodes per seed (default 16)")
+    e.add_argument("--seed", type=int, default=0, help="key of the fresh episodes (default 0)")
+    e.add_argument("--html", default=None, metavar="PATH",
+                   help="Brax envs: also render one episode of the first seed to PATH (brax.io.html)")
+    e.add_argument("--cache", default=None, help="persistent XLA compilation cache dir ('' = off)")
     ls = sub.add_parser("list", help="list envs, methods and presets",
                         description="List envs, methods, refused pairs (and presets).")
     ls.add_argument("--presets", action="store_true", help="also print the presets table")
     return p
 
 
+def _set_cache(path: Optional[str]) -> None:
+    import jax
+    path = default_cache_dir() if path is None else path
+    if path:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv=None) -> int:
     a = parser().parse_args(argv)
+    from pgjax import io, runs
     try:
         if a.cmd == "list":
             print(list_text(a.presets))
             return 0
+        if a.cmd == "eval":
+            if a.episodes < 1:
+                raise UsageError(f"--episodes must be positive, got {a.episodes}")
+            if not os.path.exists(os.path.join(a.run_dir, "config.json")):
+                raise UsageError(f"{a.run_dir} holds no run (no config.json)")
+            if io.latest_step(a.run_dir) is None:
+                raise UsageError(f"{a.run_dir} has no checkpoint to evaluate")
+            _set_cache(a.cache)
+            r = runs.evaluate_run(a.run_dir, a.episodes, a.seed, a.html)
+            print(f"return over {a.episodes} fresh episodes per seed: {r['return_mean']:.1f} "
+                  f"(seeds: {', '.join(f'{v:.1f}' for v in r['return_per_seed'])}); {a.run_dir}/eval.json")
+            return 0 if r["finite"] else runs.EXIT_DIVERGED
         if a.cmd == "demo":
             from pgjax.presets import SETTINGS
             for k in SETTINGS:
                 setattr(a, k, None)
-            a.env, a.method, a.config = DEMO["env"], DEMO["method"], None
+            a.env, a.method, a.config, a.resume = DEMO["env"], DEMO["method"], None, None
             a.seeds = DEMO["seeds"] if a.seeds is None else a.seeds
             a.out = a.out or DEMO["out"]
-        seeds, batch = a.seeds or 1, a.seed_batch
-        if (batch or seeds) > 1:  # before JAX's first computation; see pgjax/xla_cpu.py
+        seeds = 1 if a.seed_index is not None else (a.seeds or 1)
+        if (a.seed_batch or seeds) > 1 or a.resume or a.config:  # before JAX's first computation
             from pgjax.xla_cpu import enable_sweep_hang_workaround
             enable_sweep_hang_workaround()
         cfg, opts = build(a)
-        if a.cache:
-            import jax
-            jax.config.update("jax_compilation_cache_dir", a.cache)
-            jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-        summary = run(cfg, opts)
-        _print_summary(summary, opts.out)
-        return 0
-    except UsageError as e:
+        io.write_json(os.path.join(opts.out, "config.json"), config_record(cfg, opts))
+        _set_cache(a.cache)
+        summary, code = runs.run(cfg, opts)
+        if summary is not None:
+            _print_summary(summary, opts.out)
+        return code
+    except (UsageError, runs.RunError) as e:
         print(f"pgjax: error: {e}", file=sys.stderr)
         return 2
+    except KeyboardInterrupt:
+        print("pgjax: interrupted before training started", file=sys.stderr)
+        return runs.EXIT_SIGINT
 
 
 if __name__ == "__main__":

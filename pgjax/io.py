@@ -1,17 +1,28 @@
-"""Run artefacts: config.json, metrics.csv, summary.json, learning_curve.png, checkpoint.npz."""
+"""Run artefacts: config.json, metrics.csv (streamed), summary.json, learning_curve.png, and the
+whole-run checkpoints under ``checkpoints/`` (orbax-checkpoint).
+
+Every file is written so that a process killed at any moment leaves it complete or absent: JSON
+and PNG files go to a temporary name and are renamed into place; metrics.csv grows by whole
+chunks of rows, each appended with one ``write`` call (and on resume it is cut back to the length
+its checkpoint recorded); orbax writes a checkpoint into a temporary directory and renames it
+when complete.
+"""
 from __future__ import annotations
 
-import csv
 import json
+import math
 import os
 import platform
 from importlib import metadata
+from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
 PACKAGES = ("pgjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "numpy",
             "flax", "orbax-checkpoint", "scipy", "matplotlib")
 """The libraries whose versions a run records (``config.json``) and ``pgjax --version`` prints."""
+
+CHECKPOINTS = "checkpoints"
 
 
 def package_versions() -> dict:
@@ -25,70 +36,148 @@ def package_versions() -> dict:
     return out
 
 
+def _finite_or_none(x):
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _finite_or_none(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite_or_none(v) for v in x]
+    return x
+
+
 def write_json(path: str, obj) -> None:
+    """Write ``obj`` as JSON atomically (temporary file + rename); non-finite floats become null."""
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
-        json.dump(obj, f, indent=2, sort_keys=True, default=float)
-    os.replace(tmp, path)  # atomic: an interrupt never leaves a half-written file
-
-
-def write_metrics_csv(path: str, iter_metrics: dict, eval_returns: np.ndarray, steps_per_iter: int,
-                      eval_every: int) -> list:
-    """One row per iteration per seed. ``iter_metrics`` leaves are ``[S, I]``; ``eval_returns``
-    ``[S, C, E]`` (C chunks of ``eval_every`` iterations); eval_return is filled at chunk ends."""
-    names = sorted(iter_metrics)
-    num_seeds, num_iters = np.asarray(iter_metrics[names[0]]).shape
-    columns = ["seed", "iteration", "env_steps"] + names + ["eval_return"]
-    tmp = path + ".tmp"
-    with open(tmp, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(columns)
-        for s in range(num_seeds):
-            for i in range(num_iters):
-                ev = ""
-                if (i + 1) % eval_every == 0 and (i + 1) // eval_every - 1 < eval_returns.shape[1]:
-                    ev = repr(float(np.mean(eval_returns[s, (i + 1) // eval_every - 1])))
-                row = [s, i + 1, (i + 1) * steps_per_iter]
-                row += [repr(float(np.asarray(iter_metrics[n])[s, i])) for n in names]
-                w.writerow(row + [ev])
+        json.dump(_finite_or_none(obj), f, indent=2, sort_keys=True, default=float, allow_nan=False)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
-    return columns
 
 
-def plot_learning_curve(path: str, eval_returns: np.ndarray, steps_per_chunk: int, title: str) -> None:
-    """Mean ± std over seeds of the evaluation return vs env steps (per seed)."""
+def read_json(path: str):
+    with open(path) as f:
+        return json.load(f)
+
+
+def metrics_rows(iter_metrics: Dict[str, np.ndarray], eval_returns: np.ndarray,
+                 seed_ids: Sequence[int], first_iteration: int, steps_per_iter: int,
+                 columns: Sequence[str]) -> str:
+    """CSV text of one chunk: a row per seed per iteration, seed-major within the chunk.
+
+    ``iter_metrics`` leaves are ``[S, I]`` (I iterations of the chunk), ``eval_returns`` ``[S, E]``
+    (the chunk's evaluation, reported on its last iteration). ``columns`` = seed, iteration,
+    env_steps, the metric names, eval_return. Floats are written with ``repr`` (exact)."""
+    names = list(columns[3:-1])
+    num_seeds, num_iters = np.asarray(iter_metrics[names[0]]).shape
+    lines = []
+    for s in range(num_seeds):
+        for i in range(num_iters):
+            it = first_iteration + i
+            row = [str(seed_ids[s]), str(it), str(it * steps_per_iter)]
+            row += [repr(float(iter_metrics[n][s, i])) for n in names]
+            row.append(repr(float(np.mean(eval_returns[s]))) if i == num_iters - 1 else "")
+            lines.append(",".join(row))
+    return "\n".join(lines) + "\n"
+
+
+def append_text(path: str, text: str) -> int:
+    """Append ``text`` with one ``write`` call, flushed to disk; returns the file's new size."""
+    data = text.encode()
+    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, data)
+        os.fsync(fd)
+        return os.fstat(fd).st_size
+    finally:
+        os.close(fd)
+
+
+def truncate(path: str, size: int) -> None:
+    """Cut ``path`` back to ``size`` bytes (resume: drop rows written after the checkpoint)."""
+    with open(path, "r+b") as f:
+        f.truncate(size)
+
+
+def plot_learning_curve(path: str, eval_returns: np.ndarray, steps_per_chunk: int, title: str,
+                        initial: Optional[np.ndarray] = None, diverged_at: Optional[int] = None) -> None:
+    """Evaluation return vs env steps (per seed): mean over seeds, ± 1 std band when there are
+    several seeds, markers when there are few points; ``initial [S]`` adds the point at step 0;
+    ``diverged_at`` (a chunk index) marks where the run became non-finite."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    per_seed = eval_returns.mean(axis=-1)          # [S, C]
-    mean, std = per_seed.mean(0), per_seed.std(0)
+    per_seed = np.asarray(eval_returns, float).mean(axis=-1)          # [S, C]
     x = steps_per_chunk * np.arange(1, per_seed.shape[1] + 1)
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(x, mean, label=f"mean over {per_seed.shape[0]} seeds")
-    ax.fill_between(x, mean - std, mean + std, alpha=0.3, label="± 1 std")
+    if initial is not None:
+        per_seed = np.concatenate([np.asarray(initial, float)[:, None], per_seed], axis=1)
+        x = np.concatenate([[0], x])
+    mean, std = per_seed.mean(0), per_seed.std(0)   # a diverged seed makes the mean NaN: shown as a gap
+    num_seeds = per_seed.shape[0]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    marker = "o" if len(x) <= 30 else None
+    ax.plot(x, mean, marker=marker, label=f"mean over {num_seeds} seeds" if num_seeds > 1 else "1 seed")
+    if num_seeds > 1:
+        ax.fill_between(x, mean - std, mean + std, alpha=0.3, label="± 1 std over seeds")
+    if diverged_at is not None:
+        xd = steps_per_chunk * (diverged_at + 1)
+        ax.axvline(xd, color="red", linestyle="--", label="diverged (non-finite)")
     ax.set_xlabel("env steps (per seed)")
     ax.set_ylabel("evaluation return (deterministic policy)")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend()
+    ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    tmp = path + ".tmp.png"
+    fig.savefig(tmp, dpi=100)
     plt.close(fig)
-
-
-def save_checkpoint(path: str, tree) -> None:
-    """Save a pytree's leaves (e.g. params of all seeds) to ``.npz``, atomically."""
-    import jax
-    leaves, _ = jax.tree.flatten(tree)
-    tmp = path + ".tmp.npz"
-    np.savez(tmp, *[np.asarray(x) for x in leaves])
     os.replace(tmp, path)
 
 
-def load_checkpoint(path: str, like):
-    """Restore a pytree saved by ``save_checkpoint`` into the structure of ``like``."""
-    import jax
-    data = np.load(path)
-    _, treedef = jax.tree.flatten(like)
-    return jax.tree.unflatten(treedef, [data[f"arr_{i}"] for i in range(len(data.files))])
+# --------------------------------------------------------------------------- checkpoints (orbax)
+
+def _manager(run_dir: str, max_to_keep: int = 2):
+    import orbax.checkpoint as ocp
+    return ocp.CheckpointManager(
+        os.path.abspath(os.path.join(run_dir, CHECKPOINTS)),
+        options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, enable_async_checkpointing=False))
+
+
+def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
+    """Save the run state pytree and its JSON metadata as checkpoint ``step`` (atomic; the two
+    newest are kept)."""
+    import orbax.checkpoint as ocp
+    mgr = _manager(run_dir)
+    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+                                           meta=ocp.args.JsonSave(_finite_or_none(meta))))
+    mgr.wait_until_finished()
+    mgr.close()
+
+
+def latest_step(run_dir: str) -> Optional[int]:
+    """The newest complete checkpoint step of ``run_dir``, or None."""
+    if not os.path.isdir(os.path.join(run_dir, CHECKPOINTS)):
+        return None
+    mgr = _manager(run_dir)
+    try:
+        return mgr.latest_step()
+    finally:
+        mgr.close()
+
+
+def restore_state(run_dir: str, like: Any, step: Optional[int] = None):
+    """``(state, meta)`` of checkpoint ``step`` (default: the newest) into the structure of ``like``
+    (a pytree of arrays or ``jax.ShapeDtypeStruct``, e.g. ``jax.eval_shape`` of the init)."""
+    import orbax.checkpoint as ocp
+    mgr = _manager(run_dir)
+    try:
+        step = mgr.latest_step() if step is None else step
+        if step is None:
+            raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
+        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(like),
+                                                        meta=ocp.args.JsonRestore()))
+        return out["state"], out["meta"]
+    finally:
+        mgr.close()

@@ -5,6 +5,7 @@ state carries ``info["truncation"]`` and ``info["next_obs"]``); the batch comes 
 """
 from __future__ import annotations
 
+import functools
 from typing import Any, Callable, NamedTuple, Optional
 
 import jax
@@ -90,9 +91,23 @@ def _eval_step(env, policy: Policy, params, act, deterministic: bool, key: jax.A
         nstate = jax.vmap(env.step)(state, act(action))
         ret = ret + alive * nstate.reward
         length = length + alive
-        alive = alive * (1.0 - nstate.done.astype(jnp.float32))
+        # A non-finite action, observation or reward is a failure, never a success: the episode's
+        # return becomes NaN and the episode ends (NaN physics never triggers termination itself).
+        # A discrete action from NaN logits is a valid index, so the distribution is checked too.
+        dist = jax.vmap(policy.dist, in_axes=(None, 0))(params, state.obs)
+        broken = (alive > 0) & ~(_finite_rows(action) & _finite_rows(dist) & _finite_rows(nstate.obs)
+                                 & jnp.isfinite(nstate.reward))
+        ret = jnp.where(broken, jnp.nan, ret)
+        alive = alive * (1.0 - nstate.done.astype(jnp.float32)) * (1.0 - broken)
         return (nstate, ret, length, alive), None
     return step
+
+
+def _finite_rows(tree) -> jax.Array:
+    """``[B]``: every float entry of env b's leaves of ``tree`` is finite."""
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.floating)]
+    ok = [jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=1) for x in leaves]
+    return functools.reduce(jnp.logical_and, ok) if ok else True
 
 
 def _eval_start(env, key, num_envs, deterministic):
@@ -105,6 +120,9 @@ def _eval_start(env, key, num_envs, deterministic):
 def evaluate(env, policy: Policy, params, key: jax.Array, num_envs: int, num_steps: int,
              action_to_env: Optional[Callable] = None, deterministic: bool = True) -> jax.Array:
     """Undiscounted return of each env's first episode under the deterministic policy (``policy.mode``).
+
+    An episode that meets a non-finite action, policy distribution, observation or reward scores
+    NaN (and ends there).
 
     Runs ``num_steps`` (≥ the episode length) from a fresh reset of ``num_envs`` separate eval envs;
     rewards after an env's first episode ends are ignored. ``deterministic=False`` samples actions

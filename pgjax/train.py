@@ -307,8 +307,8 @@ def sweep_seeds(train, seed: int, num_seeds: int, hparams: Optional[HParams] = N
 
     ``seed_batch=k`` vmaps k seeds at a time and runs the ``num_seeds / k`` groups one after
     another (same results): on a CPU, MJX's step costs about the same per env from 16 envs up,
-    so vmapping the seeds of a large per-seed batch gains nothing; at 16 seeds × 256 envs it ran
-    0.78–0.89× the speed of a loop here, ``seed_batch=1`` 1.01× (BUILD_NOTES.md, "Seed sweep"). On XLA:CPU call
+    so vmapping the seeds of a large per-seed batch gains nothing (measured in BUILD_NOTES.md,
+    "Seed sweep"). On XLA:CPU call
     ``pgjax.xla_cpu.enable_sweep_hang_workaround()`` before JAX's first computation."""
     if seed_batch is None:
         seed_batch = num_seeds

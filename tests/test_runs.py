@@ -1,0 +1,259 @@
+"""Run lifecycle, by fault injection: the non-finite guard, exact resume after a crash at a chunk
+boundary or a SIGKILL at random moments, signals, output-directory safety, --seed-index, eval."""
+import csv
+import functools
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+
+import jax
+import numpy as np
+import pytest
+
+from pgjax import io, runs
+from pgjax.cli import main
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def _tab(out, iterations=8, extra=()):
+    return ["train", "--env", "tabular", "--method", "ppo", "--seeds", "2", "--seed", "1",
+            "--num-envs", "8", "--iterations", str(iterations), "--eval-every", "2", "--out", str(out),
+            "--quiet", *extra]
+
+
+class Crash(BaseException):
+    """Stands for a kill: nothing after it runs (not even the run's own exception handling)."""
+
+
+def _crash_after(k, chunks_done):
+    if chunks_done == k:
+        raise Crash
+
+
+def _final_params(run_dir):
+    _, _, state, meta = runs.load_run(str(run_dir))
+    return jax.tree.map(np.asarray, [g.params for g in state["groups"]]), meta
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "run"
+    assert main(_tab(out)) == 0
+    return out
+
+
+@pytest.mark.parametrize("crash_after, every", [(1, 1), (3, 1), (3, 2)])
+def test_resume_after_a_crash_is_identical_to_the_uninterrupted_run(reference, tmp_path, monkeypatch,
+                                                                    crash_after, every):
+    """Crash after chunk k (with --checkpoint-every 2, chunk 3's rows are past the newest
+    checkpoint and must be dropped and recomputed); resume; compare bytes and params."""
+    out = tmp_path / "run"
+    real_run = runs.run
+    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, crash_after)))
+    with pytest.raises(Crash):
+        main(_tab(out, extra=["--checkpoint-every", str(every)]))
+    monkeypatch.setattr(runs, "run", real_run)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "running" and s["chunks_done"] == crash_after
+    assert main(["train", "--resume", str(out), "--quiet"]) == 0
+    assert (out / "metrics.csv").read_bytes() == (reference / "metrics.csv").read_bytes()
+    (pa, ma), (pb, mb) = _final_params(out), _final_params(reference)
+    assert ma["chunks_done"] == mb["chunks_done"] == 4 and ma["evals"] == mb["evals"]
+    assert jax.tree.all(jax.tree.map(np.array_equal, pa, pb))
+    assert json.loads((out / "summary.json").read_text())["status"] == "finished"
+
+
+def _check_files_complete(out):
+    """Every artefact is complete or absent: JSON parses, every CSV row is whole, the newest
+    checkpoint restores."""
+    for name in ("config.json", "summary.json"):
+        p = out / name
+        if p.exists():
+            json.loads(p.read_text())
+    p = out / "metrics.csv"
+    if p.exists() and p.stat().st_size:
+        text = p.read_text()
+        assert text.endswith("\n")
+        rows = list(csv.reader(text.splitlines()))
+        assert all(len(r) == len(rows[0]) for r in rows)
+    if io.latest_step(str(out)) is not None:
+        _final_params(out)
+    return not (out / "summary.json").exists() or json.loads((out / "summary.json").read_text())["status"]
+
+
+def test_sigkill_at_random_moments_leaves_complete_files_and_resume_finishes_identically(tmp_path):
+    """A 20-chunk run killed 3 times at random moments (seeded), each time resumed; then finished.
+    Its metrics.csv equals the uninterrupted run's byte for byte."""
+    ref, out = tmp_path / "ref", tmp_path / "run"
+    cmd = [sys.executable, "-m", "pgjax"]
+    argv = lambda o: _tab(o, iterations=40)
+    t0 = time.perf_counter()
+    assert subprocess.run(cmd + argv(ref), cwd=ROOT, capture_output=True, timeout=600).returncode == 0
+    wall = time.perf_counter() - t0
+    rng = random.Random(0)
+    landed = []   # chunks done when each kill landed (None: before the first summary)
+    for _ in range(3):
+        resume = (out / "config.json").exists()
+        p = subprocess.Popen(cmd + (["train", "--resume", str(out), "--quiet"] if resume else argv(out)),
+                             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(rng.uniform(0.25, 0.6) * wall)
+        p.send_signal(signal.SIGKILL)
+        p.wait()
+        status = _check_files_complete(out)
+        landed.append(json.loads((out / "summary.json").read_text())["chunks_done"]
+                      if (out / "summary.json").exists() else None)
+        if status == "finished":
+            break
+    assert any(k is not None and 0 < k < 20 for k in landed), landed  # a kill landed mid-run
+    if _check_files_complete(out) != "finished":
+        final = ["train", "--resume", str(out), "--quiet"] if (out / "config.json").exists() else argv(out)
+        r = subprocess.run(cmd + final, cwd=ROOT, capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr
+    assert (out / "metrics.csv").read_bytes() == (ref / "metrics.csv").read_bytes()
+    print("chunks done at each kill:", landed)
+
+
+def test_sigterm_stops_after_the_chunk_with_status_and_143(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "pgjax"] + _tab(out, iterations=400), cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not (out / "summary.json").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 143, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "interrupted" and 1 <= s["chunks_done"] < 200
+    assert "Traceback" not in err and "--resume" in err
+    assert io.latest_step(str(out)) == s["chunks_done"]  # the chunk in flight was finished and saved
+
+
+def test_sigint_during_compilation_exits_130_in_one_line(tmp_path):
+    out = tmp_path / "run"
+    p = subprocess.Popen([sys.executable, "-m", "pgjax"] + _tab(out) + ["--cache", ""], cwd=ROOT,
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 300
+    while not (out / "config.json").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    p.send_signal(signal.SIGINT)
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err and len([ln for ln in err.splitlines() if ln.strip()]) == 1, err
+    assert not (out / "summary.json").exists()
+
+
+def test_a_diverged_run_is_reported_and_never_scores(tmp_path, capsys):
+    """The issue's reproduction (lr 1e30; here on the tabular MDP, where NaN params gave a finite
+    eval of 3.5): exit 3, status diverged, no score, no non-finite checkpoint, one-line message."""
+    out = tmp_path / "run"
+    rc = main(["train", "--env", "tabular", "--method", "ppo", "--lr", "1e30", "--num-envs", "8",
+               "--iterations", "4", "--eval-every", "2", "--eval-envs", "2", "--out", str(out), "--quiet"])
+    assert rc == runs.EXIT_DIVERGED
+    s = json.loads((out / "summary.json").read_text())
+    assert s["status"] == "diverged" and s["message"].startswith("diverged: ")
+    assert s["eval_return_mean"] is None and s["best_eval_return_mean"] is None
+    assert io.latest_step(str(out)) is None  # it diverged in chunk 1: nothing finite to keep
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("pgjax:")]
+    assert len(err) == 1 and "iteration" in err[0]
+
+
+def test_brax_evaluation_of_nan_params_scores_nan_not_the_maximum():
+    """NaN physics never terminates a Brax episode: the eval must not report the episode length."""
+    import jax.numpy as jnp
+
+    from pgjax import presets
+    from pgjax.rollout import evaluate
+    cfg = presets.make_config("inverted_pendulum", "ppo", backend="spring", episode_length=50)
+    params = jax.tree.map(lambda x: x * jnp.nan, cfg.policy.init(jax.random.PRNGKey(0)))
+    ret = evaluate(cfg.env, cfg.policy, params, jax.random.PRNGKey(1), 2, 50, cfg.action_to_env)
+    assert np.all(np.isnan(np.asarray(ret)))
+
+
+def test_divergence_in_a_later_chunk_keeps_the_last_finite_checkpoint(tmp_path):
+    """An optimiser that emits NaN updates from its 5th step on: chunks 1–2 (4 iterations) are
+    finite and checkpointed, chunk 3 diverges and is not."""
+    import dataclasses
+
+    import jax.numpy as jnp
+    import optax
+
+    from pgjax import presets
+    from pgjax.train import default_optimizer
+
+    def nan_after_4(hp, total, anneal):
+        def init(params):
+            return jnp.zeros((), jnp.int32)
+
+        def update(g, count, params=None):
+            bad = jnp.where(count >= 4, jnp.nan, 1.0)
+            return jax.tree.map(lambda x: x * bad, g), count + 1
+        return optax.chain(default_optimizer(hp, total, anneal), optax.GradientTransformation(init, update))
+
+    cfg = dataclasses.replace(presets.make_config("tabular", "gae", num_envs=8, num_iterations=8, eval_every=2),
+                              optimizer=nan_after_4)
+    opts = runs.RunOptions(out=str(tmp_path / "run"), quiet=True)
+    runs.prepare_out_dir(opts)
+    msgs = []
+    s, code = runs.run(cfg, opts, say=msgs.append)
+    assert code == runs.EXIT_DIVERGED and s["status"] == "diverged" and s["chunks_done"] == 3
+    assert s["diverged_at_iteration"] in (5, 6) and "chunk 2" in msgs[-1]
+    assert io.latest_step(opts.out) == 2
+    assert s["eval_return_per_seed"][0] is None or np.isnan(s["eval_return_per_seed"][0])
+    rows = list(csv.DictReader(open(tmp_path / "run" / "metrics.csv")))
+    assert len(rows) == 6  # the diverged chunk's rows are kept (they show where it went wrong)
+
+
+@pytest.mark.parametrize("make_bad, expect", [
+    (lambda p: (p.write_text("x"), str(p))[1], "is a file"),
+    (lambda p: (p.mkdir(), (p / "f").write_text("x"), str(p / "f" / "sub"))[2], "not writable"),
+])
+def test_bad_out_is_refused_before_compiling(tmp_path, capsys, make_bad, expect):
+    target = make_bad(tmp_path / "o")
+    t = time.perf_counter()
+    assert main(_tab(target)) == 2
+    err = capsys.readouterr().err
+    assert expect in err and "Traceback" not in err and time.perf_counter() - t < 30
+
+
+def test_existing_run_is_refused_unless_overwrite_or_resume(reference, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(_tab(out, iterations=4)) == 0
+    before = (out / "metrics.csv").read_bytes()
+    assert main(_tab(out, iterations=2)) == 2
+    assert "already holds a run" in capsys.readouterr().err
+    assert (out / "metrics.csv").read_bytes() == before and json.loads((out / "config.json").read_text())[
+        "settings"]["num_iterations"] == 4  # untouched by the refused run
+    assert main(_tab(out, iterations=2, extra=["--overwrite"])) == 0
+    assert json.loads((out / "summary.json").read_text())["chunks_done"] == 1
+    assert main(["train", "--resume", str(out), "--quiet"]) == 2  # finished: nothing to do
+    assert main(["train", "--resume", str(out), "--lr", "0.1"]) == 2
+
+
+def test_seed_index_runs_exactly_that_seed(reference, tmp_path):
+    out = tmp_path / "one"
+    assert main(_tab(out, extra=["--seed-index", "1"])) == 0
+    rows = lambda p: list(csv.DictReader(open(p / "metrics.csv")))
+    one, ref = rows(out), [r for r in rows(reference) if r["seed"] == "1"]
+    assert len(one) == len(ref) == 8 and all(r["seed"] == "1" for r in one)
+    for a, b in zip(one, ref):
+        for col in ("loss", "train_return", "eval_return"):
+            if b[col]:
+                np.testing.assert_allclose(float(a[col]), float(b[col]), rtol=1e-4, atol=1e-5)
+    assert main(_tab(tmp_path / "bad", extra=["--seed-index", "2"])) == 2
+
+
+def test_eval_and_tensorboard(reference, tmp_path, capsys):
+    assert main(["eval", str(reference), "--episodes", "4"]) == 0
+    r = json.loads((reference / "eval.json").read_text())
+    assert r["seeds"] == [0, 1] and r["finite"] and len(r["return_per_seed"]) == 2
+    pytest.importorskip("tensorboardX")
+    out = tmp_path / "tb"
+    assert main(_tab(out, iterations=4, extra=["--tensorboard"])) == 0
+    assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
