@@ -14,7 +14,7 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from pgjax.cli import build_config  # noqa: E402
+from pgjax.presets import make_config  # noqa: E402
 from pgjax.train import make_parts, make_train, seed_keys
 from pgjax.xla_cpu import enable_sweep_hang_workaround
 
@@ -31,12 +31,8 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.seeds > 1:  # as `pgjax train --seeds N` does, before JAX's first computation
         enable_sweep_hang_workaround()
-    ns = argparse.Namespace(env=a.env, estimator=a.estimator, backend="mjx", steps=None,
-                            lr=None, gamma=None, lam=None, ent_coef=None, num_envs=None,
-                            num_steps=None, iterations=a.chunks * a.eval_every,
-                            eval_every=a.eval_every, epochs=None, minibatches=None,
-                            episode_length=None, eval_envs=8)
-    cfg, _ = build_config(ns)
+    cfg = make_config(a.env, a.estimator, num_iterations=a.chunks * a.eval_every,
+                      eval_every=a.eval_every, eval_envs=8)
     print(common.hardware_line(common.hardware_record()), flush=True)
     keys = seed_keys(0, a.seeds)
     hp = cfg.hparams

@@ -1,7 +1,7 @@
 """Seeds vmapped in one program vs the same seeds run one after another: wall time and equality.
 
 For a per-seed batch of ``--small`` (16) and ``--large`` (256) envs, on inverted_pendulum (mjx)
-with the ``gae`` estimator and the CLI's other per-env defaults (``pgjax.cli.build_config``), a
+with the ``gae`` estimator and the other settings of its preset (``pgjax.presets.make_config``), a
 fixed ``--iterations`` and one eval at the end:
   vmapped     ``jax.jit(jax.vmap(train))(keys)`` — the program ``pgjax.train.sweep_seeds`` runs;
   sequential  one ``jax.jit(train)``, called once per key, blocking on each result.
@@ -35,7 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 from rollout import bare_scan, interleaved_best
 
-from pgjax import cli, envs
+from pgjax import envs
+from pgjax.presets import make_config
 from pgjax.train import make_train, seed_keys
 from pgjax.xla_cpu import enable_sweep_hang_workaround
 
@@ -45,11 +46,9 @@ EQUAL_ATOL = 1e-3   # vmapped vs sequential final params: float32 rounding only,
 
 
 def build(env_name, backend, num_envs, num_steps, iterations, eval_envs, episode_length):
-    ns = argparse.Namespace(env=env_name, backend=backend, estimator="gae", num_envs=num_envs,
-                            num_steps=num_steps, iterations=iterations, eval_every=iterations,
-                            episode_length=episode_length, eval_envs=eval_envs, steps=None)
-    cfg, _ = cli.build_config(ns)
-    return cfg
+    return make_config(env_name, "gae", backend=backend, num_envs=num_envs, num_steps=num_steps,
+                       num_iterations=iterations, eval_every=iterations,
+                       episode_length=episode_length, eval_envs=eval_envs)
 
 
 def bench_batch(cfg, keys, repeats, group):

@@ -5,7 +5,7 @@ For each env, one after the other on this machine and at the same CPU affinity:
      (``benchmarks/setup_brax_venv.sh``; Brax's trainers crash under pgjax's jax 0.10), started as a
      subprocess running ``benchmarks/brax_ppo_worker.py``: 256 envs, unroll 5, 8 minibatches × 4
      updates, batch 1024, lr 3e-4, γ 0.97, entropy 1e-2, reward scaling 10, normalised observations;
-  2. pgjax with the CLI's per-env defaults (``pgjax.cli.build_config``, i.e. what ``pgjax train``
+  2. pgjax with its env's preset (``pgjax.presets.make_config``, i.e. what ``pgjax train``
      runs) for each estimator in ``--estimators`` (default ``ppo`` and ``gae``), 1 seed, run chunk
      by chunk (``pgjax.train.make_parts``: ``init`` and ``run_chunk`` jitted, compiled ahead of time
      and timed separately), one eval per chunk.
@@ -57,7 +57,7 @@ EVAL_ENVS = 16
 
 FAST_BRAX = dict(num_timesteps=1920, num_envs=32, batch_size=32, num_minibatches=4, num_evals=4,
                  num_eval_envs=4, episode_length=200)
-FAST_PGJAX = dict(num_envs=16, num_steps=8, iterations=6, eval_every=2, episode_length=200,
+FAST_PGJAX = dict(num_envs=16, num_steps=8, num_iterations=6, eval_every=2, episode_length=200,
                   eval_envs=4)
 
 
@@ -122,19 +122,20 @@ def run_brax(env_name, a, threshold):
 # --- pgjax side (this process) ------------------------------------------------------------------
 
 def pgjax_config(env_name, estimator, a):
-    """(TrainConfig, resolved defaults) from the CLI's per-env defaults, eval interval matched to Brax."""
-    from pgjax import cli
-    d = dict(cli.ENV_DEFAULTS.get(env_name, cli.GENERIC_DEFAULTS))
+    """(TrainConfig, its settings) from the env's preset (what ``pgjax train`` runs), eval interval
+    matched to Brax."""
+    from pgjax import presets
+    d = presets.defaults(env_name, estimator)
     if a.fast:
         d.update(FAST_PGJAX)
     per_iter = d["num_envs"] * d["num_steps"]
     eval_every = d["eval_every"] if a.fast else max(1, round(EVAL_INTERVAL / per_iter))
-    steps = a.pgjax_steps or d["iterations"] * per_iter
-    ns = argparse.Namespace(env=env_name, backend=a.backend, estimator=estimator,
-                            eval_envs=d.get("eval_envs", EVAL_ENVS), steps=steps,
-                            eval_every=eval_every, episode_length=d["episode_length"],
-                            num_envs=d["num_envs"], num_steps=d["num_steps"])
-    return cli.build_config(ns)
+    steps = a.pgjax_steps or d["num_iterations"] * per_iter
+    cfg = presets.make_config(env_name, estimator, total_steps=steps, backend=a.backend,
+                              eval_envs=d["eval_envs"] if a.fast else EVAL_ENVS,
+                              eval_every=eval_every, episode_length=d["episode_length"],
+                              num_envs=d["num_envs"], num_steps=d["num_steps"])
+    return cfg, cfg.recipe["settings"]
 
 
 def run_pgjax(env_name, estimator, a, threshold):
