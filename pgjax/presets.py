@@ -18,10 +18,16 @@ from typing import Any, Dict, Mapping, Optional
 
 from pgjax import envs
 from pgjax.methods import DIFFERENTIABLE, method as method_row, refusal
-from pgjax.train import HParams, TrainConfig, validate, validate_hparams
+from pgjax.train import HParams, TrainConfig, gradient_update, validate, validate_hparams
 
 MAX_ENV_STEPS = 10 ** 11
 """Upper bound on env steps per seed (num_envs × num_steps × num_iterations): a typo guard."""
+
+MAX_INT = {"num_envs": 2 ** 20, "num_steps": 10 ** 5, "eval_envs": 2 ** 16, "episode_length": 10 ** 6,
+           "num_epochs": 10 ** 3, "num_minibatches": 2 ** 20, "eval_every": 10 ** 7,
+           "num_iterations": 10 ** 9}
+"""Upper bounds of the integer settings (typo guards: a value past them is refused, not run)."""
+MAX_LAYER = 2 ** 16
 
 
 class ConfigError(ValueError):
@@ -41,6 +47,8 @@ STRUCTURE: Dict[str, tuple] = {
     "backend": (str, "Brax physics backend"),
     "hidden": (tuple, "hidden layer sizes of the MLP policy and critic"),
     "anneal_lr": (bool, "anneal the learning rate linearly to 0 over the run"),
+    "normalize_obs": (bool, "normalise observations by their running mean and variance "
+                            "(flat float observations: Brax envs, lqr)"),
 }
 HPARAM_HELP = {"lr": "learning rate", "gamma": "discount γ", "lam": "GAE λ",
                "ent_coef": "entropy bonus", "vf_coef": "critic loss weight",
@@ -48,7 +56,8 @@ HPARAM_HELP = {"lr": "learning rate", "gamma": "discount γ", "lam": "GAE λ",
                "max_kl": "npg/trpo KL budget per step, ½ΔθᵀFΔθ",
                "damping": "npg/trpo Fisher damping δ (F + δI)",
                "fisher_beta": "npg_empirical: running-average weight β of the empirical Fisher",
-               "npg_lambda": "npg_empirical with the fixed-λ step: Δθ = G̃⁻¹g / 2λ"}
+               "npg_lambda": "npg_empirical with the fixed-λ step: Δθ = G̃⁻¹g / 2λ",
+               "reward_scale": "rewards are multiplied by it before the estimators (eval unscaled)"}
 SETTINGS: Dict[str, tuple] = dict(STRUCTURE, **{
     f: (float, HPARAM_HELP.get(f, f.replace("_", " "))) for f in HParams._fields})
 """Every setting a preset or an override may name: ``{name: (type, help)}``."""
@@ -56,7 +65,7 @@ SETTINGS: Dict[str, tuple] = dict(STRUCTURE, **{
 GENERIC: Dict[str, Any] = dict(
     num_envs=64, num_steps=32, num_iterations=500, eval_every=50, eval_envs=8, num_epochs=4,
     num_minibatches=4, lr=3e-4, gamma=0.99, lam=0.95, ent_coef=0.0, episode_length=1000,
-    hidden=(64, 64), anneal_lr=True)
+    hidden=(64, 64), anneal_lr=True, normalize_obs=False)
 
 PRESETS: Dict[str, Dict[str, Any]] = {
     "inverted_pendulum": dict(num_envs=64, num_steps=32, num_iterations=240, eval_every=24,
@@ -105,7 +114,14 @@ def applicable(env: str, method: str) -> tuple:
         keys.add("backend")
     if e.mlp_policy or m.uses_critic:
         keys.add("hidden")
+    if _flat_obs(e) and m.update is gradient_update:  # apg re-simulates and never reads traj.obs
+        keys.add("normalize_obs")
     return tuple(k for k in SETTINGS if k in keys)
+
+
+def _flat_obs(e) -> bool:
+    """The env's observation is a flat float array (Gibbs envs observe per-action features)."""
+    return e.action_space != envs.FEATURES
 
 
 def _coerce(name: str, value):
@@ -120,6 +136,8 @@ def _coerce(name: str, value):
             raise ConfigError(f"{name} must be an integer, got {value!r}")
         if value < 1:
             raise ConfigError(f"{name} must be a positive integer, got {value!r}")
+        if value > MAX_INT.get(name, math.inf):
+            raise ConfigError(f"{name} must be at most {MAX_INT[name]:,}, got {value!r}")
         return int(value)
     if typ is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -129,7 +147,8 @@ def _coerce(name: str, value):
         return float(value)
     if typ is tuple:
         sizes = tuple(value) if isinstance(value, (list, tuple)) else None
-        if not sizes or any(isinstance(s, bool) or not isinstance(s, int) or s < 1 for s in sizes):
+        if not sizes or any(isinstance(s, bool) or not isinstance(s, int) or not 1 <= s <= MAX_LAYER
+                            for s in sizes):
             raise ConfigError(f"{name} must be a non-empty list of positive layer sizes, got {value!r}")
         return sizes
     if not isinstance(value, typ):
@@ -160,6 +179,12 @@ def resolve(env: str, method: str, total_steps: Optional[int] = None, **override
         if k == "num_steps" and m.episodic:
             raise ConfigError(f"{method} rolls out whole episodes: num_steps is episode_length "
                               "(set episode_length instead)")
+        if k == "normalize_obs" and not _flat_obs(e):
+            raise ConfigError(f"normalize_obs applies to flat float observations; {env}'s observations "
+                              "are per-action features (a Gibbs policy), which are never normalised")
+        if k == "normalize_obs":
+            raise ConfigError(f"normalize_obs is not used by {method}: it re-simulates from reset "
+                              "and never reads the loop's observations")
         raise ConfigError(f"{k} is not used by {method} on {env} (it reads: {', '.join(keys)})")
     base = defaults(env, method)
     if e.backends:
@@ -220,6 +245,7 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
         eval_steps=s["episode_length"], episodic=m.episodic,
         num_epochs=s.get("num_epochs", 1), num_minibatches=s.get("num_minibatches", 1),
         value_hidden=tuple(hidden), action_to_env=act, anneal_lr=s.get("anneal_lr", False),
+        normalize_obs=s.get("normalize_obs", False),
         optimizer=m.optimizer, optimizer_args=m.optimizer_args, update=m.update,
         hparams=HParams(**hp_fields),
         recipe={"env": env, "method": method, "settings": _jsonable(s)})

@@ -3,7 +3,8 @@ non-finite guard, exact resume from whole-run checkpoints, signals, and evaluati
 
 ``run(cfg, opts)`` trains the seeds of ``opts`` (vmapped, in groups of ``seed_batch``) chunk by
 chunk. After every chunk it appends the chunk's rows to ``metrics.csv``, saves the whole run state
-(params, optimiser state, env states, keys, counters — every ``Runner`` leaf of every seed) with
+(params, optimiser state, env states, keys, counters, observation statistics — every ``Runner``
+leaf of every seed) with
 the evaluations so far as checkpoint ``chunk`` (orbax), and rewrites ``summary.json`` with
 ``"status": "running"``. A run resumed from checkpoint k recomputes chunk k + 1 onwards from the
 identical state with the identical compiled program, so its artefacts equal an uninterrupted
@@ -17,7 +18,9 @@ at once.
 
 From Python: ``cfg, opts, state, meta = load_run(run_dir)`` rebuilds the config and restores the
 newest checkpoint; ``state["groups"][g].params`` are the params of seed group g (leading axis:
-the group's seeds, ``meta["seed_ids"]``).
+the group's seeds, ``meta["seed_ids"]``). With ``normalize_obs`` the policy reads normalised
+observations: act with ``pgjax.normalize.normalized_policy(cfg.policy, runner.obs_stats)`` (what
+``evaluate_run`` and ``render_html`` do; params alone are not the policy).
 """
 from __future__ import annotations
 
@@ -33,6 +36,7 @@ import numpy as np
 from pgjax import io
 
 EXIT_FINISHED, EXIT_DIVERGED, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
+MAX_SEEDS = 4096
 ARTEFACTS = ("config.json", "metrics.csv", "summary.json", "learning_curve.png", io.CHECKPOINTS,
              "tensorboard", "eval.json")
 
@@ -62,8 +66,8 @@ def seed_ids(opts: RunOptions) -> List[int]:
 
 def check_options(opts: RunOptions) -> None:
     """Reject bad run options before anything compiles."""
-    if opts.seeds < 1:
-        raise RunError(f"--seeds must be positive, got {opts.seeds}")
+    if not 1 <= opts.seeds <= MAX_SEEDS:
+        raise RunError(f"--seeds must be in [1, {MAX_SEEDS}], got {opts.seeds}")
     if opts.seed_index is not None and not 0 <= opts.seed_index < opts.seeds:
         raise RunError(f"--seed-index must be in [0, {opts.seeds}) for --seeds {opts.seeds}, "
                        f"got {opts.seed_index}")
@@ -195,6 +199,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
     import jax
     from tqdm import tqdm
 
+    from pgjax.normalize import normalized_policy
     from pgjax.rollout import evaluate
     from pgjax.train import make_parts, seed_keys
 
@@ -222,8 +227,8 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
             v_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
             v_chunk = jax.jit(jax.vmap(run_chunk, in_axes=(0, None)), donate_argnums=0)
             v_eval = jax.jit(jax.vmap(lambda r, key: evaluate(
-                cfg.env, cfg.policy, r.params["policy"], key, cfg.eval_envs, cfg.eval_steps,
-                cfg.action_to_env)))
+                cfg.env, normalized_policy(cfg.policy, r.obs_stats), r.params["policy"], key,
+                cfg.eval_envs, cfg.eval_steps, cfg.action_to_env)))
             groups = [v_init(keys[i:i + k], hp) for i in range(0, len(ids), k)]
             start, evals, initial, csv_bytes, run_s_before = 0, [], None, 0, 0.0
             if opts.resume and io.latest_step(out) is not None:
@@ -367,38 +372,48 @@ def load_run(run_dir: str, step: Optional[int] = None):
 
 
 def evaluate_run(run_dir: str, episodes: int = 16, seed: int = 0, html: Optional[str] = None) -> dict:
-    """Evaluate a saved run's params (newest checkpoint) on ``episodes`` fresh episodes per seed with
-    the deterministic policy; writes and returns ``eval.json``. ``html``: also render one episode of
-    the first seed (Brax envs) with ``brax.io.html`` to that path."""
+    """Evaluate a saved run's policy (newest checkpoint: params and observation statistics) on
+    ``episodes`` fresh episodes per seed with the deterministic policy; writes and returns
+    ``eval.json``. ``html``: also render one episode of the first seed (Brax envs) with
+    ``brax.io.html`` to that path."""
     import jax
 
+    from pgjax.normalize import normalized_policy
     from pgjax.rollout import evaluate
     cfg, opts, state, meta = load_run(run_dir)
-    params = jax.tree.map(lambda *xs: np.concatenate(xs), *[g.params for g in state["groups"]])
+    cat = lambda trees: jax.tree.map(lambda *xs: np.concatenate(xs), *trees)
+    params = cat([g.params for g in state["groups"]])
+    stats = cat([g.obs_stats for g in state["groups"]])   # None when the run does not normalise
     ids = meta["seed_ids"]
     keys = jax.random.split(jax.random.PRNGKey(seed), len(ids))
-    returns = np.asarray(jax.jit(jax.vmap(lambda p, k: evaluate(
-        cfg.env, cfg.policy, p["policy"], k, episodes, cfg.eval_steps, cfg.action_to_env)))(params, keys))
+    returns = np.asarray(jax.jit(jax.vmap(lambda p, st, k: evaluate(
+        cfg.env, normalized_policy(cfg.policy, st), p["policy"], k, episodes, cfg.eval_steps,
+        cfg.action_to_env)))(params, stats, keys))
     finite = bool(np.all(np.isfinite(returns)))
     out = {"checkpoint_chunk": meta["chunks_done"], "seeds": ids, "episodes": episodes, "seed": seed,
            "return_per_seed": returns.mean(1).tolist(), "return_mean": float(returns.mean()),
            "return_std_over_seeds": float(returns.mean(1).std()), "finite": finite}
     if html:
-        out["html"] = render_html(cfg, jax.tree.map(lambda x: x[0], params), html, seed)
+        first = lambda t: jax.tree.map(lambda x: x[0], t)
+        out["html"] = render_html(cfg, first(params), html, seed, obs_stats=first(stats))
     io.write_json(os.path.join(run_dir, "eval.json"), out)
     return out
 
 
-def render_html(cfg, params, path: str, seed: int = 0) -> str:
-    """One deterministic episode of a Brax env as an HTML page (``brax.io.html.render``)."""
+def render_html(cfg, params, path: str, seed: int = 0, obs_stats=None) -> str:
+    """One deterministic episode of a Brax env as an HTML page (``brax.io.html.render``);
+    ``obs_stats``: the run's ``Runner.obs_stats`` (None: the policy reads raw observations)."""
     import jax
     from brax.io import html as brax_html
+
+    from pgjax.normalize import normalized_policy
     env = cfg.env
     if not hasattr(getattr(env, "unwrapped", env), "sys"):
         raise RunError(f"--html renders Brax envs only; {cfg.recipe['env']} has no Brax system")
     act = cfg.action_to_env or (lambda a: a)
     reset, step = jax.jit(env.reset), jax.jit(env.step)
-    mode = jax.jit(lambda o: act(cfg.policy.mode(params["policy"], o)))
+    policy = normalized_policy(cfg.policy, obs_stats)
+    mode = jax.jit(lambda o: act(policy.mode(params["policy"], o)))
     s = reset(jax.random.PRNGKey(seed))
     states = [s.pipeline_state]
     for _ in range(cfg.eval_steps):

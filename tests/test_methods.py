@@ -111,6 +111,9 @@ def test_every_pair_trains_one_iteration(env, tmp_path):
     (dict(lr=float("nan")), "lr must be finite"),
     (dict(num_envs=0), "num_envs must be a positive integer"),
     (dict(bogus=1), "unknown setting 'bogus'"),
+    (dict(num_envs=10 ** 9), "num_envs must be at most"),
+    (dict(hidden=(0,)), "hidden is not used"),  # Gibbs policy, no critic
+    (dict(gamma=1.5), "gamma must be in [0, 1]"),
 ])
 def test_overrides_that_do_not_apply_are_refused(overrides, expect):
     with pytest.raises(presets.ConfigError, match=re.escape(expect)):
