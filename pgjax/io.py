@@ -145,12 +145,19 @@ def _manager(run_dir: str, max_to_keep: int = 2):
         options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, enable_async_checkpointing=False))
 
 
+def _nonempty(tree) -> dict:
+    """The leaves of ``tree`` that hold data, keyed by their flat index (orbax cannot store
+    zero-size arrays, e.g. MJX's ``act`` of a model without activations)."""
+    import jax
+    return {str(i): x for i, x in enumerate(jax.tree.leaves(tree)) if int(np.prod(np.shape(x))) > 0}
+
+
 def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     """Save the run state pytree and its JSON metadata as checkpoint ``step`` (atomic; the two
-    newest are kept)."""
+    newest are kept). Zero-size leaves are not stored; ``restore_state`` recreates them."""
     import orbax.checkpoint as ocp
     mgr = _manager(run_dir)
-    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(state),
+    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_nonempty(state)),
                                            meta=ocp.args.JsonSave(_finite_or_none(meta))))
     mgr.wait_until_finished()
     mgr.close()
@@ -170,14 +177,21 @@ def latest_step(run_dir: str) -> Optional[int]:
 def restore_state(run_dir: str, like: Any, step: Optional[int] = None):
     """``(state, meta)`` of checkpoint ``step`` (default: the newest) into the structure of ``like``
     (a pytree of arrays or ``jax.ShapeDtypeStruct``, e.g. ``jax.eval_shape`` of the init)."""
+    import jax
+    import jax.numpy as jnp
     import orbax.checkpoint as ocp
     mgr = _manager(run_dir)
     try:
         step = mgr.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
-        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(like),
+        target = {k: jax.ShapeDtypeStruct(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}
+        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
                                                         meta=ocp.args.JsonRestore()))
-        return out["state"], out["meta"]
     finally:
         mgr.close()
+    leaves, treedef = jax.tree.flatten(like)
+    stored = out["state"]
+    full = [stored[str(i)] if str(i) in stored else jnp.zeros(np.shape(x), x.dtype)
+            for i, x in enumerate(leaves)]
+    return jax.tree.unflatten(treedef, full), out["meta"]

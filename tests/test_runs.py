@@ -257,3 +257,16 @@ def test_eval_and_tensorboard(reference, tmp_path, capsys):
     out = tmp_path / "tb"
     assert main(_tab(out, iterations=4, extra=["--tensorboard"])) == 0
     assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
+
+
+def test_checkpoints_hold_zero_size_leaves(tmp_path):
+    """MJX's pipeline state has zero-size arrays (``act``), which orbax refuses to store."""
+    tree = {"empty": np.zeros((2, 0), np.float32), "x": np.arange(6.0).reshape(2, 3),
+            "k": np.array([1, 2], np.uint32)}
+    io.save_state(str(tmp_path), 3, tree, {"chunks_done": 3})
+    like = jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree)
+    back, meta = io.restore_state(str(tmp_path), like)
+    assert meta == {"chunks_done": 3} and io.latest_step(str(tmp_path)) == 3
+    for k in tree:
+        assert back[k].shape == tree[k].shape and back[k].dtype == tree[k].dtype
+        np.testing.assert_array_equal(np.asarray(back[k]), tree[k])
