@@ -96,20 +96,29 @@ def test_sigkill_at_random_moments_leaves_complete_files_and_resume_finishes_ide
     assert subprocess.run(cmd + argv(ref), cwd=ROOT, capture_output=True, timeout=600).returncode == 0
     wall = time.perf_counter() - t0
     rng = random.Random(0)
-    landed = []   # chunks done when each kill landed (None: before the first summary)
-    for _ in range(3):
+    per_chunk = json.loads((ref / "summary.json").read_text())["run_s"] / 20
+    landed = []   # chunks done when each kill landed (None: before the first chunk finished)
+    summary = lambda: json.loads((out / "summary.json").read_text()) if (out / "summary.json").exists() else None
+    for attempt in range(3):
         resume = (out / "config.json").exists()
         p = subprocess.Popen(cmd + (["train", "--resume", str(out), "--quiet"] if resume else argv(out)),
                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        time.sleep(rng.uniform(0.25, 0.6) * wall)
+        if attempt == 0:   # anywhere: start-up, compilation or training
+            time.sleep(rng.uniform(0.1, 0.9) * wall)
+        else:              # during training: after this process's first chunk, within a few chunks
+            before = (summary() or {}).get("chunks_done", 0)
+            deadline = time.time() + 300
+            while (summary() or {}).get("chunks_done", 0) <= before and time.time() < deadline \
+                    and p.poll() is None:
+                time.sleep(0.02)
+            time.sleep(rng.uniform(0.0, 4.0) * per_chunk)
         p.send_signal(signal.SIGKILL)
         p.wait()
         status = _check_files_complete(out)
-        landed.append(json.loads((out / "summary.json").read_text())["chunks_done"]
-                      if (out / "summary.json").exists() else None)
+        landed.append((summary() or {}).get("chunks_done"))
         if status == "finished":
             break
-    assert any(k is not None and 0 < k < 20 for k in landed), landed  # a kill landed mid-run
+    assert sum(k is not None and 0 < k < 20 for k in landed) >= 2, landed  # kills landed mid-run
     if _check_files_complete(out) != "finished":
         final = ["train", "--resume", str(out), "--quiet"] if (out / "config.json").exists() else argv(out)
         r = subprocess.run(cmd + final, cwd=ROOT, capture_output=True, text=True, timeout=600)
