@@ -267,7 +267,8 @@ def _setups():
            jax.tree.map(jnp.asarray, _batch(theta, 1)))
     gpol = gaussian_mlp_policy(3, 2, hidden=(8,))
     gparams = {"policy": gpol.init(jax.random.PRNGKey(2)), "value": value_init(jax.random.PRNGKey(3), 3, (8,))}
-    return {"tabular": tab, "gaussian": (gpol, gparams, _gaussian_batch(gpol, gparams["policy"], jax.random.PRNGKey(4)))}
+    gtraj = _gaussian_batch(gpol, gparams["policy"], jax.random.PRNGKey(4))
+    return {"tabular": tab, "gaussian": (gpol, gparams, gtraj)}
 
 
 @pytest.mark.parametrize("setup", ["tabular", "gaussian"])
