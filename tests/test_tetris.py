@@ -15,7 +15,7 @@ from pgjax.envs import tetris
 from pgjax.envs.tetris import Tetris, TetrisState, afterstate_features, afterstate_features_batch
 from pgjax.policies import gibbs, gibbs_policy
 
-I, O, T, S, Z, J, L = range(7)
+I, O, T, S, Z, J, L = range(7)  # noqa: E741  (the tetromino names)
 LAND, ERODED, ROW_TR, COL_TR, HOLES, WELLS = range(6)
 
 

@@ -1,6 +1,5 @@
 """Training loop: config validation before compilation, seed and hyperparameter sweeps by vmap,
 learning on a tabular MDP (against its exact J) and on Brax inverted_pendulum."""
-import dataclasses
 import functools
 import subprocess
 import sys
