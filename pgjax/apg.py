@@ -210,7 +210,8 @@ def apg_update(config, *, truncation_length: Optional[int] = None, deterministic
     reward_fn=...)``. The rule receives no env states, so each call makes its own fresh
     differentiable rollout: ``config.num_envs`` envs reset with ``key``, ``config.num_steps``
     steps through ``config.env`` (``config.action_to_env`` applied), discount ``hp.gamma``,
-    entropy bonus ``hp.ent_coef``. The loop's own rollout ``traj`` is ignored (the loop uses it
+    entropy bonus ``hp.ent_coef``, rewards (``reward_fn``'s if given) multiplied by
+    ``hp.reward_scale``. The loop's own rollout ``traj`` is ignored (the loop uses it
     only for its ``train_return`` metrics, so APG costs ~2× the env steps); ``config.objective``
     (the loop requires one: any, e.g. ``OBJECTIVES["reward_to_go"]`` with ``episodic=True``),
     ``num_epochs`` and ``num_minibatches`` are not used: one gradient step per iteration. MJX
@@ -220,18 +221,23 @@ def apg_update(config, *, truncation_length: Optional[int] = None, deterministic
     returned unchanged and ``aux["nonfinite_grad"]`` is 1. aux: ``loss``, ``grad_norm`` (raw,
     before clipping; non-finite when skipped), ``entropy``, ``policy_loss``, ``value_loss`` (0:
     no critic; the value params get zero gradients), ``nonfinite_grad``, ``apg_return``,
-    ``env_reward``.
+    ``env_reward``. ``config.normalize_obs`` is refused: the fresh rollout acts on raw
+    observations and the rule receives no observation statistics.
     """
     _check_options(config.num_envs, config.num_steps, truncation_length)
+    if getattr(config, "normalize_obs", False):
+        raise ValueError("apg re-simulates from reset and never reads the loop's normalised "
+                         "observations: normalize_obs is not supported with apg_update")
     check_differentiable(config.env)
     _check_policy(config.policy, config.env)
     env, policy = config.env, config.policy
 
     def loss_fn(params, key, hp):
+        scaled = lambda o, a, no, r: hp.reward_scale * (r if reward_fn is None else reward_fn(o, a, no, r))
         return apg_loss(env, policy, params["policy"], key, config.num_envs, config.num_steps,
                         hp.gamma, action_to_env=config.action_to_env,
                         truncation_length=truncation_length, deterministic=deterministic,
-                        reward_fn=reward_fn, ent_coef=hp.ent_coef)
+                        reward_fn=scaled, ent_coef=hp.ent_coef)
 
     def update(params, opt_state, traj, hp, key, optimizer):
         del traj  # see the docstring: APG re-simulates from reset

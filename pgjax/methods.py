@@ -57,7 +57,7 @@ class Method(NamedTuple):
         return self.objective.uses_critic
 
 
-_SGD = ("lr", "max_grad_norm", "gamma", "ent_coef")   # every optax-stepped method
+_SGD = ("lr", "max_grad_norm", "gamma", "ent_coef", "reward_scale")   # every optax-stepped method
 _CRITIC = ("vf_coef",)
 
 

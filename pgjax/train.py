@@ -10,6 +10,25 @@ What varies between methods is passed in, never looked up by name inside the loo
 ``config.optimizer`` (a function ``HParams -> optax.GradientTransformation``) and
 ``config.update`` (a function building the update rule: plain gradient steps by default; the
 natural-gradient and TRPO rules of ``pgjax.natural`` plug in here).
+
+Observation normalisation (``config.normalize_obs``; flat float observations only) is pure state
+in the run: ``Runner.obs_stats`` (a ``pgjax.normalize.RunningStats``; None when off). Each
+iteration acts with the policy reading observations normalised by the stats of the *previous*
+batches, merges the new batch's ``traj.obs`` into the stats, and then, before the update,
+replaces ``traj.obs`` and ``traj.next_obs`` by their normalisation under the *updated* stats —
+so the objective, the critic, the natural-gradient Fisher products and the optimiser all see
+normalised observations without knowing it, and the network is trained on inputs scaled exactly
+as the next rollout and the chunk's evaluation (which normalise with the same, current stats)
+will present them. This is Brax's PPO order (update the normaliser, then the SGD on the new
+stats); ``traj.log_prob`` stays the behaviour log-probability under the stats the actions were
+drawn with, so PPO's ratio is against the true behaviour policy (it starts slightly off 1 when
+the stats move). The checkpoint saves the stats with the rest of the ``Runner``; an exported
+policy is ``pgjax.normalize.normalized_policy(config.policy, runner.obs_stats)``
+(``make_train`` returns the final stats as ``metrics["obs_stats"]``).
+
+Reward scaling: ``hp.reward_scale`` multiplies the rewards the update sees (returns, advantages,
+critic targets); the reported returns (``train_return``, ``reward_per_step``, evaluation) are
+the env's own.
 """
 from __future__ import annotations
 
@@ -21,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from pgjax import normalize
 from pgjax.networks import value_init
 from pgjax.objectives import Objective, value_input
 from pgjax.policies import Policy
@@ -40,6 +60,7 @@ class HParams(NamedTuple):
     damping: float = 0.1
     fisher_beta: float = 0.2  # running-average weight β of the empirical Fisher (Eq. 11.10.11)
     npg_lambda: float = 0.5   # λ of the fixed-multiplier natural step Δθ = G̃⁻¹g / 2λ (Eq. 11.10.12)
+    reward_scale: float = 1.0  # rewards are multiplied by it before the estimators (not in eval)
 
 
 def default_optimizer(hp: HParams, total_updates: int, anneal_lr: bool = False) -> optax.GradientTransformation:
@@ -67,6 +88,9 @@ class TrainConfig:
     optimizer_args    ``(policy, params, traj, extras, hp) -> dict`` of keyword args for
                       ``optimizer.update`` (e.g. a Fisher-vector product); None = no extra args
     update            ``config -> update rule`` (default ``gradient_update``)
+    normalize_obs     normalise flat float observations by their running mean and variance
+                      (``Runner.obs_stats``; see the module docstring). An update rule that
+                      re-simulates instead of reading ``traj`` (``pgjax.apg``) refuses it
     recipe            how ``pgjax.presets.make_config`` built it (names and resolved settings;
                       ``config.json`` records it and ``presets.config_from_recipe`` rebuilds it)
     """
@@ -86,6 +110,7 @@ class TrainConfig:
     value_hidden: tuple = (64, 64)
     action_to_env: Optional[Callable] = None
     anneal_lr: bool = False
+    normalize_obs: bool = False
     optimizer: Callable[..., optax.GradientTransformation] = default_optimizer
     optimizer_args: Optional[Callable] = None
     update: Optional[Callable] = None
@@ -117,6 +142,11 @@ def validate(config: TrainConfig) -> None:
     if not isinstance(config.objective, Objective):
         raise TypeError(f"objective must be a pgjax.objectives.Objective, got "
                         f"{type(config.objective).__name__}")
+    if config.normalize_obs:
+        obs = jax.eval_shape(lambda k: config.env.reset(k).obs, jax.random.PRNGKey(0))
+        if not hasattr(obs, "dtype") or not jnp.issubdtype(obs.dtype, jnp.floating) or obs.ndim != 1:
+            raise ValueError("normalize_obs applies to flat float observations only; this env's "
+                             f"observation is {jax.tree.map(lambda x: (x.shape, str(x.dtype)), obs)}")
     validate_hparams(config.hparams)
 
 
@@ -126,10 +156,12 @@ def validate_hparams(hp: HParams) -> None:
               "ent_coef": lambda v: v >= 0, "vf_coef": lambda v: v >= 0,
               "clip_eps": lambda v: v > 0, "max_grad_norm": lambda v: v > 0,
               "max_kl": lambda v: v > 0, "damping": lambda v: v >= 0,
-              "fisher_beta": lambda v: 0 < v <= 1, "npg_lambda": lambda v: v > 0}
+              "fisher_beta": lambda v: 0 < v <= 1, "npg_lambda": lambda v: v > 0,
+              "reward_scale": lambda v: v > 0}
     ranges = {"lr": "> 0", "gamma": "in [0, 1]", "lam": "in [0, 1]", "ent_coef": ">= 0",
               "vf_coef": ">= 0", "clip_eps": "> 0", "max_grad_norm": "> 0", "max_kl": "> 0",
-              "damping": ">= 0", "fisher_beta": "in (0, 1]", "npg_lambda": "> 0"}
+              "damping": ">= 0", "fisher_beta": "in (0, 1]", "npg_lambda": "> 0",
+              "reward_scale": "> 0"}
     for name, ok in checks.items():
         v = getattr(hp, name)
         try:
@@ -153,6 +185,7 @@ class Runner(NamedTuple):
     episode_return: jax.Array  # [B] running return of each env's current episode
     last_return: jax.Array     # mean return of the most recently completed episodes
     iteration: jax.Array
+    obs_stats: Any = None      # normalize.RunningStats of the observations seen (normalize_obs), else None
 
 
 def optimizer_metrics(opt_state) -> dict:
@@ -241,7 +274,9 @@ def make_parts(config: TrainConfig):
         opt_state = make_optimizer(hp).init(params)
         env_state = reset(env, k_env, config.num_envs)
         zeros = jnp.zeros((config.num_envs,), jnp.float32)
-        return Runner(params, opt_state, env_state, key, zeros, jnp.zeros(()), jnp.zeros((), jnp.int32))
+        stats = normalize.init(obs_example) if config.normalize_obs else None
+        return Runner(params, opt_state, env_state, key, zeros, jnp.zeros(()), jnp.zeros((), jnp.int32),
+                      stats)
 
     def iteration(runner: Runner, hp: HParams):
         key, k_reset, k_roll, k_upd = jax.random.split(runner.key, 4)
@@ -249,23 +284,31 @@ def make_parts(config: TrainConfig):
         if config.episodic:
             env_state = reset(env, k_reset, config.num_envs)
             ep_ret = jnp.zeros_like(ep_ret)
-        env_state, traj = rollout(env, policy, runner.params["policy"], env_state, k_roll,
-                                  config.num_steps, config.action_to_env)
-        params, opt_state, aux = update(runner.params, runner.opt_state, traj, hp, k_upd,
+        stats = runner.obs_stats
+        env_state, traj = rollout(env, normalize.normalized_policy(policy, stats), runner.params["policy"],
+                                  env_state, k_roll, config.num_steps, config.action_to_env)
+        if config.normalize_obs:  # merge the batch first, then learn on the updated scaling
+            stats = normalize.update(stats, traj.obs)
+            norm = lambda o: normalize.normalize(stats, o)
+            traj = traj._replace(obs=norm(traj.obs), next_obs=norm(traj.next_obs))
+        learn = traj._replace(reward=traj.reward * hp.reward_scale)
+        params, opt_state, aux = update(runner.params, runner.opt_state, learn, hp, k_upd,
                                         make_optimizer(hp))
         ep_ret, s, n = _completed_returns(ep_ret, traj.reward, traj.done)
         if config.episodic:  # unfinished episodes count with their partial return
             s, n = s + jnp.sum(ep_ret * (ep_ret != 0)), n + jnp.sum(ep_ret != 0)
         last = jnp.where(n > 0, s / jnp.maximum(n, 1.0), runner.last_return)
         metrics = dict(aux, train_return=last, reward_per_step=jnp.mean(traj.reward))
-        return Runner(params, opt_state, env_state, key, ep_ret, last, runner.iteration + 1), metrics
+        return Runner(params, opt_state, env_state, key, ep_ret, last, runner.iteration + 1,
+                      stats), metrics
 
     def run_chunk(runner: Runner, hp: HParams):
         runner, metrics = jax.lax.scan(lambda r, _: iteration(r, hp), runner, None,
                                        length=config.eval_every)
         k_eval = jax.random.fold_in(runner.key, 7)
-        eval_ret = evaluate(env, policy, runner.params["policy"], k_eval, config.eval_envs,
-                            config.eval_steps, config.action_to_env)
+        eval_ret = evaluate(env, normalize.normalized_policy(policy, runner.obs_stats),
+                            runner.params["policy"], k_eval, config.eval_envs, config.eval_steps,
+                            config.action_to_env)
         return runner, {"iter": metrics, "eval_return": eval_ret}
 
     return init, run_chunk
@@ -276,8 +319,10 @@ def make_train(config: TrainConfig):
 
     ``metrics["iter"]`` holds per-iteration arrays ``[num_iterations]`` (loss, grad_norm,
     entropy, value_loss, train_return, ...); ``metrics["eval_return"]`` is
-    ``[num_iterations // eval_every, eval_envs]``. Pure and jittable; ``jax.vmap(train)`` over
-    keys (and over ``HParams`` leaves) is a sweep.
+    ``[num_iterations // eval_every, eval_envs]``; with ``config.normalize_obs``,
+    ``metrics["obs_stats"]`` holds the final ``RunningStats`` (the trained policy is
+    ``normalize.normalized_policy(config.policy, metrics["obs_stats"])``). Pure and jittable;
+    ``jax.vmap(train)`` over keys (and over ``HParams`` leaves) is a sweep.
     """
     init, run_chunk = make_parts(config)
     num_chunks = config.num_iterations // config.eval_every
@@ -287,6 +332,8 @@ def make_train(config: TrainConfig):
         runner = init(key, hp)
         runner, metrics = jax.lax.scan(lambda r, _: run_chunk(r, hp), runner, None, length=num_chunks)
         metrics["iter"] = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), metrics["iter"])
+        if config.normalize_obs:
+            metrics["obs_stats"] = runner.obs_stats
         return runner.params, metrics
 
     return train
