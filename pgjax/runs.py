@@ -199,9 +199,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
     import jax
     from tqdm import tqdm
 
-    from pgjax.normalize import normalized_policy
-    from pgjax.rollout import evaluate
-    from pgjax.train import make_parts, seed_keys
+    from pgjax.train import make_stages, seed_keys
 
     check_options(opts)
     out, ids = opts.out, seed_ids(opts)
@@ -220,15 +218,16 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
         t0 = time.perf_counter()
         state = {"compile_s": 0.0}
         try:
-            init, run_chunk = make_parts(cfg)
+            # Training and evaluation are two programs: the evaluation one serves every chunk and
+            # the step-0 evaluation (compiled once; inside the chunk it would be compiled twice).
+            init, train_chunk, evaluate_runner = make_stages(cfg)
             hp = cfg.hparams
             keys = seed_keys(opts.seed, opts.seeds)[np.asarray(ids)]
             k = opts.seed_batch or len(ids)
             v_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
-            v_chunk = jax.jit(jax.vmap(run_chunk, in_axes=(0, None)), donate_argnums=0)
-            v_eval = jax.jit(jax.vmap(lambda r, key: evaluate(
-                cfg.env, normalized_policy(cfg.policy, r.obs_stats), r.params["policy"], key,
-                cfg.eval_envs, cfg.eval_steps, cfg.action_to_env)))
+            v_chunk = jax.jit(jax.vmap(train_chunk, in_axes=(0, None)), donate_argnums=0)
+            v_eval = jax.jit(jax.vmap(evaluate_runner))
+            eval_keys = lambda g: jax.vmap(lambda kk: jax.random.fold_in(kk, 7))(g.key)  # = run_chunk's
             groups = [v_init(keys[i:i + k], hp) for i in range(0, len(ids), k)]
             start, evals, initial, csv_bytes, run_s_before = 0, [], None, 0, 0.0
             if opts.resume and io.latest_step(out) is not None:
@@ -243,9 +242,10 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
             elif os.path.exists(csv_path):  # resume of a run killed before its first checkpoint
                 os.remove(csv_path)
             compiled = v_chunk.lower(groups[0], hp).compile()
+            compiled_eval = v_eval.lower(groups[0], eval_keys(groups[0])).compile()
             if initial is None:
                 ev_keys = jax.vmap(lambda kk: jax.random.fold_in(kk, 11))(keys)
-                initial = np.concatenate([np.asarray(v_eval(g, ev_keys[i * k:(i + 1) * k]))
+                initial = np.concatenate([np.asarray(compiled_eval(g, ev_keys[i * k:(i + 1) * k]))
                                           for i, g in enumerate(groups)]).mean(-1)
             jax.block_until_ready(groups)
         except Interrupted as e:
@@ -285,7 +285,8 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
             for c in range(start, num_chunks):
                 outs = [compiled(g, hp) for g in groups]
                 groups = [o[0] for o in outs]
-                m = jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(o[1]) for o in outs])
+                outs = [{"iter": it, "eval_return": compiled_eval(g, eval_keys(g))} for g, (_, it) in zip(groups, outs)]
+                m = jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(o) for o in outs])
                 params, opt_state = jax.device_get([(g.params, g.opt_state) for g in groups])[0] \
                     if len(groups) == 1 else jax.tree.map(
                         lambda *xs: np.concatenate(xs), *jax.device_get([(g.params, g.opt_state) for g in groups]))

@@ -7,9 +7,11 @@ hyperparameter is a leaf of ``HParams`` passed to ``train``, hyperparameters too
 
 What varies between methods is passed in, never looked up by name inside the loop:
 ``config.objective`` (an ``pgjax.objectives.Objective``: the estimator as a surrogate loss),
-``config.optimizer`` (a function ``HParams -> optax.GradientTransformation``) and
-``config.update`` (a function building the update rule: plain gradient steps by default; the
-natural-gradient and TRPO rules of ``pgjax.natural`` plug in here).
+``config.optimizer`` (``(hp, total_updates, anneal_lr) -> optax.GradientTransformation``: Adam,
+or the natural-gradient transforms of ``pgjax.natural_train`` partitioned with the critic's
+Adam), ``config.optimizer_args`` (the per-batch extra args those transforms read) and
+``config.update`` (a function building the update rule: ``gradient_update`` by default; APG's
+pathwise rule plugs in here).
 
 Observation normalisation (``config.normalize_obs``; flat float observations only) is pure state
 in the run: ``Runner.obs_stats`` (a ``pgjax.normalize.RunningStats``; None when off). Each
@@ -253,11 +255,9 @@ def _completed_returns(episode_return, reward, done):
     return ret, jnp.sum(s), jnp.sum(n)
 
 
-def make_parts(config: TrainConfig):
-    """``(init(key, hp) -> Runner, run_chunk(runner, hp) -> (runner, metrics))``, both jittable.
-
-    ``make_train`` scans ``run_chunk``; the CLI calls it chunk by chunk for progress and checkpoints.
-    """
+def make_stages(config: TrainConfig):
+    """``(init(key, hp) -> Runner, train_chunk(runner, hp) -> (runner, iter_metrics),
+    evaluate_runner(runner, key=None) -> [eval_envs] returns)``, all jittable."""
     validate(config)
     env, policy = config.env, config.policy
     build_update = config.update or gradient_update
@@ -302,14 +302,31 @@ def make_parts(config: TrainConfig):
         return Runner(params, opt_state, env_state, key, ep_ret, last, runner.iteration + 1,
                       stats), metrics
 
+    def train_chunk(runner: Runner, hp: HParams):
+        return jax.lax.scan(lambda r, _: iteration(r, hp), runner, None, length=config.eval_every)
+
+    def evaluate_runner(runner: Runner, key=None):
+        """``[eval_envs]`` returns of the runner's deterministic policy (key: from its own key)."""
+        k_eval = jax.random.fold_in(runner.key, 7) if key is None else key
+        return evaluate(env, normalize.normalized_policy(policy, runner.obs_stats),
+                        runner.params["policy"], k_eval, config.eval_envs, config.eval_steps,
+                        config.action_to_env)
+
+    return init, train_chunk, evaluate_runner
+
+
+def make_parts(config: TrainConfig):
+    """``(init(key, hp) -> Runner, run_chunk(runner, hp) -> (runner, metrics))``, both jittable.
+
+    ``run_chunk`` = ``eval_every`` iterations, then one evaluation (``metrics = {"iter": ...,
+    "eval_return": [eval_envs]}``). ``make_train`` scans it; ``pgjax.runs`` compiles the two halves
+    of ``make_stages`` separately instead (one evaluation program serves every chunk and the
+    step-0 evaluation)."""
+    init, train_chunk, evaluate_runner = make_stages(config)
+
     def run_chunk(runner: Runner, hp: HParams):
-        runner, metrics = jax.lax.scan(lambda r, _: iteration(r, hp), runner, None,
-                                       length=config.eval_every)
-        k_eval = jax.random.fold_in(runner.key, 7)
-        eval_ret = evaluate(env, normalize.normalized_policy(policy, runner.obs_stats),
-                            runner.params["policy"], k_eval, config.eval_envs, config.eval_steps,
-                            config.action_to_env)
-        return runner, {"iter": metrics, "eval_return": eval_ret}
+        runner, metrics = train_chunk(runner, hp)
+        return runner, {"iter": metrics, "eval_return": evaluate_runner(runner)}
 
     return init, run_chunk
 
