@@ -115,7 +115,10 @@ def prepare_out_dir(opts: RunOptions) -> None:
                 os.remove(p)
 
 
-class Interrupted(Exception):
+class Interrupted(BaseException):
+    """A signal, raised from the handler. A BaseException like KeyboardInterrupt: JAX's persistent
+    compilation cache catches ``Exception`` while reading an entry, which swallowed it (measured)."""
+
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
