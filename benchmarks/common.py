@@ -45,15 +45,15 @@ def package_versions() -> dict:
     try:
         from pgjax.io import package_versions as pgjax_versions
         return pgjax_versions()
-    except ImportError:
+    except ImportError:  # a venv without pgjax (the Brax-PPO and Jumanji workers)
         from importlib import metadata
-        out = {"python": platform.python_version()}
-        for name in PACKAGES:
+
+        def version(name):
             try:
-                out[name] = metadata.version(name)
+                return metadata.version(name)
             except metadata.PackageNotFoundError:
-                out[name] = None
-        return out
+                return None
+        return {"python": platform.python_version(), **{n: version(n) for n in PACKAGES}}
 
 
 def machine_speed(batch: int = 512, steps: int = 100, reps: int = 5) -> dict:
