@@ -145,9 +145,10 @@ class _Signals:
         return False
 
     def _handle(self, signum, frame):
-        if self.immediate or self.pending is not None:
+        again = self.pending is not None
+        self.pending = signum  # kept too: a raise inside a gc callback is ignored by Python (seen)
+        if self.immediate or again:
             raise Interrupted(signum)
-        self.pending = signum
         self._say(f"\n{signal.Signals(signum).name}: stopping after this chunk "
                   "(send it again to stop now, losing the chunk)")
 
@@ -251,6 +252,8 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                 initial = np.concatenate([np.asarray(compiled_eval(g, ev_keys[i * k:(i + 1) * k]))
                                           for i, g in enumerate(groups)]).mean(-1)
             jax.block_until_ready(groups)
+            if sig.pending is not None:  # the raise was swallowed (e.g. inside a gc callback)
+                raise Interrupted(sig.pending)
         except Interrupted as e:
             say(f"interrupted ({e}) before training started: nothing to save")
             return None, EXIT_SIGINT if e.signum == signal.SIGINT else EXIT_SIGTERM
@@ -283,7 +286,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                     "env_steps_per_s": done * steps_per_chunk * len(ids) / max(run_s, 1e-9),
                     "diverged_at_iteration": diverged_at, "interrupted": status == "interrupted"}
 
-        sig.immediate = False
+        sig.immediate, sig.pending = False, None
         try:
             for c in range(start, num_chunks):
                 outs = [compiled(g, hp) for g in groups]
