@@ -117,6 +117,8 @@ def build(a: argparse.Namespace):
         if given or a.out not in (None, resume) or a.overwrite:
             raise UsageError(f"--resume continues the recorded run as it was; drop --{given[0].replace('_', '-')}"
                              if given else "--resume takes the run directory; drop --out/--overwrite")
+        if not os.path.exists(os.path.join(resume, "config.json")):
+            raise UsageError(f"--resume {resume}: no config.json there, nothing to resume")
         a.config, a.out = resume, resume
     record = _load_record(a.config) if getattr(a, "config", None) else None
     env = a.env or (record or {}).get("env")
