@@ -220,7 +220,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
 
     with _Signals(say) as sig:
         t0 = time.perf_counter()
-        state = {"compile_s": 0.0}
+        compile_s_before = 0.0
         try:
             # Training and evaluation are two programs: the evaluation one serves every chunk and
             # the step-0 evaluation (compiled once; inside the chunk it would be compiled twice).
@@ -240,7 +240,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                 groups = list(restored["groups"])
                 start, evals = int(meta["chunks_done"]), [np.asarray(e, float) for e in meta["evals"]]
                 initial, csv_bytes = np.asarray(meta["initial"], float), int(meta["csv_bytes"])
-                run_s_before, state["compile_s_before"] = float(meta["run_s"]), float(meta["compile_s"])
+                run_s_before, compile_s_before = float(meta["run_s"]), float(meta["compile_s"])
                 io.truncate(csv_path, csv_bytes)
                 say(f"resuming {out} after chunk {start} of {num_chunks}")
             elif os.path.exists(csv_path):  # resume of a run killed before its first checkpoint
@@ -257,7 +257,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
         except Interrupted as e:
             say(f"interrupted ({e}) before training started: nothing to save")
             return None, EXIT_SIGINT if e.signum == signal.SIGINT else EXIT_SIGTERM
-        compile_s = time.perf_counter() - t0 + state.get("compile_s_before", 0.0)
+        compile_s = time.perf_counter() - t0 + compile_s_before
         if opts.tensorboard:
             writer = SummaryWriter(os.path.join(out, "tensorboard"))
 
@@ -293,9 +293,8 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                 groups = [o[0] for o in outs]
                 outs = [{"iter": it, "eval_return": compiled_eval(g, eval_keys(g))} for g, (_, it) in zip(groups, outs)]
                 m = jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(o) for o in outs])
-                params, opt_state = jax.device_get([(g.params, g.opt_state) for g in groups])[0] \
-                    if len(groups) == 1 else jax.tree.map(
-                        lambda *xs: np.concatenate(xs), *jax.device_get([(g.params, g.opt_state) for g in groups]))
+                params, opt_state = jax.tree.map(
+                    lambda *xs: np.concatenate(xs), *jax.device_get([(g.params, g.opt_state) for g in groups]))
                 evals.append(np.asarray(m["eval_return"], float))
                 first = c * cfg.eval_every + 1
                 if columns is None:
