@@ -46,6 +46,8 @@ STRUCTURE: Dict[str, tuple] = {
     "episode_length": (int, "time limit of an episode"),
     "backend": (str, "Brax physics backend"),
     "hidden": (tuple, "hidden layer sizes of the MLP policy and critic"),
+    "squash": (str, "Gaussian policy in the [-1, 1] box: clip (tanh-bounded mean, sample clipped) "
+                    "or tanh (tanh-squashed Gaussian)"),
     "anneal_lr": (bool, "anneal the learning rate linearly to 0 over the run"),
     "normalize_obs": (bool, "normalise observations by their running mean and variance "
                             "(flat float observations: Brax envs, lqr)"),
@@ -65,7 +67,7 @@ SETTINGS: Dict[str, tuple] = dict(STRUCTURE, **{
 GENERIC: Dict[str, Any] = dict(
     num_envs=64, num_steps=32, num_iterations=500, eval_every=50, eval_envs=8, num_epochs=4,
     num_minibatches=4, lr=3e-4, gamma=0.99, lam=0.95, ent_coef=0.0, episode_length=1000,
-    hidden=(64, 64), anneal_lr=True, normalize_obs=False)
+    hidden=(64, 64), anneal_lr=True, normalize_obs=False, squash="clip")
 
 PRESETS: Dict[str, Dict[str, Any]] = {
     "inverted_pendulum": dict(num_envs=64, num_steps=32, num_iterations=240, eval_every=24,
@@ -114,6 +116,8 @@ def applicable(env: str, method: str) -> tuple:
         keys.add("backend")
     if e.mlp_policy or m.uses_critic:
         keys.add("hidden")
+    if e.policy is envs.bounded_gaussian_for:
+        keys.add("squash")
     if _flat_obs(e) and m.update is gradient_update:  # apg re-simulates and never reads traj.obs
         keys.add("normalize_obs")
     return tuple(k for k in SETTINGS if k in keys)
@@ -190,6 +194,8 @@ def resolve(env: str, method: str, total_steps: Optional[int] = None, **override
     if e.backends:
         base.setdefault("backend", e.backends[0])
     s = {k: _coerce(k, overrides[k] if k in overrides else base[k]) for k in keys}
+    if "squash" in s and s["squash"] not in envs.SQUASHES:
+        raise ConfigError(f"squash must be one of {', '.join(envs.SQUASHES)}, got {s['squash']!r}")
     if "backend" in s and s["backend"] not in e.backends:
         raise ConfigError(f"env {env!r} does not build with backend {s['backend']!r}; "
                           f"valid backends: {', '.join(e.backends)}")
@@ -235,7 +241,7 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
     hidden = s.get("hidden", base["hidden"])
     bare = envs.make(env, wrap=False, backend=s.get("backend"),
                      differentiable=DIFFERENTIABLE in m.needs and bool(e.backends))
-    policy, act = e.policy(bare, hidden)
+    policy, act = e.policy(bare, hidden, **({"squash": s["squash"]} if "squash" in s else {}))
     hp_fields = {k: v for k, v in s.items() if k in HParams._fields}
     num_steps = s["episode_length"] if m.episodic else s["num_steps"]
     cfg = TrainConfig(

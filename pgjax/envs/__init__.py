@@ -30,7 +30,8 @@ class EnvSpec(NamedTuple):
 
     build          ``(**kw) -> bare env`` (Brax rows also take ``backend`` and ``differentiable``)
     action_space   ``FEATURES``, ``DISCRETE`` or ``CONTINUOUS``
-    policy         ``(bare_env, hidden) -> (Policy, action_to_env or None)``
+    policy         ``(bare_env, hidden[, squash]) -> (Policy, action_to_env or None)`` (``squash``:
+                   Brax rows only)
     backends       the Brax physics backends it builds with (first = default); () for pgjax's envs
     differentiable reverse-mode autodiff through ``step`` works (``apg``)
     mlp_policy     the policy reads ``hidden`` (MLP); Gibbs and linear-Gaussian policies do not
@@ -56,11 +57,18 @@ def gibbs_for(env, hidden: Sequence[int] = ()):
     return gibbs_policy(_obs_shape(env)["features"].shape[-1]), None
 
 
-def bounded_gaussian_for(env, hidden: Sequence[int] = (64, 64)):
-    """Gaussian MLP policy with a tanh-bounded mean; actions clipped to Brax's [-1, 1] box."""
-    from pgjax.policies import clip_to_box, gaussian_mlp_policy
+SQUASHES = ("clip", "tanh")
+"""How a Gaussian MLP policy meets Brax's [-1, 1] action box: ``clip`` = tanh-bounded mean, the
+sample clipped; ``tanh`` = a tanh-squashed Gaussian (the sample u recorded, tanh(u) sent)."""
+
+
+def bounded_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip"):
+    """Gaussian MLP policy for Brax's [-1, 1] box, by ``squash`` (``SQUASHES``)."""
+    from pgjax.policies import clip_to_box, gaussian_mlp_policy, tanh_to_box
+    if squash not in SQUASHES:
+        raise ValueError(f"unknown squash {squash!r}; valid: {', '.join(SQUASHES)}")
     return (gaussian_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden),
-                                bounded_mean=True), clip_to_box)
+                                bounded_mean=squash == "clip"), clip_to_box if squash == "clip" else tanh_to_box)
 
 
 def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
@@ -161,5 +169,5 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
 
 
 __all__ = ["make", "spec", "env_names", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
-           "BRAX_ENVS", "BRAX_BACKENDS", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
+           "BRAX_ENVS", "BRAX_BACKENDS", "SQUASHES", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
            "bounded_gaussian_for", "linear_gaussian_for"]

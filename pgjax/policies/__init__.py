@@ -35,6 +35,16 @@ def clip_to_box(action):
     return jnp.clip(action, -1.0, 1.0)
 
 
+def tanh_to_box(u):
+    """Squash a Gaussian sample u into Brax's (-1, 1) box, a = tanh(u) (the recorded action is u).
+
+    The policy is then a tanh-squashed Gaussian (Haarnoja et al. 2018, App. C): its log-density
+    is log N(u) − Σ log(1 − tanh(u)²), and the Jacobian term does not depend on the parameters, so
+    likelihood ratios, score functions and KLs of the Gaussian over u are those of the squashed
+    policy (the entropy is the Gaussian's, a common stand-in)."""
+    return jnp.tanh(u)
+
+
 def gibbs_policy(num_features: int, feature_scale=None) -> Policy:
     """Gibbs policy over the obs dict ``{"features": [A, d], "mask": [A]}`` (mask optional).
 
@@ -90,5 +100,5 @@ def linear_gaussian_policy(K0, sigma) -> Policy:
         discrete=False)
 
 
-__all__ = ["Policy", "clip_to_box", "gibbs", "categorical", "gaussian", "linear_gaussian", "gibbs_policy",
-           "categorical_mlp_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]
+__all__ = ["Policy", "clip_to_box", "tanh_to_box", "gibbs", "categorical", "gaussian", "linear_gaussian",
+           "gibbs_policy", "categorical_mlp_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]

@@ -79,6 +79,19 @@ def diag_gaussian_log_prob(mean, log_std, action) -> jax.Array:
     return _diag_log_prob(mean, log_std, _action(fn, action, mean))
 
 
+def tanh_gaussian_log_prob(mean, log_std, action) -> jax.Array:
+    """log-density of a = tanh(u), u ~ N(mean, diag(exp(log_std)²)), at ``action [m]`` in (-1, 1).
+
+    Change of variables: log N(atanh a) − Σ_i log(1 − a_i²) (Haarnoja et al. 2018, Eq. 21).
+    The tanh-squashed policies of pgjax record u, not a (``pgjax.policies.tanh_to_box``); this is
+    the density of the action the env receives. Scalar."""
+    fn = "tanh_gaussian_log_prob"
+    mean = ck.floating(fn, "mean", mean, rank=1)
+    log_std = ck.floating(fn, "log_std", log_std, shape=mean.shape)
+    a = _action(fn, action, mean)
+    return _diag_log_prob(mean, log_std, jnp.arctanh(a)) - jnp.sum(jnp.log1p(-jnp.square(a)))
+
+
 def log_prob(params, obs: jax.Array, action: jax.Array, bounded_mean: bool = False) -> jax.Array:
     """log π(a|s) for one observation and action ``[m]``; scalar."""
     mean, log_std = _dist("gaussian.log_prob", params, obs, bounded_mean)

@@ -1,0 +1,83 @@
+"""Vmapped hyperparameter sweeps (``pgjax.sweep``) equal separate runs and score a diverged run as
+NaN; the tanh-squashed Gaussian (``squash="tanh"``) keeps actions in the box and its density
+integrates and matches the CDF of tanh(u) (scipy quadrature, an independent reference)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pgjax import envs, presets, sweep
+from pgjax.policies import gaussian, tanh_to_box
+from pgjax.rollout import evaluate
+from pgjax.train import HParams, make_stages, seed_keys
+
+TINY = dict(num_envs=8, num_iterations=4, eval_every=2, eval_envs=2)
+
+
+def test_grid_is_the_cartesian_product_and_the_run_axis_is_point_major():
+    pts = sweep.grid(lr=[0.1, 0.2], gamma=[0.9, 0.95, 1.0])
+    assert len(pts) == 6 and pts[0] == {"lr": 0.1, "gamma": 0.9} and pts[1] == {"lr": 0.1, "gamma": 0.95}
+    keys, hp = sweep.run_axis(HParams(), pts, num_seeds=2, seed=5)
+    assert keys.shape == (12, 2) and hp.lr.shape == (12,)
+    np.testing.assert_allclose(hp.gamma[:4], [0.9, 0.9, 0.95, 0.95])
+    np.testing.assert_array_equal(keys[3], seed_keys(5, 2)[1])      # run 3 = point 1, seed 1
+    np.testing.assert_allclose(hp.clip_eps, HParams().clip_eps)      # unswept leaves: the base
+    with pytest.raises(ValueError, match="not an HParams field"):
+        sweep.grid(num_envs=[1, 2])
+    with pytest.raises(ValueError, match="no values"):
+        sweep.grid(lr=[])
+
+
+def test_a_sweep_equals_each_run_alone_and_a_diverged_point_scores_nan():
+    cfg = presets.make_config("two_action", "reinforce", **TINY)
+    pts = [{"lr": 0.05}, {"lr": 0.5}, {"lr": 3e38}]
+    keys, hp = sweep.run_axis(cfg.hparams, pts, num_seeds=2)
+    res = sweep.run_sweep(cfg, keys, hp)
+    assert res["eval_return"].shape == (3, 6) and list(res["env_steps"]) == [0, 16, 32]
+    assert res["iter"]["loss"].shape == (4, 6)
+    init, train_chunk, evaluate_runner = make_stages(cfg)
+    for r in (0, 3):                                       # (lr 0.05, seed 0) and (lr 0.5, seed 1)
+        h = jax.tree.map(lambda x: x[r], hp)
+        runner = init(keys[r], h)
+        for c in range(2):
+            runner, _ = train_chunk(runner, h)
+            np.testing.assert_allclose(res["eval_return"][c + 1, r], float(jnp.mean(evaluate_runner(runner))),
+                                       rtol=1e-5)
+    assert res["finite"].tolist() == [True, True, True, True, False, False]
+    assert np.isnan(res["eval_return"][-1, 4:]).all() and np.isfinite(res["eval_return"][:, :4]).all()
+
+
+def test_tanh_squashed_density_integrates_to_one_and_matches_the_cdf():
+    scipy_integrate = pytest.importorskip("scipy.integrate")
+    from scipy.stats import norm
+    mu, ls = 0.7, np.log(0.8)
+    dens = lambda a: float(jnp.exp(gaussian.tanh_gaussian_log_prob(jnp.array([mu]), jnp.array([ls]),
+                                                                    jnp.array([a]))))
+    total, _ = scipy_integrate.quad(dens, -1 + 1e-7, 1 - 1e-7, limit=200)
+    assert abs(total - 1.0) < 1e-4
+    for c in (-0.5, 0.3, 0.9):
+        part, _ = scipy_integrate.quad(dens, -1 + 1e-7, c, limit=200)
+        assert abs(part - norm.cdf((np.arctanh(c) - mu) / 0.8)) < 1e-4
+
+
+def test_the_tanh_policy_records_u_sends_tanh_u_and_evaluates_tanh_of_the_mean():
+    pytest.importorskip("brax")
+    base = dict(backend="spring", num_envs=4, num_steps=4, num_iterations=1, eval_every=1, eval_envs=2,
+                episode_length=10, num_epochs=1, num_minibatches=1, hidden=(8,))
+    tanh = presets.make_config("hopper", "ppo", squash="tanh", **base)
+    clip = presets.make_config("hopper", "ppo", squash="clip", **base)
+    assert tanh.action_to_env is tanh_to_box and tanh.recipe["settings"]["squash"] == "tanh"
+    u = jnp.array([-3.0, 0.0, 2.0])
+    np.testing.assert_allclose(tanh.action_to_env(u), np.tanh(u), rtol=1e-6)
+    assert float(jnp.max(jnp.abs(clip.action_to_env(u)))) == 1.0
+    params = tanh.policy.init(jax.random.PRNGKey(0))
+    obs = tanh.env.reset(jax.random.PRNGKey(1)).obs
+    mean, _ = tanh.policy.dist(params, obs)
+    np.testing.assert_allclose(tanh.action_to_env(tanh.policy.mode(params, obs)), np.tanh(mean), rtol=1e-6)
+    r = evaluate(tanh.env, tanh.policy, params, jax.random.PRNGKey(2), 2, 10, tanh.action_to_env)
+    assert np.isfinite(np.asarray(r)).all()
+    with pytest.raises(presets.ConfigError, match="squash must be one of clip, tanh"):
+        presets.make_config("hopper", "ppo", squash="softsign", **base)
+    with pytest.raises(presets.ConfigError, match="squash is not used"):
+        presets.make_config("tabular", "ppo", squash="tanh")
+    assert "squash" not in presets.applicable("lqr", "ppo") and envs.SQUASHES == ("clip", "tanh")
