@@ -60,24 +60,30 @@ def run_sweep(config: TrainConfig, keys: jax.Array, hparams: HParams,
     init_v = jax.jit(jax.vmap(init))
     chunk_v = jax.jit(jax.vmap(train_chunk)).lower(jax.eval_shape(init_v, keys, hparams), hparams).compile()
     eval_v = jax.jit(jax.vmap(lambda run: jnp.mean(evaluate_runner(run))))
-    runner = init_v(keys, hparams)
+    runner = jax.block_until_ready(init_v(keys, hparams))
     finite = _finite(runner.params)
     evals = [np.where(finite, np.asarray(eval_v(runner)), np.nan)]
-    compile_s = time.perf_counter() - t0
+    compile_s = time.perf_counter() - t0      # init + chunk compile + first eval (its compile too)
+    wall, train_s, eval_s = [compile_s], [], []
     steps_per_chunk = config.num_envs * config.num_steps * config.eval_every
     iters = []
-    t1 = time.perf_counter()
     for c in range(config.num_iterations // config.eval_every):
-        runner, m = chunk_v(runner, hparams)
+        t1 = time.perf_counter()
+        runner, m = jax.block_until_ready(chunk_v(runner, hparams))
+        t2 = time.perf_counter()
         finite &= _finite(runner.params) & _finite(m)
         evals.append(np.where(finite, np.asarray(eval_v(runner)), np.nan))
+        t3 = time.perf_counter()
+        train_s.append(t2 - t1)
+        eval_s.append(t3 - t2)
+        wall.append(wall[-1] + t3 - t1)
         iters.append(jax.tree.map(np.asarray, m))
         if on_chunk is not None:
             on_chunk(c + 1, {"eval_return": evals[-1], "env_steps": (c + 1) * steps_per_chunk})
-    run_s = time.perf_counter() - t1
     it = jax.tree.map(lambda *xs: np.concatenate([np.swapaxes(x, 0, 1) for x in xs]), *iters) if iters else {}
     return {"eval_return": np.stack(evals), "env_steps": np.arange(len(evals)) * steps_per_chunk,
-            "finite": finite, "iter": it, "compile_s": compile_s, "run_s": run_s, "runs": r}
+            "wall_s": np.asarray(wall), "train_s": np.asarray(train_s), "eval_s": np.asarray(eval_s),
+            "finite": finite, "iter": it, "compile_s": compile_s, "run_s": wall[-1] - compile_s, "runs": r}
 
 
 def _finite(tree) -> np.ndarray:
