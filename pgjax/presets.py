@@ -69,6 +69,14 @@ GENERIC: Dict[str, Any] = dict(
     num_minibatches=4, lr=3e-4, gamma=0.99, lam=0.95, ent_coef=0.0, episode_length=1000,
     hidden=(64, 64), anneal_lr=True, normalize_obs=False, squash="clip")
 
+_LOCOMOTION: Dict[str, Any] = dict(
+    normalize_obs=True, squash="tanh", num_envs=64, num_steps=64, num_epochs=10, num_minibatches=16,
+    num_iterations=760, eval_every=20, lr=3e-4, gamma=0.99, lam=0.95, max_grad_norm=1.0, hidden=(64, 64),
+    by_method={"gae": dict(num_epochs=1, num_minibatches=4),
+               "trpo": dict(num_steps=256, num_iterations=190, eval_every=5, max_kl=0.02, lr=1e-3)})
+"""The locomotion presets' shared settings (tuned on hopper, BUILD_NOTES "Locomotion presets");
+each env row adds the backend that is fastest for it on a CPU (README "Envs" table)."""
+
 PRESETS: Dict[str, Dict[str, Any]] = {
     "inverted_pendulum": dict(num_envs=64, num_steps=32, num_iterations=240, eval_every=24,
                               num_epochs=4, num_minibatches=4, lr=1e-3, gamma=0.97, lam=0.95,
@@ -76,6 +84,13 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     "inverted_double_pendulum": dict(num_envs=64, num_steps=32, num_iterations=1000, eval_every=50,
                                      num_epochs=4, num_minibatches=4, lr=1e-3, gamma=0.97,
                                      lam=0.95, hidden=(64, 64)),
+    "hopper": dict(_LOCOMOTION, backend="spring"),
+    "walker2d": dict(_LOCOMOTION, backend="spring"),
+    "halfcheetah": dict(_LOCOMOTION, backend="spring"),
+    "ant": dict(_LOCOMOTION, backend="mjx"),
+    "humanoid": dict(_LOCOMOTION, backend="spring"),
+    "reacher": dict(_LOCOMOTION, backend="spring"),
+    "swimmer": dict(_LOCOMOTION, backend="generalized"),
     "tabular": dict(num_envs=64, num_steps=10, num_iterations=200, eval_every=20, num_epochs=1,
                     num_minibatches=1, lr=0.05, gamma=0.99, episode_length=10, hidden=(32,),
                     anneal_lr=False),
@@ -116,7 +131,7 @@ def applicable(env: str, method: str) -> tuple:
         keys.add("backend")
     if e.mlp_policy or m.uses_critic:
         keys.add("hidden")
-    if e.policy is envs.bounded_gaussian_for:
+    if e.policy is envs.box_gaussian_for:
         keys.add("squash")
     if _flat_obs(e) and m.update is gradient_update:  # apg re-simulates and never reads traj.obs
         keys.add("normalize_obs")
@@ -277,13 +292,19 @@ def config_from_recipe(recipe: Mapping[str, Any], **overrides) -> TrainConfig:
 
 
 def markdown_table() -> str:
-    """The README's presets table, generated from ``PRESETS`` (settings as ``make_config`` sees them)."""
-    cols = ["num_envs", "num_steps", "num_iterations", "eval_every", "num_epochs",
-            "num_minibatches", "lr", "anneal_lr", "gamma", "lam", "episode_length", "hidden"]
+    """The README's presets table (as ``ppo`` reads them), generated from ``PRESETS``."""
+    cols = ["backend", "num_envs", "num_steps", "num_iterations", "eval_every", "num_epochs",
+            "num_minibatches", "lr", "anneal_lr", "gamma", "lam", "max_grad_norm", "episode_length",
+            "hidden", "normalize_obs", "squash"]
     rows = ["| env | " + " | ".join(cols) + " | policy |", "|---" * (len(cols) + 2) + "|"]
     for name in list(PRESETS) + ["(generic)"]:
-        d = GENERIC if name == "(generic)" else defaults(name, "gae")
-        policy = "—" if name == "(generic)" else envs.spec(name).policy.__name__.replace("_for", "")
+        d = dict(GENERIC) if name == "(generic)" else defaults(name, "ppo")
+        e = None if name == "(generic)" else envs.spec(name)
+        d["backend"] = "mjx" if e is None else d.get("backend", e.backends[0] if e.backends else "—")
+        d["max_grad_norm"] = d.get("max_grad_norm", HParams().max_grad_norm)
+        if e is not None and e.policy is not envs.box_gaussian_for:
+            d["squash"] = "—"
+        policy = "—" if e is None else e.policy.__name__.replace("_for", "")
         vals = [",".join(map(str, d[c])) if isinstance(d[c], tuple) else f"{d[c]:g}"
                 if isinstance(d[c], float) else str(d[c]) for c in cols]
         rows.append(f"| `{name}` | " + " | ".join(vals) + f" | {policy} |")

@@ -62,7 +62,7 @@ SQUASHES = ("clip", "tanh")
 sample clipped; ``tanh`` = a tanh-squashed Gaussian (the sample u recorded, tanh(u) sent)."""
 
 
-def bounded_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip"):
+def box_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip"):
     """Gaussian MLP policy for Brax's [-1, 1] box, by ``squash`` (``SQUASHES``)."""
     from pgjax.policies import clip_to_box, gaussian_mlp_policy, tanh_to_box
     if squash not in SQUASHES:
@@ -102,7 +102,7 @@ def _own(module: str, attr: str) -> Callable:
 
 
 def _brax_row(name: str, backends=BRAX_BACKENDS, help: str = "") -> EnvSpec:
-    return EnvSpec(_brax(name), CONTINUOUS, bounded_gaussian_for, tuple(backends), True, True,
+    return EnvSpec(_brax(name), CONTINUOUS, box_gaussian_for, tuple(backends), True, True,
                    help or f"Brax {name}")
 
 
@@ -170,4 +170,4 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
 
 __all__ = ["make", "spec", "env_names", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
            "BRAX_ENVS", "BRAX_BACKENDS", "SQUASHES", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
-           "bounded_gaussian_for", "linear_gaussian_for"]
+           "box_gaussian_for", "linear_gaussian_for"]
