@@ -37,10 +37,15 @@ bench: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/fisher.py
 	$(PY) benchmarks/tetris.py
 	$(PY) benchmarks/vs_brax_ppo.py
+	$(PY) benchmarks/backends.py
+	$(PY) benchmarks/profile_iteration.py --env hopper
+	$(PY) benchmarks/compile_time.py
+	$(PY) benchmarks/locomotion.py   # hours on 2 cores; resumable: finished runs are skipped
 
 bench-fast: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/seed_sweep.py --fast
 	$(PY) benchmarks/vs_brax_ppo.py --fast
+	$(PY) benchmarks/locomotion.py --fast --envs hopper --seeds 2
 
 # Re-resolve both dependency sets in fresh venvs; then `make test` and `make bench` before committing.
 lock:

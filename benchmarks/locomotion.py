@@ -10,7 +10,8 @@ Per env, on this machine, one process after the other:
     ``benchmarks/brax_ppo_worker.py``) with Brax's published locomotion PPO settings, scaled to a
     CPU as ``BRAX`` says, on the same backend, episode length (1000), budget, eval envs (16,
     deterministic) and eval interval.
-Every run writes one JSON file under ``--out`` (``<env>-<side>-seed<s>.json``; a rerun skips what
+Every run writes one JSON file under ``--out`` (default ``docs/results/locomotion/``, committed:
+``<env>-<side>-seed<s>.json``; a rerun skips what
 exists unless ``--redo``); the summary (``summary.json``, a markdown table, one figure per env in
 ``docs/figures/locomotion_<env>.png``: return vs env steps and vs wall time, seed min–max bands)
 is computed from whatever files exist, so the benchmark can run env by env, session by session.
@@ -37,7 +38,7 @@ import common
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 WORKER = os.path.join(HERE, "brax_ppo_worker.py")
-DEFAULT_OUT = os.path.join(HERE, "out", "locomotion")
+DEFAULT_OUT = os.path.join(ROOT, "docs", "results", "locomotion")   # tracked: a check can read them
 FIGURES = os.path.join(ROOT, "docs", "figures")
 EVAL_ENVS = 16
 ENVS = ("hopper", "walker2d", "halfcheetah", "ant")
@@ -261,7 +262,7 @@ def _figure(env, sides, folder):
 def main(argv=None):
     a = parse_args(argv)
     if a.fast:
-        a.out = os.path.join(a.out, "fast") if a.out == DEFAULT_OUT else a.out
+        a.out = os.path.join(HERE, "out", "locomotion-fast") if a.out == DEFAULT_OUT else a.out
     if not a.summary:
         common.use_compilation_cache(a.cache)
         from pgjax import presets

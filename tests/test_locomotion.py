@@ -1,6 +1,8 @@
-"""Vmapped hyperparameter sweeps (``pgjax.sweep``) equal separate runs and score a diverged run as
-NaN; the tanh-squashed Gaussian (``squash="tanh"``) keeps actions in the box and its density
-integrates and matches the CDF of tanh(u) (scipy quadrature, an independent reference)."""
+"""Locomotion pieces: vmapped hyperparameter sweeps (``pgjax.sweep``, used to tune the presets)
+equal separate runs and score a diverged run as NaN; the tanh-squashed Gaussian (``squash="tanh"``)
+keeps actions in the box and its density integrates and matches the CDF of tanh(u) (scipy
+quadrature, an independent reference); the hopper preset, shrunk, trains, moves its parameters and
+its observation statistics and stays finite. Learning results live in benchmarks/locomotion.py."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -8,7 +10,6 @@ import pytest
 
 from pgjax import envs, presets, sweep
 from pgjax.policies import gaussian, tanh_to_box
-from pgjax.rollout import evaluate
 from pgjax.train import HParams, make_stages, seed_keys
 
 TINY = dict(num_envs=8, num_iterations=4, eval_every=2, eval_envs=2)
@@ -60,24 +61,30 @@ def test_tanh_squashed_density_integrates_to_one_and_matches_the_cdf():
         assert abs(part - norm.cdf((np.arctanh(c) - mu) / 0.8)) < 1e-4
 
 
-def test_the_tanh_policy_records_u_sends_tanh_u_and_evaluates_tanh_of_the_mean():
+def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_actions():
     pytest.importorskip("brax")
-    base = dict(backend="spring", num_envs=4, num_steps=4, num_iterations=1, eval_every=1, eval_envs=2,
-                episode_length=10, num_epochs=1, num_minibatches=1, hidden=(8,))
-    tanh = presets.make_config("hopper", "ppo", squash="tanh", **base)
-    clip = presets.make_config("hopper", "ppo", squash="clip", **base)
-    assert tanh.action_to_env is tanh_to_box and tanh.recipe["settings"]["squash"] == "tanh"
-    u = jnp.array([-3.0, 0.0, 2.0])
-    np.testing.assert_allclose(tanh.action_to_env(u), np.tanh(u), rtol=1e-6)
-    assert float(jnp.max(jnp.abs(clip.action_to_env(u)))) == 1.0
-    params = tanh.policy.init(jax.random.PRNGKey(0))
-    obs = tanh.env.reset(jax.random.PRNGKey(1)).obs
-    mean, _ = tanh.policy.dist(params, obs)
-    np.testing.assert_allclose(tanh.action_to_env(tanh.policy.mode(params, obs)), np.tanh(mean), rtol=1e-6)
-    r = evaluate(tanh.env, tanh.policy, params, jax.random.PRNGKey(2), 2, 10, tanh.action_to_env)
-    assert np.isfinite(np.asarray(r)).all()
+    from pgjax.train import make_train
+    small = dict(num_envs=8, num_steps=16, num_iterations=3, eval_every=3, eval_envs=2, episode_length=50,
+                 num_minibatches=4, num_epochs=2)
+    cfg = presets.make_config("hopper", "ppo", **small)
+    s = cfg.recipe["settings"]
+    assert (s["backend"], s["normalize_obs"], s["squash"]) == ("spring", True, "tanh")
+    assert cfg.action_to_env is tanh_to_box                    # u recorded, tanh(u) sent, tanh(μ) in eval
+    assert float(jnp.max(jnp.abs(presets.make_config("hopper", "ppo", squash="clip", **small).action_to_env(
+        jnp.array([-3.0, 0.0, 2.0]))))) == 1.0
+    params0 = cfg.policy.init(jax.random.PRNGKey(5))
+    obs = cfg.env.reset(jax.random.PRNGKey(1)).obs
+    np.testing.assert_allclose(cfg.action_to_env(cfg.policy.mode(params0, obs)),
+                               np.tanh(cfg.policy.dist(params0, obs)[0]), rtol=1e-6)
     with pytest.raises(presets.ConfigError, match="squash must be one of clip, tanh"):
-        presets.make_config("hopper", "ppo", squash="softsign", **base)
+        presets.make_config("hopper", "ppo", squash="softsign")
     with pytest.raises(presets.ConfigError, match="squash is not used"):
         presets.make_config("tabular", "ppo", squash="tanh")
     assert "squash" not in presets.applicable("lqr", "ppo") and envs.SQUASHES == ("clip", "tanh")
+    key = jax.random.PRNGKey(0)
+    p0 = cfg.policy.init(jax.random.split(key, 4)[0])
+    params, m = jax.jit(make_train(cfg))(key)
+    moved = jax.tree.map(lambda a, b: float(jnp.max(jnp.abs(a - b))), params["policy"], p0)
+    assert max(jax.tree.leaves(moved)) > 1e-4
+    assert float(m["obs_stats"].count) == 3 * 8 * 16
+    assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves((params, m)))
