@@ -56,6 +56,10 @@ BRAX = {"hopper": _ANT, "walker2d": _ANT, "ant": _ANT,
                             learning_rate=3e-4, entropy_cost=1e-3, num_envs=256, batch_size=64,
                             num_minibatches=16)}
 FAST = dict(steps=4096, episode_length=100)
+GOAL = {"hopper": 1000.0}
+"""A level of the issue's goals per env (hopper: ``pgjax train --env hopper`` reaches 1,000), timed
+beside Brax's final mean: the untrained hopper's deterministic policy already scores ≈ 450 by
+standing until it falls, so "Brax's final mean" (431) is reached at step 0."""
 
 
 def parse_args(argv=None):
@@ -202,6 +206,7 @@ def summarise(a):
             (fm, fs), (bm, bs), nfin = _final_best(rs)
             curve = _mean_curve(rs)
             reach = next(((s, w) for s, w, r in curve if target is not None and r >= target), None)
+            goal = next(((s, w) for s, w, r in curve if env in GOAL and r >= GOAL[env]), None)
             sps = [r["train_steps_per_s"] for r in rs if r.get("train_steps_per_s")]
             comp = [r.get("compile_s", r.get("compile_train_s")) for r in rs]
             row = {"seeds": len(rs), "finite_seeds": nfin, "final_mean": fm, "final_std": fs,
@@ -213,6 +218,8 @@ def summarise(a):
                    "steps_to_brax_final": reach[0] if reach else None,
                    "wall_to_brax_final": reach[1] if reach else None,
                    "wall_ratio_to_brax": reach[1] / brax_wall if reach and brax_wall else None,
+                   "goal": GOAL.get(env), "steps_to_goal": goal[0] if goal else None,
+                   "wall_to_goal": goal[1] if goal else None,
                    "final_per_seed": [r["curve"][-1]["eval_return"] for r in rs]}
             summary[env][side] = row
             f = lambda x, d=0: "—" if x is None else f"{x:,.{d}f}"
@@ -220,10 +227,12 @@ def summarise(a):
                           f"{f(bm)} ± {f(bs)}", f(row["env_steps"]), f(row["wall_s"]),
                           f(row["train_steps_per_s"]), f(row["compile_s"], 1),
                           f(row["steps_to_brax_final"]), f(row["wall_to_brax_final"]),
-                          f(row["wall_ratio_to_brax"], 2)])
+                          f(row["wall_ratio_to_brax"], 2),
+                          "—" if env not in GOAL else f"{f(row['steps_to_goal'])} / {f(row['wall_to_goal'])}"])
         _figure(env, sides, a.out if a.fast else FIGURES)
     header = ["env", "side", "seeds", "final", "best", "env steps", "wall s", "train steps/s",
-              "compile s", "steps to Brax final", "wall to Brax final", "wall / Brax wall"]
+              "compile s", "steps to Brax final", "wall to Brax final", "wall / Brax wall",
+              "steps / wall to goal level (mean curve)"]
     print(common.markdown_table(header, table))
     _write(os.path.join(a.out, "summary.json"), {"envs": summary, "hardware": common.hardware_record(
         measure_speed=not a.fast)})

@@ -71,7 +71,7 @@ GENERIC: Dict[str, Any] = dict(
 
 _LOCOMOTION: Dict[str, Any] = dict(
     normalize_obs=True, squash="tanh", num_envs=64, num_steps=64, num_epochs=10, num_minibatches=16,
-    num_iterations=760, eval_every=20, lr=3e-4, gamma=0.99, lam=0.95, max_grad_norm=1.0, hidden=(64, 64),
+    num_iterations=760, eval_every=20, lr=1e-3, gamma=0.995, lam=0.95, max_grad_norm=1.0, hidden=(64, 64),
     by_method={"gae": dict(num_epochs=1, num_minibatches=4),
                "trpo": dict(num_steps=256, num_iterations=190, eval_every=5, max_kl=0.02, lr=1e-3)})
 """The locomotion presets' shared settings (tuned on hopper, BUILD_NOTES "Locomotion presets");
