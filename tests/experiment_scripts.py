@@ -25,3 +25,10 @@ def load_experiment(name: str):
     elif pathlib.Path(common.__file__).resolve() != EXPERIMENTS / "common.py":
         raise RuntimeError(f"a module named 'common' from {common.__file__} is already imported")
     return _load(name, EXPERIMENTS / f"{name}.py")
+
+
+def load_benchmark(name: str):
+    """``benchmarks/<name>.py`` imported as a module; its ``import common`` gets the same helpers
+    (``experiments/common.py`` re-exports ``benchmarks/common.py``)."""
+    load_experiment("common")
+    return _load(f"bench_{name}", EXPERIMENTS.parent / "benchmarks" / f"{name}.py")

@@ -89,3 +89,30 @@ def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_act
     assert max(jax.tree.leaves(moved)) > 1e-4
     assert float(m["obs_stats"].count) == 3 * 8 * 16
     assert all(np.all(np.isfinite(x)) for x in jax.tree.leaves((params, m)))
+
+
+def _run(side, seed, returns, wall_per_eval=10.0, steps_per_eval=1000):
+    curve = [{"env_steps": i * steps_per_eval, "wall_s": 5.0 + i * wall_per_eval, "eval_return": r}
+             for i, r in enumerate(returns)]
+    return {"side": side, "env": "hopper", "seed": seed, "curve": curve, "train_steps_per_s": 100.0,
+            "compile_s": 5.0}
+
+
+def test_the_locomotion_summary_scores_seeds_and_times_the_targets(tmp_path, monkeypatch):
+    import json
+    from experiment_scripts import load_benchmark
+    loco = load_benchmark("locomotion")
+    runs = [_run("brax_ppo", 0, [100, 300, 400]), _run("brax_ppo", 1, [100, 200, 600], wall_per_eval=20.0),
+            _run("pgjax_ppo", 0, [400, 600, 1200]), _run("pgjax_ppo", 1, [600, 1000, 800]),
+            _run("pgjax_ppo", 2, [500, None, None])]   # a diverged seed: NaN, never a score
+    for r in runs:
+        (tmp_path / f"hopper-{r['side']}-seed{r['seed']}.json").write_text(json.dumps(r))
+    monkeypatch.setattr(loco, "FIGURES", str(tmp_path))
+    out = loco.summarise(loco.parse_args(["--out", str(tmp_path), "--summary", "--fast"]))["hopper"]
+    b, p = out["brax_ppo"], out["pgjax_ppo"]
+    assert b["final_mean"] == 500 and b["best_mean"] == 500 and b["finite_seeds"] == 2
+    assert p["finite_seeds"] == 2 and p["final_mean"] == 1000 and p["best_mean"] == 1100  # finite seeds only
+    # the mean curve over all three seeds is NaN once seed 2 diverged: Brax's final (500) is reached
+    # at step 0 (mean 500), the goal level 1000 never
+    assert p["steps_to_brax_final"] == 0 and p["steps_to_goal"] is None
+    assert b["wall_s"] == 35.0 and p["wall_s"] == 25.0 and (tmp_path / "locomotion_hopper.png").exists()
