@@ -129,6 +129,8 @@ def refusal(method_name: str, env_name: str) -> Optional[str]:
     """Why ``method_name`` cannot train on ``env_name`` (one line), or None when it can."""
     from pgjax import envs
     m, e = method(method_name), envs.spec(env_name)
+    if e.unavailable:
+        return f"{env_name} cannot run under the pinned versions: {e.unavailable}"
     if CONTINUOUS_ACTIONS in m.needs and e.action_space != envs.CONTINUOUS:
         return (f"{method_name} needs continuous actions (a reparameterised Gaussian policy); "
                 f"{env_name}'s actions are {e.action_space}")

@@ -90,7 +90,6 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     "ant": dict(_LOCOMOTION, backend="mjx"),
     "humanoid": dict(_LOCOMOTION, backend="spring"),
     "reacher": dict(_LOCOMOTION, backend="spring"),
-    "swimmer": dict(_LOCOMOTION, backend="generalized"),
     "tabular": dict(num_envs=64, num_steps=10, num_iterations=200, eval_every=20, num_epochs=1,
                     num_minibatches=1, lr=0.05, gamma=0.99, episode_length=10, hidden=(32,),
                     anneal_lr=False),

@@ -88,7 +88,8 @@ def test_every_method_traces_on_the_other_envs_and_one_trains(env, tmp_path):
         assert main(_argv(env, "gae", tmp_path / "gae")) == 0
 
 
-@pytest.mark.parametrize("env", [n for n in envs.BRAX_ENVS if n != "inverted_pendulum"])
+@pytest.mark.parametrize("env", [n for n in envs.BRAX_ENVS if n != "inverted_pendulum"
+                                 and not envs.spec(n).unavailable])
 def test_every_brax_env_builds_a_config_for_every_method(env):
     """Every Brax env: each method is accepted; ppo's config is built (env + policy + loop)."""
     for m in methods.METHODS:
@@ -98,9 +99,22 @@ def test_every_brax_env_builds_a_config_for_every_method(env):
     assert cfg.policy.discrete is False and cfg.action_to_env is not None
 
 
+def test_swimmer_is_refused_because_it_still_cannot_step_under_the_pins():
+    """Swimmer is refused (one line, every method) while Brax's swimmer cannot step under the pins;
+    when an upgrade fixes it, this test fails: clear ``unavailable`` in its env row then."""
+    assert all("cannot run under the pinned versions" in methods.refusal(m, "swimmer") for m in methods.METHODS)
+    with pytest.raises(presets.ConfigError, match="a_min"):
+        presets.make_config("swimmer", "ppo")
+    bare = envs.make("swimmer", wrap=False, backend="generalized")
+    state = jax.eval_shape(bare.reset, jax.random.PRNGKey(0))
+    with pytest.raises(TypeError, match="a_min"):
+        jax.eval_shape(bare.step, state, jax.numpy.zeros((bare.action_size,)))
+
+
 @pytest.mark.skipif(not ALL_PAIRS, reason="PGJAX_ALL_PAIRS=1 trains every pair (slow)")
 @pytest.mark.parametrize("env", list(envs.ENVS))
 def test_every_pair_trains_one_iteration(env, tmp_path):
+    assert any(not methods.refusal(m, env) for m in methods.METHODS) or envs.spec(env).unavailable
     for m in methods.METHODS:
         if not methods.refusal(m, env):
             assert main(_argv(env, m, tmp_path / m)) == 0, (env, m)

@@ -36,6 +36,8 @@ class EnvSpec(NamedTuple):
     differentiable reverse-mode autodiff through ``step`` works (``apg``)
     mlp_policy     the policy reads ``hidden`` (MLP); Gibbs and linear-Gaussian policies do not
     help           one line for ``pgjax list``
+    unavailable    why the env cannot run under the pinned versions ("" = it can); every method
+                   is then refused on it with this reason
     """
     build: Callable
     action_space: str
@@ -44,6 +46,7 @@ class EnvSpec(NamedTuple):
     differentiable: bool
     mlp_policy: bool
     help: str
+    unavailable: str = ""
 
 
 def _obs_shape(env):
@@ -101,9 +104,13 @@ def _own(module: str, attr: str) -> Callable:
     return build
 
 
-def _brax_row(name: str, backends=BRAX_BACKENDS, help: str = "") -> EnvSpec:
+def _brax_row(name: str, backends=BRAX_BACKENDS, help: str = "", unavailable: str = "") -> EnvSpec:
     return EnvSpec(_brax(name), CONTINUOUS, box_gaussian_for, tuple(backends), True, True,
-                   help or f"Brax {name}")
+                   help or f"Brax {name}", unavailable)
+
+
+SWIMMER_BROKEN = ("Brax 0.14.2 builds swimmer with the generalized backend only, whose fluid model "
+                  "(brax/fluid.py) calls jnp.clip(..., a_min=...), a keyword jax 0.10 removed")
 
 
 ENVS: Dict[str, EnvSpec] = {
@@ -115,8 +122,9 @@ ENVS: Dict[str, EnvSpec] = {
     "walker2d": _brax_row("walker2d", help="Brax/MuJoCo planar biped (locomotion)"),
     "halfcheetah": _brax_row("halfcheetah", help="Brax/MuJoCo planar cheetah (locomotion)"),
     "ant": _brax_row("ant", help="Brax/MuJoCo quadruped (locomotion)"),
-    "swimmer": _brax_row("swimmer", ("generalized",), help="Brax/MuJoCo 3-link swimmer (Brax builds it "
-                                                            "with the generalized backend only)"),
+    "swimmer": _brax_row("swimmer", ("generalized",), help="Brax/MuJoCo 3-link swimmer (generalized "
+                                                            "backend only; cannot step under the pins)",
+                         unavailable=SWIMMER_BROKEN),
     "pusher": _brax_row("pusher", help="Brax/MuJoCo arm pushing an object"),
     "humanoid": _brax_row("humanoid", help="Brax/MuJoCo humanoid (locomotion)"),
     "humanoidstandup": _brax_row("humanoidstandup", help="Brax/MuJoCo humanoid standing up"),
