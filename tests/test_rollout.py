@@ -64,7 +64,7 @@ def test_reset_rejects_nonpositive_batch():
 
 
 def test_brax_inverted_pendulum_termination_vs_truncation():
-    env = envs.make("inverted_pendulum", episode_length=20)
+    env = envs.make("inverted_pendulum", episode_length=20, backend="spring")  # the wrappers, not MJX, are tested
     pol = gaussian_mlp_policy(env.observation_size, env.action_size, (8,), init_log_std=-1.5)
     params = pol.init(jax.random.PRNGKey(0))
     st = reset(env, jax.random.PRNGKey(1), 16)
