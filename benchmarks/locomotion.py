@@ -270,6 +270,16 @@ def _figure(env, sides, folder):
 
 def main(argv=None):
     a = parse_args(argv)
+    from pgjax import envs, methods
+    for env in a.envs.split(","):
+        if env not in envs.BRAX_ENVS or envs.spec(env).unavailable:
+            raise SystemExit(f"error: --envs: {env!r} is not a runnable Brax env; valid: "
+                             f"{', '.join(n for n in envs.BRAX_ENVS if not envs.spec(n).unavailable)}")
+    for m in a.methods.split(","):
+        if m not in methods.METHODS:
+            raise SystemExit(f"error: --methods: unknown method {m!r}; valid: {', '.join(methods.METHODS)}")
+    if a.seeds < 1 or (a.steps is not None and a.steps < 1):
+        raise SystemExit("error: --seeds and --steps must be positive")
     if a.fast:
         a.out = os.path.join(HERE, "out", "locomotion-fast") if a.out == DEFAULT_OUT else a.out
     if not a.summary:
@@ -293,6 +303,10 @@ def main(argv=None):
 
 if __name__ == "__main__":
     t0 = time.perf_counter()
-    rc = main()
+    try:
+        rc = main()
+    except KeyboardInterrupt:   # finished runs' files are complete (atomic writes); the current run is lost
+        print("locomotion benchmark: interrupted; rerun to continue (finished runs are skipped)", file=sys.stderr)
+        sys.exit(130)
     print(f"locomotion benchmark: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     sys.exit(rc)

@@ -117,4 +117,8 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:   # the sweep's JSON is written at the end only: nothing is kept
+        print("tune: interrupted; nothing written", file=sys.stderr)
+        sys.exit(130)
