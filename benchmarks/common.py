@@ -169,3 +169,19 @@ def use_compilation_cache(path, min_compile_secs: float = 1.0):
     jax.config.update("jax_compilation_cache_dir", path)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_secs)
     return path
+
+
+def setting_value(text: str):
+    """A ``NAME=VALUE`` override's value from the command line: true/false, ``64,64`` (a tuple of
+    ints), an int, a float, else the string itself."""
+    low = text.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if "," in text:
+        return tuple(int(v) for v in text.split(","))
+    for cast in (int, float):
+        try:
+            return cast(text)
+        except ValueError:
+            pass
+    return text

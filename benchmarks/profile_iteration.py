@@ -49,10 +49,7 @@ def main(argv=None):
     over = {}
     for item in a.set:
         k, v = item.split("=", 1)
-        try:
-            over[k] = tuple(int(x) for x in v.split(",")) if "," in v else json.loads(v)
-        except ValueError:
-            over[k] = v
+        over[k] = common.setting_value(v)
     cfg = presets.make_config(a.env, a.method, **over)
     s = cfg.recipe["settings"]
     hw = common.hardware_record()

@@ -22,3 +22,4 @@ print_table = _impl.print_table
 markdown_table = _impl.markdown_table
 pyplot = _impl.pyplot
 use_compilation_cache = _impl.use_compilation_cache
+setting_value = _impl.setting_value

@@ -28,29 +28,13 @@ import numpy as np  # noqa: E402
 from pgjax import presets, sweep  # noqa: E402
 
 
-def _value(text):
-    low = text.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    if "," in text:
-        return tuple(int(v) for v in text.split(","))
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        return float(text)
-    except ValueError:
-        return text
-
-
 def _pairs(items, numeric=False):
     out = {}
     for item in items:
         if "=" not in item:
             raise SystemExit(f"error: expected NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
-        out[k] = [float(x) for x in v.split(",")] if numeric else _value(v)
+        out[k] = [float(x) for x in v.split(",")] if numeric else common.setting_value(v)
     return out
 
 
