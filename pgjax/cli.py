@@ -1,4 +1,4 @@
-"""The ``pgjax`` command line: ``pgjax train``, ``pgjax demo``, ``pgjax list``, ``pgjax --version``.
+"""The ``pgjax`` command line: ``pgjax train``, ``sweep``, ``demo``, ``eval``, ``list``, ``--version``.
 
 argv → overrides → ``pgjax.presets.make_config``: the CLI holds no defaults and no method or env
 names of its own. Its settings flags are generated from ``presets.SETTINGS``, its choices from
@@ -13,6 +13,8 @@ import json
 import os
 import sys
 from typing import Optional
+
+import numpy as np
 
 DEMO = dict(env="inverted_pendulum", method="gae", seeds=8, out="runs/demo")
 
@@ -240,6 +242,36 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--html", default=None, metavar="PATH",
                    help="Brax envs: also render one episode of the first seed to PATH (brax.io.html)")
     e.add_argument("--cache", default=None, help="persistent XLA compilation cache dir ('' = off)")
+    w = sub.add_parser("sweep", help="a grid of settings × seeds, vmapped, sharded, resumable, with statistics",
+                       description="Train a grid (or list) of settings × seeds for one env and one or more "
+                                   "methods: numeric HParams vmapped together, other settings as separate "
+                                   "programs; writes OUT/sweep.json, OUT/runs/*/metrics.csv, OUT/sweep.csv "
+                                   "and OUT/figures. Rerun the same command to continue an interrupted sweep.")
+    w.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}")
+    w.add_argument("--method", "--methods", dest="method", default=None,
+                   help=f"method(s), comma-separated, each its own programs (default gae): "
+                        f"{', '.join(methods.METHODS)}")
+    w.add_argument("--grid", nargs="+", default=None, metavar="NAME=V1,V2",
+                   help="swept settings (any setting flag's name; layer sizes as 64x64), cartesian product")
+    w.add_argument("--sweep-file", default=None, metavar="PATH",
+                   help="a JSON (or TOML) sweep: env, methods, grid or points, seeds, settings, steps, batch")
+    w.add_argument("--seeds", type=int, default=None, help="seeds per config (default 4)")
+    w.add_argument("--seed", type=int, default=None, help="base seed (default 0): seed s = fold_in(seed, s)")
+    w.add_argument("--batch", default=None, metavar="N|auto",
+                   help="runs vmapped together per group (default auto: the measured batching rule, "
+                        "remembered in the cache directory)")
+    _add_settings_flags(w)
+    w.add_argument("--out", default=None, help="sweep directory (default runs/sweep-<env>-<timestamp>)")
+    w.add_argument("--overwrite", action="store_true", help="replace the sweep already in --out")
+    w.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints (default 1)")
+    w.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the intervals (default 2000)")
+    w.add_argument("--cache", default=None, help="persistent XLA compilation cache dir ('' = off)")
+    w.add_argument("--quiet", action="store_true", help="no progress bars")
+    g = w.add_argument_group("several hosts (jax.distributed; default: $JAX_COORDINATOR_ADDRESS, "
+                             "$JAX_NUM_PROCESSES, $JAX_PROCESS_ID when set)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="address of process 0")
+    g.add_argument("--num-processes", type=int, default=None, help="processes in the sweep")
+    g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 … P-1")
     ls = sub.add_parser("list", help="list envs, methods and presets",
                         description="List envs, methods, refused pairs (and presets).")
     ls.add_argument("--presets", action="store_true", help="also print the presets table")
@@ -252,6 +284,179 @@ def _set_cache(path: Optional[str]) -> None:
     if path:
         jax.config.update("jax_compilation_cache_dir", path)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def _distributed(a) -> tuple:
+    """``(coordinator, num_processes, process_id)`` from the flags, else JAX's environment variables."""
+    env = os.environ
+    coord = a.coordinator or env.get("JAX_COORDINATOR_ADDRESS")
+    try:
+        n = a.num_processes if a.num_processes is not None else int(env.get("JAX_NUM_PROCESSES", 1))
+        i = a.process_id if a.process_id is not None else int(env.get("JAX_PROCESS_ID", 0))
+    except ValueError:
+        raise UsageError("JAX_NUM_PROCESSES and JAX_PROCESS_ID must be integers") from None
+    if n < 1 or not 0 <= i < n:
+        raise UsageError(f"--process-id must be in [0, --num-processes) with --num-processes ≥ 1, got {i} of {n}")
+    if n > 1 and not coord:
+        raise UsageError("--num-processes > 1 needs --coordinator HOST:PORT (the address of process 0)")
+    if coord and n == 1:
+        raise UsageError("--coordinator needs --num-processes > 1")
+    if coord and (":" not in coord or not coord.rsplit(":", 1)[1].isdigit()):
+        raise UsageError(f"--coordinator must be HOST:PORT, got {coord!r}")
+    return coord, n, i
+
+
+def sweep_spec(a) -> dict:
+    """The sweep the command line (and ``--sweep-file``) asks for, validated: env, methods, points,
+    swept names, seeds, seed, fixed settings, steps and batch. Raises ``UsageError``."""
+    from pgjax import presets, sweep
+    spec = {}
+    try:
+        if a.sweep_file:
+            if a.grid:
+                raise UsageError("give --grid or --sweep-file, not both")
+            spec = sweep.read_sweep_file(a.sweep_file)
+        env = a.env or spec.get("env")
+        if env is None:
+            raise UsageError("--env is required (or \"env\" in --sweep-file)")
+        methods = (a.method.split(",") if a.method else
+                   [spec["method"]] if "method" in spec else list(spec.get("methods", ["gae"])))
+        if len(set(methods)) != len(methods):
+            raise UsageError(f"--method: a method is repeated in {','.join(methods)}")
+        axes = sweep.parse_grid(a.grid) if a.grid else spec.get("grid")
+        points = sweep.expand(axes, spec.get("points"))
+        swept = list(dict.fromkeys(k for pt in points for k in pt))
+        fixed = dict(spec.get("settings", {}), **_overrides(a))
+        seeds = a.seeds if a.seeds is not None else spec.get("seeds", 4)
+        seed = a.seed if a.seed is not None else spec.get("seed", 0)
+        steps = a.total_steps if a.total_steps is not None else spec.get("steps")
+        plan = sweep.plan(env, methods, points, seeds, seed, steps, **fixed)
+    except presets.ConfigError as e:
+        raise UsageError(str(e)) from None
+    batch = a.batch if a.batch is not None else spec.get("batch", "auto")
+    if batch != "auto":
+        try:
+            batch = int(batch)
+        except (TypeError, ValueError):
+            raise UsageError(f"--batch must be a positive integer or auto, got {batch!r}") from None
+        if batch < 1:
+            raise UsageError(f"--batch must be a positive integer or auto, got {batch}")
+    if a.checkpoint_every < 0 or a.reps < 100:
+        raise UsageError("--checkpoint-every must be ≥ 0 and --reps ≥ 100")
+    return dict(plan=plan, swept=swept, batch=batch, fixed=fixed, steps=steps)
+
+
+def sweep_command(a) -> int:
+    """``pgjax sweep``: validate, (join the processes), choose batches, train this process's share,
+    and on process 0 merge everything into ``sweep.csv`` and figures."""
+    from pgjax import io, runs, sweep
+    from pgjax.xla_cpu import enable_sweep_hang_workaround
+    enable_sweep_hang_workaround()          # before JAX's first computation
+    coord, nproc, pid = _distributed(a)
+    spec = sweep_spec(a)
+    plan = spec["plan"]
+    out = a.out or os.path.join("runs", f"sweep-{plan.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
+    record_path = os.path.join(out, "sweep.json")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise UsageError(f"--out {out} is a file, not a directory")
+    old = io.read_json(record_path) if os.path.exists(record_path) else None
+    if old is None and runs.holds_run(out):
+        raise UsageError(f"--out {out} holds a pgjax train run, not a sweep; choose another --out")
+    if a.overwrite and old is not None and pid == 0:
+        import shutil
+        for name in ("runs", "figures", "sweep.csv", "sweep.json"):
+            path = os.path.join(out, name)
+            shutil.rmtree(path) if os.path.isdir(path) else os.path.exists(path) and os.remove(path)
+        old = None
+    n_runs = len(plan.configs) * plan.seeds
+    say = lambda m: print(m, file=sys.stderr, flush=True)
+    try:
+        os.makedirs(out, exist_ok=True)
+        probe = os.path.join(out, f".pgjax-write-test-{pid}")
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.remove(probe)
+    except OSError as e:
+        raise UsageError(f"--out {out} is not writable: {e.strerror or e}") from None
+    if nproc > 1:
+        import jax
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(coord, num_processes=nproc, process_id=pid)
+    try:
+        _set_cache(a.cache)
+        import jax
+        devices = len(jax.local_devices())
+        if old is not None and not a.overwrite:
+            batch = {int(k): v for k, v in old["batch"].items()}
+        else:
+            batch = _sweep_batches(plan, spec["batch"], devices, a.cache, say)
+        if nproc > 1:                        # every process must cut the same groups: process 0's batches
+            from jax.experimental import multihost_utils
+            vec = multihost_utils.broadcast_one_to_all(np.asarray([batch[g.index] for g in plan.programs]))
+            batch = {g.index: int(v) for g, v in zip(plan.programs, vec)}
+        record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
+                                   total_steps=spec["steps"], versions=io.package_versions(), argv=sys.argv[1:])
+        if old is not None and not sweep.same_sweep(old, record):
+            raise UsageError(f"--out {out} holds a different sweep (configs, seeds, batches or processes "
+                             "differ); pass --overwrite to replace it or choose another --out")
+        if pid == 0 and old is None:
+            io.write_json(record_path, record)
+        say(f"sweep: {len(plan.configs)} configs × {plan.seeds} seeds = {n_runs} runs in {len(plan.programs)} "
+            f"program(s); batches {dict(batch)}; {devices} local device(s)"
+            + (f"; process {pid} of {nproc}" if nproc > 1 else ""))
+        code = sweep.execute(plan, out, batch, pid, nproc, a.checkpoint_every, a.quiet, say)
+        if code:
+            say(f"pgjax: sweep interrupted; rerun the same command to continue ({out})")
+            return code
+        if nproc > 1:
+            from jax.experimental import multihost_utils
+            multihost_utils.sync_global_devices("pgjax-sweep-trained")
+        if pid == 0:
+            from pgjax import stats
+            rows = stats.summarise_sweep(out, record, reps=a.reps)
+            _print_sweep(rows, spec["swept"], out)
+        if nproc > 1:
+            jax.distributed.shutdown()
+        return 0
+    except runs.RunError as e:
+        raise UsageError(str(e)) from None
+
+
+def _sweep_batches(plan, batch, devices: int, cache, say) -> dict:
+    """Runs vmapped per group, per program: ``--batch`` as given, or the measured rule (rounded up
+    to a multiple of the local devices so that a group splits evenly over them)."""
+    from pgjax import presets, sweep
+    out = {}
+    for prog in plan.programs:
+        r = len(prog.configs) * plan.seeds
+        if batch == "auto":
+            cfg = presets.build(plan.env, prog.method, plan.configs[prog.configs[0]].settings)
+            import jax
+            dev = jax.local_devices()[0]
+            key = (f"{plan.env}|{prog.structure.get('backend', '-')}|{dev.platform}:{dev.device_kind}|"
+                   f"num_envs={prog.structure['num_envs']}|num_steps={cfg.num_steps}")
+            path = default_cache_dir() if cache is None else cache
+            rule = os.path.join(os.path.dirname(path.rstrip("/")), "batch_rule.json") if path else None
+            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say)
+            say(f"batching rule for program {prog.index} ({key}): seconds per run "
+                + ", ".join(f"{k}: {v:.3g}" for k, v in rec["seconds_per_run"].items()) + f" -> {b}")
+        else:
+            b = batch
+        if devices > 1:
+            b = min(-(-b // devices) * devices, max(devices, -(-r // devices) * devices))
+        out[prog.index] = max(1, min(b, r))
+    return out
+
+
+def _print_sweep(rows, swept, out: str) -> None:
+    f = lambda v: "nan" if v != v else f"{v:.1f}"
+    best = sorted(rows, key=lambda r: -r["final_iqm"] if r["final_iqm"] == r["final_iqm"] else float("inf"))
+    print(f"{len(rows)} configs; final eval return IQM [95% CI] over seeds, best first:")
+    for r in best[:10]:
+        pt = ", ".join(f"{k}={r[k]}" for k in swept) or "preset"
+        div = f"  ({r['seeds'] - r['finite_seeds']} diverged)" if r["finite_seeds"] < r["seeds"] else ""
+        print(f"  {r['method']:10s} {pt:40s} {f(r['final_iqm'])} [{f(r['final_iqm_lo'])}, {f(r['final_iqm_hi'])}]{div}")
+    print(f"artefacts: {out}/{{sweep.json, sweep.csv, figures/, runs/*/metrics.csv}}")
 
 
 def main(argv=None) -> int:
@@ -273,6 +478,8 @@ def main(argv=None) -> int:
             print(f"return over {a.episodes} fresh episodes per seed: {r['return_mean']:.1f} "
                   f"(seeds: {', '.join(f'{v:.1f}' for v in r['return_per_seed'])}); {a.run_dir}/eval.json")
             return 0 if r["finite"] else runs.EXIT_DIVERGED
+        if a.cmd == "sweep":
+            return sweep_command(a)
         if a.cmd == "demo":
             from pgjax.presets import SETTINGS
             for k in SETTINGS:

@@ -14,7 +14,7 @@ import math
 import os
 import platform
 from importlib import metadata
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Dict, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -62,20 +62,22 @@ def read_json(path: str):
 
 
 def metrics_rows(iter_metrics: Dict[str, np.ndarray], eval_returns: np.ndarray,
-                 seed_ids: Sequence[int], first_iteration: int, steps_per_iter: int,
+                 labels: Mapping[str, Sequence], first_iteration: int, steps_per_iter: int,
                  columns: Sequence[str]) -> str:
-    """CSV text of one chunk: a row per seed per iteration, seed-major within the chunk.
+    """CSV text of one chunk: a row per run per iteration, run-major within the chunk.
 
-    ``iter_metrics`` leaves are ``[S, I]`` (I iterations of the chunk), ``eval_returns`` ``[S, E]``
-    (the chunk's evaluation, reported on its last iteration). ``columns`` = seed, iteration,
-    env_steps, the metric names, eval_return. Floats are written with ``repr`` (exact)."""
-    names = list(columns[3:-1])
+    ``iter_metrics`` leaves are ``[R, I]`` (I iterations of the chunk), ``eval_returns`` ``[R, E]``
+    (the chunk's evaluation, reported on its last iteration). ``labels``: the leading columns, each
+    a list of R values (``{"seed": ids}`` for a run, ``{"config": …, "seed": …}`` for a sweep).
+    ``columns`` = the label names, iteration, env_steps, the metric names, eval_return. Floats are
+    written with ``repr`` (exact)."""
+    names = list(columns[len(labels) + 2:-1])
     num_seeds, num_iters = np.asarray(iter_metrics[names[0]]).shape
     lines = []
     for s in range(num_seeds):
         for i in range(num_iters):
             it = first_iteration + i
-            row = [str(seed_ids[s]), str(it), str(it * steps_per_iter)]
+            row = [str(v[s]) for v in labels.values()] + [str(it), str(it * steps_per_iter)]
             row += [repr(float(iter_metrics[n][s, i])) for n in names]
             row.append(repr(float(np.mean(eval_returns[s]))) if i == num_iters - 1 else "")
             lines.append(",".join(row))
@@ -139,10 +141,17 @@ def plot_learning_curve(path: str, eval_returns: np.ndarray, steps_per_chunk: in
 # --------------------------------------------------------------------------- checkpoints (orbax)
 
 def _manager(run_dir: str, max_to_keep: int = 2):
+    """An orbax manager of this process's own run directory. Under ``jax.distributed`` (a sweep
+    over several processes) each process checkpoints a different directory, so orbax's
+    cross-process barriers are turned off: the process is its own primary host."""
+    import jax
     import orbax.checkpoint as ocp
+    me = jax.process_index()
     return ocp.CheckpointManager(
         os.path.abspath(os.path.join(run_dir, CHECKPOINTS)),
-        options=ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, enable_async_checkpointing=False))
+        options=ocp.CheckpointManagerOptions(
+            max_to_keep=max_to_keep, enable_async_checkpointing=False,
+            multiprocessing_options=ocp.options.MultiprocessingOptions(primary_host=me, active_processes={me})))
 
 
 def _nonempty(tree) -> dict:
@@ -156,8 +165,11 @@ def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     """Save the run state pytree and its JSON metadata as checkpoint ``step`` (atomic; the two
     newest are kept). Zero-size leaves are not stored; ``restore_state`` recreates them."""
     import orbax.checkpoint as ocp
+    import jax
     mgr = _manager(run_dir)
-    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_nonempty(state)),
+    # host numpy copies: orbax refuses process-local jax.Arrays once jax.distributed is up (a sweep
+    # over several processes), and a run's state is small
+    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_nonempty(jax.device_get(state))),
                                            meta=ocp.args.JsonSave(_finite_or_none(meta))))
     mgr.wait_until_finished()
     mgr.close()
@@ -176,22 +188,22 @@ def latest_step(run_dir: str) -> Optional[int]:
 
 def restore_state(run_dir: str, like: Any, step: Optional[int] = None):
     """``(state, meta)`` of checkpoint ``step`` (default: the newest) into the structure of ``like``
-    (a pytree of arrays or ``jax.ShapeDtypeStruct``, e.g. ``jax.eval_shape`` of the init)."""
+    (a pytree of arrays or ``jax.ShapeDtypeStruct``, e.g. ``jax.eval_shape`` of the init); the
+    leaves come back as host numpy arrays."""
     import jax
-    import jax.numpy as jnp
     import orbax.checkpoint as ocp
     mgr = _manager(run_dir)
     try:
         step = mgr.latest_step() if step is None else step
         if step is None:
             raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
-        target = {k: jax.ShapeDtypeStruct(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}
+        target = {k: np.zeros(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}   # restored as numpy
         out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
                                                         meta=ocp.args.JsonRestore()))
     finally:
         mgr.close()
     leaves, treedef = jax.tree.flatten(like)
     stored = out["state"]
-    full = [stored[str(i)] if str(i) in stored else jnp.zeros(np.shape(x), x.dtype)
+    full = [np.asarray(stored[str(i)]) if str(i) in stored else np.zeros(np.shape(x), x.dtype)
             for i, x in enumerate(leaves)]
     return jax.tree.unflatten(treedef, full), out["meta"]

@@ -29,7 +29,7 @@ import shutil
 import signal
 import sys
 import time
-from typing import Callable, List, NamedTuple, Optional
+from typing import Any, Callable, Dict, List, NamedTuple, Optional
 
 import numpy as np
 
@@ -43,6 +43,17 @@ ARTEFACTS = ("config.json", "metrics.csv", "summary.json", "learning_curve.png",
 
 class RunError(Exception):
     """A run that cannot start (bad output directory, nothing to resume): one line, exit 2."""
+
+
+class RunAxis(NamedTuple):
+    """A sweep's runs: run r trains from ``keys[r]`` with the ``HParams`` row ``hparams[r]``.
+
+    ``labels`` names the leading ``metrics.csv`` columns, each a list of R values (a sweep:
+    ``{"config": …, "seed": …}``). With an axis, a run whose params or loss turn non-finite is
+    marked diverged (its evaluations are NaN from then on) and the other runs go on."""
+    keys: Any        # [R, 2] PRNG keys
+    hparams: Any     # HParams with leaves [R]
+    labels: Dict[str, list]
 
 
 class RunOptions(NamedTuple):
@@ -185,6 +196,31 @@ def divergence(params, opt_state, iter_metrics: dict, first_iteration: int, ids:
     return None
 
 
+def diverged_runs(params, opt_state, iter_metrics: dict) -> np.ndarray:
+    """``[R]`` bool: run r's loss (at an iteration not skipped on purpose), params or optimiser
+    state is non-finite in this chunk (leaves carry the run axis first)."""
+    loss = np.asarray(iter_metrics["loss"], float)                 # [R, I]
+    skipped = np.asarray(iter_metrics.get("nonfinite_grad", np.zeros_like(loss)), float) > 0
+    bad = np.any(~np.isfinite(loss) & ~skipped, axis=1)
+    import jax
+    for x in jax.tree.leaves((params, opt_state)):
+        x = np.asarray(x)
+        if np.issubdtype(x.dtype, np.floating) and x.ndim:
+            bad |= ~np.all(np.isfinite(x.reshape(x.shape[0], -1)), axis=1)
+    return bad
+
+
+def local_sharding(num_runs: int):
+    """A ``NamedSharding`` splitting a leading run axis over this process's devices, or None
+    (one device, or ``num_runs`` not divisible by their number)."""
+    import jax
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+    devices = jax.local_devices()
+    if len(devices) < 2 or num_runs % len(devices):
+        return None
+    return NamedSharding(Mesh(np.asarray(devices), ("runs",)), PartitionSpec("runs"))
+
+
 def _title(cfg, n_seeds: int) -> str:
     r = cfg.recipe or {}
     s = r.get("settings", {})
@@ -194,19 +230,24 @@ def _title(cfg, n_seeds: int) -> str:
 
 
 def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, file=sys.stderr),
-        on_chunk: Optional[Callable[[int], None]] = None):
+        on_chunk: Optional[Callable[[int], None]] = None, axis: Optional[RunAxis] = None):
     """Train, stream artefacts into ``opts.out``, and return ``(summary, exit_code)``.
 
     ``prepare_out_dir(opts)`` must have been called (the CLI does, before building anything).
     ``on_chunk(chunks_done)`` is called after each chunk's artefacts are written (progress hooks,
-    fault-injection tests)."""
+    fault-injection tests). ``axis``: train a sweep's runs (per-run keys and ``HParams``, in groups
+    of ``opts.seed_batch``, the last group may be smaller) instead of ``opts``' seeds at
+    ``cfg.hparams``. Each group's run axis is split over this process's devices when there are
+    several and they divide it (``local_sharding``)."""
     import jax
     from tqdm import tqdm
 
     from pgjax.train import make_stages, seed_keys
 
-    check_options(opts)
-    out, ids = opts.out, seed_ids(opts)
+    check_options(opts if axis is None else opts._replace(seed_batch=None))  # a sweep's last group may be smaller
+    out = opts.out
+    ids = list(range(len(axis.labels["seed"]))) if axis else seed_ids(opts)
+    labels = axis.labels if axis else {"seed": ids}
     csv_path, summary_path = os.path.join(out, "metrics.csv"), os.path.join(out, "summary.json")
     num_chunks = cfg.num_iterations // cfg.eval_every
     steps_per_iter = cfg.num_envs * cfg.num_steps
@@ -225,32 +266,41 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
             # Training and evaluation are two programs: the evaluation one serves every chunk and
             # the step-0 evaluation (compiled once; inside the chunk it would be compiled twice).
             init, train_chunk, evaluate_runner = make_stages(cfg)
-            hp = cfg.hparams
-            keys = seed_keys(opts.seed, opts.seeds)[np.asarray(ids)]
+            keys = axis.keys if axis else seed_keys(opts.seed, opts.seeds)[np.asarray(ids)]
             k = opts.seed_batch or len(ids)
-            v_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
-            v_chunk = jax.jit(jax.vmap(train_chunk, in_axes=(0, None)), donate_argnums=0)
+            spans = [(i, min(i + k, len(ids))) for i in range(0, len(ids), k)]
+            hp_axis = 0 if axis else None
+            hps = [jax.tree.map(lambda x: x[a:b], axis.hparams) if axis else cfg.hparams for a, b in spans]
+            shardings = [local_sharding(b - a) for a, b in spans]
+            place = lambda tree, sh: jax.device_put(tree, sh)   # sh None: the default device
+            hps = [place(h, sh) if axis else h for h, sh in zip(hps, shardings)]
+            v_init = jax.jit(jax.vmap(init, in_axes=(0, hp_axis)))
+            v_chunk = jax.jit(jax.vmap(train_chunk, in_axes=(0, hp_axis)), donate_argnums=0)
             v_eval = jax.jit(jax.vmap(evaluate_runner))
             eval_keys = lambda g: jax.vmap(lambda kk: jax.random.fold_in(kk, 7))(g.key)  # = run_chunk's
-            groups = [v_init(keys[i:i + k], hp) for i in range(0, len(ids), k)]
+            groups = [place(v_init(place(keys[a:b], sh), h), sh) for (a, b), sh, h in zip(spans, shardings, hps)]
+            diverged = np.zeros(len(ids), bool)
             start, evals, initial, csv_bytes, run_s_before = 0, [], None, 0, 0.0
             if opts.resume and io.latest_step(out) is not None:
                 like = {"groups": jax.eval_shape(lambda: groups)}
                 restored, meta = io.restore_state(out, like)
-                groups = list(restored["groups"])
+                groups = [place(g, sh) for g, sh in zip(restored["groups"], shardings)]
                 start, evals = int(meta["chunks_done"]), [np.asarray(e, float) for e in meta["evals"]]
+                diverged = np.asarray(meta.get("diverged", diverged), bool)
                 initial, csv_bytes = np.asarray(meta["initial"], float), int(meta["csv_bytes"])
                 run_s_before, compile_s_before = float(meta["run_s"]), float(meta["compile_s"])
                 io.truncate(csv_path, csv_bytes)
                 say(f"resuming {out} after chunk {start} of {num_chunks}")
             elif os.path.exists(csv_path):  # resume of a run killed before its first checkpoint
                 os.remove(csv_path)
-            compiled = v_chunk.lower(groups[0], hp).compile()
-            compiled_eval = v_eval.lower(groups[0], eval_keys(groups[0])).compile()
+            programs = {}   # group size -> (chunk, eval) executables: one pair per distinct size
+            for g, h, (a, b) in zip(groups, hps, spans):
+                if b - a not in programs:
+                    programs[b - a] = (v_chunk.lower(g, h).compile(), v_eval.lower(g, eval_keys(g)).compile())
             if initial is None:
                 ev_keys = jax.vmap(lambda kk: jax.random.fold_in(kk, 11))(keys)
-                initial = np.concatenate([np.asarray(compiled_eval(g, ev_keys[i * k:(i + 1) * k]))
-                                          for i, g in enumerate(groups)]).mean(-1)
+                initial = np.concatenate([np.asarray(programs[b - a][1](g, place(ev_keys[a:b], sh)))
+                                          for g, (a, b), sh in zip(groups, spans, shardings)]).mean(-1)
             jax.block_until_ready(groups)
             if sig.pending is not None:  # the raise was swallowed (e.g. inside a gc callback)
                 raise Interrupted(sig.pending)
@@ -284,26 +334,31 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                     "env_steps": int(done * steps_per_chunk),
                     "env_steps_all_seeds": int(done * steps_per_chunk * len(ids)),
                     "env_steps_per_s": done * steps_per_chunk * len(ids) / max(run_s, 1e-9),
-                    "diverged_at_iteration": diverged_at, "interrupted": status == "interrupted"}
+                    "diverged_at_iteration": diverged_at, "interrupted": status == "interrupted",
+                    **({"diverged_runs": np.flatnonzero(diverged).tolist()} if axis else {})}
 
         sig.immediate, sig.pending = False, None
         try:
             for c in range(start, num_chunks):
-                outs = [compiled(g, hp) for g in groups]
-                groups = [o[0] for o in outs]
-                outs = [{"iter": it, "eval_return": compiled_eval(g, eval_keys(g))} for g, (_, it) in zip(groups, outs)]
+                outs = [programs[b - a][0](g, h) for g, h, (a, b) in zip(groups, hps, spans)]
+                groups = [place(o[0], sh) for o, sh in zip(outs, shardings)]   # keep every leaf split
+                outs = [{"iter": it, "eval_return": programs[b - a][1](g, eval_keys(g))}
+                        for g, (_, it), (a, b) in zip(groups, outs, spans)]
                 m = jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(o) for o in outs])
                 params, opt_state = jax.tree.map(
                     lambda *xs: np.concatenate(xs), *jax.device_get([(g.params, g.opt_state) for g in groups]))
+                if axis:   # a sweep: a diverged run scores NaN from here on, the others go on
+                    diverged |= diverged_runs(params, opt_state, m["iter"])
+                    m["eval_return"] = np.where(diverged[:, None], np.nan, m["eval_return"])
                 evals.append(np.asarray(m["eval_return"], float))
                 first = c * cfg.eval_every + 1
                 if columns is None:
-                    columns = ["seed", "iteration", "env_steps"] + sorted(m["iter"]) + ["eval_return"]
+                    columns = list(labels) + ["iteration", "env_steps"] + sorted(m["iter"]) + ["eval_return"]
                     if start == 0:
                         csv_bytes = io.append_text(csv_path, ",".join(columns) + "\n")
                 csv_bytes = io.append_text(csv_path, io.metrics_rows(
-                    m["iter"], m["eval_return"], ids, first, steps_per_iter, columns))
-                why = divergence(params, opt_state, m["iter"], first, ids)
+                    m["iter"], m["eval_return"], labels, first, steps_per_iter, columns))
+                why = None if axis else divergence(params, opt_state, m["iter"], first, ids)
                 if writer is not None:
                     step = (c + 1) * steps_per_chunk
                     for name, v in m["iter"].items():
@@ -318,6 +373,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                 if last or (opts.checkpoint_every and (c + 1) % opts.checkpoint_every == 0):
                     io.save_state(out, c + 1, {"groups": groups}, {
                         "chunks_done": c + 1, "csv_bytes": csv_bytes, "seed_ids": ids,
+                        "diverged": diverged.tolist(),
                         "evals": [e.tolist() for e in evals], "initial": initial.tolist(),
                         "run_s": run_s_before + time.perf_counter() - t_run, "compile_s": compile_s})
                 io.write_json(summary_path, summary())
@@ -435,6 +491,7 @@ def render_html(cfg, params, path: str, seed: int = 0, obs_stats=None) -> str:
     return path
 
 
-__all__ = ["RunOptions", "RunError", "run", "load_run", "evaluate_run", "render_html", "prepare_out_dir",
+__all__ = ["RunAxis", "RunOptions", "RunError", "run", "diverged_runs", "local_sharding",
+           "load_run", "evaluate_run", "render_html", "prepare_out_dir",
            "check_options", "seed_ids", "divergence", "EXIT_FINISHED", "EXIT_DIVERGED", "EXIT_SIGINT",
            "EXIT_SIGTERM"]

@@ -1,17 +1,29 @@
-"""Hyperparameter × seed sweeps as one vmapped program: grids of ``HParams`` leaves on a run axis.
+"""Hyperparameter × seed sweeps as vmapped programs: grids of settings on a run axis.
 
-A sweep point is a dict of ``HParams`` field -> number. ``grid`` expands axes to points,
-``run_axis`` flattens points × seeds into one run axis (point-major: run r is point r // S,
-seed r % S, with seed s's key ``seed_keys(seed, S)[s]`` — the key ``pgjax train --seeds S``
+In memory: a sweep point is a dict of ``HParams`` field -> number. ``grid`` expands axes to
+points, ``run_axis`` flattens points × seeds into one run axis (point-major: run r is point
+r // S, seed r % S, with seed s's key ``seed_keys(seed, S)[s]`` — the key ``pgjax train --seeds S``
 gives seed s), and ``run_sweep`` trains every run of the axis in one jitted, vmapped program,
-chunk by chunk, evaluating after each chunk. Settings that change shapes (network sizes, batch
-sizes) are not ``HParams`` leaves: they need separate ``TrainConfig``s, i.e. separate programs.
+chunk by chunk, evaluating after each chunk.
+
+On disk (``pgjax sweep``): ``plan`` resolves every point of a grid (any setting of
+``pgjax.presets.SETTINGS``) for each method before anything compiles, and splits the configs
+into *programs*: configs whose non-``HParams`` settings (network sizes, batch shape, backend …)
+agree share one compiled program, their numeric ``HParams`` leaves vmapped together with the
+seeds. A program's run axis is cut into groups of ``batch`` runs (``choose_batch``: a measured
+rule); the (program, group) units are dealt round-robin to the processes of ``jax.distributed``
+(one process: all of them), and each process trains its share of a program in one run directory
+with ``pgjax.runs.run`` (streamed ``metrics.csv`` rows labelled by config and seed, whole-state
+checkpoints, exact resume). ``pgjax.stats.summarise_sweep`` merges the directories into
+``sweep.csv`` and figures.
 """
 from __future__ import annotations
 
 import itertools
+import json
+import os
 import time
-from typing import Callable, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -93,4 +105,302 @@ def _finite(tree) -> np.ndarray:
     return np.logical_and.reduce(ok) if ok else np.ones((), bool)
 
 
-__all__ = ["grid", "run_axis", "run_sweep"]
+# --- sweeps on disk: plan, batching rule, execution -------------------------------------------
+
+class SweepConfig(NamedTuple):
+    """One point of a sweep for one method: ``point`` the swept settings as given, ``settings``
+    all resolved settings (``presets.resolve``), ``program`` the index of its compiled program."""
+    id: int
+    method: str
+    point: Dict[str, Any]
+    settings: Dict[str, Any]
+    program: int
+
+
+class Program(NamedTuple):
+    """Configs that share every non-``HParams`` setting: one ``TrainConfig``, one compiled chunk."""
+    index: int
+    method: str
+    structure: Dict[str, Any]
+    configs: Tuple[int, ...]
+
+
+class Plan(NamedTuple):
+    env: str
+    methods: Tuple[str, ...]
+    configs: Tuple[SweepConfig, ...]
+    programs: Tuple[Program, ...]
+    seeds: int
+    seed: int
+
+
+def parse_grid(items: Sequence[str]) -> Dict[str, list]:
+    """``["lr=1e-3,3e-4", "hidden=64x64,32x32"]`` -> ``{"lr": [0.001, 0.0003], "hidden": [[64, 64], [32, 32]]}``.
+
+    Values are typed by ``presets.SETTINGS`` (layer sizes written ``64x64``; booleans
+    ``true``/``false``); raises ``presets.ConfigError`` with one line naming the item."""
+    from pgjax.presets import SETTINGS, ConfigError
+    axes: Dict[str, list] = {}
+    for item in items:
+        name, eq, text = item.partition("=")
+        name = name.strip().replace("-", "_")
+        if not eq or not text:
+            raise ConfigError(f"--grid {item!r}: expected NAME=V1,V2,… such as lr=1e-3,3e-4")
+        if name not in SETTINGS:
+            raise ConfigError(f"--grid {item!r}: unknown setting {name!r}; valid settings: {', '.join(SETTINGS)}")
+        if name in axes:
+            raise ConfigError(f"--grid: {name} is given twice")
+        typ = SETTINGS[name][0]
+        vals = []
+        for v in text.split(","):
+            v = v.strip()
+            try:
+                if typ is bool:
+                    if v.lower() not in ("true", "false"):
+                        raise ValueError
+                    vals.append(v.lower() == "true")
+                elif typ is tuple:
+                    vals.append([int(x) for x in v.split("x")])
+                elif typ is str:
+                    vals.append(v)
+                else:
+                    vals.append(float(v) if typ is float else int(v))
+            except ValueError:
+                what = "layer list like 64x64" if typ is tuple else typ.__name__
+                raise ConfigError(f"--grid {item!r}: {v!r} is not a {what}") from None
+        if len(set(map(json.dumps, vals))) != len(vals):
+            raise ConfigError(f"--grid {item!r}: a value is repeated")
+        axes[name] = vals
+    return axes
+
+
+def read_sweep_file(path: str) -> Dict[str, Any]:
+    """A sweep file (JSON, or TOML on Python ≥ 3.11): ``{"env", "methods" | "method", "grid": {name:
+    [values]} | "points": [{name: value}], "seeds", "seed", "settings": {name: value}, "steps", "batch"}``."""
+    from pgjax.presets import ConfigError
+    try:
+        with open(path, "rb") as f:
+            raw = f.read()
+        if path.endswith(".toml"):
+            import tomllib
+            spec = tomllib.loads(raw.decode())
+        else:
+            spec = json.loads(raw)
+    except ImportError:
+        raise ConfigError(f"--sweep-file {path}: TOML needs Python ≥ 3.11; write it as JSON") from None
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"--sweep-file {path}: cannot read it ({e})") from None
+    known = {"env", "method", "methods", "grid", "points", "seeds", "seed", "settings", "steps", "batch"}
+    if not isinstance(spec, dict) or set(spec) - known:
+        bad = sorted(set(spec) - known) if isinstance(spec, dict) else ["(not a table)"]
+        raise ConfigError(f"--sweep-file {path}: unknown key {bad[0]!r}; valid keys: {', '.join(sorted(known))}")
+    return spec
+
+
+def expand(grid_axes: Optional[Mapping[str, Sequence]] = None,
+           points: Optional[Sequence[Mapping[str, Any]]] = None) -> List[Dict[str, Any]]:
+    """The points of a sweep: the cartesian product of ``grid_axes`` (last axis fastest), or the
+    list ``points`` as given, or one empty point (the preset itself)."""
+    if grid_axes and points:
+        from pgjax.presets import ConfigError
+        raise ConfigError("give a grid or a list of points, not both")
+    if points:
+        return [dict(p) for p in points]
+    if not grid_axes:
+        return [{}]
+    names = list(grid_axes)
+    return [dict(zip(names, vals)) for vals in itertools.product(*(grid_axes[k] for k in names))]
+
+
+def plan(env: str, methods: Sequence[str], points: Sequence[Mapping[str, Any]], seeds: int = 1,
+         seed: int = 0, total_steps: Optional[int] = None, **fixed) -> Plan:
+    """Resolve every (method, point) with ``presets.resolve`` (one-line ``ConfigError`` on the first
+    bad one, before anything compiles) and group the configs into programs."""
+    from pgjax import presets
+    from pgjax.presets import ConfigError
+    if not methods:
+        raise ConfigError("a sweep needs at least one method")
+    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+        raise ConfigError(f"seeds must be a positive integer, got {seeds!r}")
+    configs, programs, by_structure = [], [], {}
+    for method in methods:
+        for point in points:
+            clash = sorted(set(point) & set(fixed))
+            if clash:
+                raise ConfigError(f"{clash[0]} is both swept and fixed; give it once")
+            try:
+                s = presets.resolve(env, method, total_steps, **fixed, **point)
+            except ConfigError as e:
+                raise ConfigError(f"{method} at {_point_text(point)}: {e}") from None
+            structure = {k: v for k, v in presets._jsonable(s).items() if k not in HParams._fields}
+            key = (method, json.dumps(structure, sort_keys=True))
+            if key not in by_structure:
+                by_structure[key] = len(programs)
+                programs.append(Program(len(programs), method, structure, ()))
+            k = by_structure[key]
+            programs[k] = programs[k]._replace(configs=programs[k].configs + (len(configs),))
+            configs.append(SweepConfig(len(configs), method, dict(point), s, k))
+    return Plan(env, tuple(methods), tuple(configs), tuple(programs), seeds, seed)
+
+
+def _point_text(point: Mapping[str, Any]) -> str:
+    return ", ".join(f"{k}={v}" for k, v in point.items()) or "the preset"
+
+
+def units(p: Plan, batch: Mapping[int, int]) -> List[Tuple[int, int, int]]:
+    """``(program, first run, end run)`` per group: each program's run axis (its configs × seeds,
+    config-major) cut into groups of ``batch[program]`` runs, the last possibly smaller."""
+    out = []
+    for prog in p.programs:
+        r, b = len(prog.configs) * p.seeds, batch[prog.index]
+        out += [(prog.index, a, min(a + b, r)) for a in range(0, r, b)]
+    return out
+
+
+def share(all_units: Sequence[Tuple[int, int, int]], process_id: int, num_processes: int):
+    """This process's units: every ``num_processes``-th, from ``process_id`` (round-robin)."""
+    return list(all_units[process_id::num_processes])
+
+
+def program_axis(p: Plan, prog: Program, spans: Sequence[Tuple[int, int]]):
+    """``pgjax.runs.RunAxis`` of the runs ``[a, b)`` of ``prog`` for each span: keys, ``HParams``
+    rows and the ``config``/``seed`` labels (run r of the program = config r // S, seed r % S)."""
+    from pgjax.runs import RunAxis
+    keys_all = seed_keys(p.seed, p.seeds)
+    runs = [r for a, b in spans for r in range(a, b)]
+    cfgs = [p.configs[prog.configs[r // p.seeds]] for r in runs]
+    seeds = [r % p.seeds for r in runs]
+    hp = HParams(**{f: jnp.asarray(np.asarray([c.settings.get(f, getattr(HParams(), f)) for c in cfgs],
+                                              np.float32)) for f in HParams._fields})
+    return RunAxis(keys=keys_all[np.asarray(seeds)], hparams=hp,
+                   labels={"config": [c.id for c in cfgs], "seed": seeds})
+
+
+def run_dir(out: str, prog: Program, process_id: int = 0, num_processes: int = 1) -> str:
+    """Where a process writes its share of a program: ``OUT/runs/<method>-p<k>[-proc<i>of<P>]``."""
+    tail = f"-proc{process_id}of{num_processes}" if num_processes > 1 else ""
+    return os.path.join(out, "runs", f"{prog.method}-p{prog.index}{tail}")
+
+
+# --- the batching rule -------------------------------------------------------------------------
+
+def probe_costs(cfg: TrainConfig, batches: Sequence[int], steps: int = 16, repeats: int = 3) -> Dict[int, float]:
+    """Seconds per run of a ``steps``-step rollout of ``b`` runs' envs at once (B = b·num_envs, the
+    config's policy at its initial params), for each ``b`` of ``batches``: the env and policy cost
+    of vmapping b runs together. The best of ``repeats`` timings after a warm-up call."""
+    from pgjax import rollout as ro
+    params = cfg.policy.init(jax.random.PRNGKey(0))
+    out = {}
+    for b in batches:
+        n = b * cfg.num_envs
+
+        def go(key, n=n):
+            state = ro.reset(cfg.env, key, n)
+            state, traj = ro.rollout(cfg.env, cfg.policy, params, state, key, steps, cfg.action_to_env)
+            return jnp.sum(traj.reward)
+        f = jax.jit(go)
+        jax.block_until_ready(f(jax.random.PRNGKey(1)))
+        best = np.inf
+        for i in range(repeats):
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(jax.random.PRNGKey(2 + i)))
+            best = min(best, time.perf_counter() - t0)
+        out[b] = best / b
+    return out
+
+
+def batch_from_costs(costs: Mapping[int, float], tolerance: float = 0.05) -> int:
+    """The largest probed batch whose per-run cost is within ``tolerance`` of the cheapest: never
+    (beyond the tolerance) slower per run than any other probed batch, the unbatched 1 included."""
+    best = min(costs.values())
+    return max(b for b, c in costs.items() if c <= (1 + tolerance) * best)
+
+
+def choose_batch(cfg: TrainConfig, num_runs: int, key: str, cache_path: Optional[str] = None,
+                 max_probe: int = 16, say: Callable[[str], None] = lambda m: None) -> Tuple[int, dict]:
+    """``(batch, record)``: how many runs of ``cfg``'s program to vmap together (``batch_from_costs``
+    over powers of two up to ``min(num_runs, max_probe)``), measured once per ``key`` — (env,
+    backend, device, num_envs) — and remembered in the JSON file ``cache_path``."""
+    cands = [b for b in (1, 2, 4, 8, 16, 32, 64) if b <= min(num_runs, max_probe)]
+    table = {}
+    if cache_path and os.path.exists(cache_path):
+        try:
+            with open(cache_path) as f:
+                table = json.load(f)
+        except (OSError, ValueError):
+            table = {}
+    rec = table.get(key)
+    if rec is None or not set(map(str, cands)) <= set(rec["seconds_per_run"]):
+        say(f"measuring the batching rule for {key} (batches {cands})")
+        costs = probe_costs(cfg, cands)
+        rec = {"seconds_per_run": {str(b): c for b, c in costs.items()}, "measured": time.strftime("%Y-%m-%d %H:%M")}
+        if cache_path:
+            table[key] = rec
+            os.makedirs(os.path.dirname(os.path.abspath(cache_path)), exist_ok=True)
+            tmp = cache_path + f".tmp{os.getpid()}"
+            with open(tmp, "w") as f:
+                json.dump(table, f, indent=1)
+            os.replace(tmp, cache_path)
+    costs = {int(b): c for b, c in rec["seconds_per_run"].items() if int(b) in cands}
+    return batch_from_costs(costs), rec
+
+
+# --- execution ---------------------------------------------------------------------------------
+
+def plan_record(p: Plan, swept: Sequence[str], batch: Mapping[int, int], **extra) -> dict:
+    """What ``sweep.json`` holds: the configs (id, method, swept point, resolved settings, program),
+    the programs, the seeds and the batch per program — enough to resume and to merge."""
+    from pgjax.presets import _jsonable
+    return dict(env=p.env, methods=list(p.methods), swept=list(swept), seeds=p.seeds, seed=p.seed,
+                configs=[dict(id=c.id, method=c.method, point=_jsonable(c.point), settings=_jsonable(c.settings),
+                              program=c.program) for c in p.configs],
+                programs=[dict(index=g.index, method=g.method, structure=g.structure, configs=list(g.configs))
+                          for g in p.programs],
+                batch={str(k): int(v) for k, v in batch.items()}, **extra)
+
+
+def same_sweep(a: Mapping, b: Mapping) -> bool:
+    """Whether two ``sweep.json`` records describe the same runs (configs, seeds, batches, processes)."""
+    keys = ("env", "methods", "seeds", "seed", "configs", "batch", "num_processes")
+    return all(json.dumps(a.get(k), sort_keys=True) == json.dumps(b.get(k), sort_keys=True) for k in keys)
+
+
+def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, num_processes: int = 1,
+            checkpoint_every: int = 1, quiet: bool = False,
+            say: Callable[[str], None] = lambda m: None) -> int:
+    """Train this process's share of the sweep, program after program, one run directory each
+    (``run_dir``); a finished directory is skipped, an interrupted one resumed exactly. Returns 0,
+    or the exit status of an interrupted run (130/143: rerun the same command to continue)."""
+    from pgjax import io, presets, runs
+    mine = share(units(p, batch), process_id, num_processes)
+    for prog in p.programs:
+        spans = [(a, b) for k, a, b in mine if k == prog.index]
+        if not spans:
+            continue
+        d = run_dir(out, prog, process_id, num_processes)
+        summary = os.path.join(d, "summary.json")
+        if os.path.exists(summary) and io.read_json(summary).get("status") == "finished":
+            say(f"{os.path.relpath(d, out)}: finished earlier, skipped")
+            continue
+        resume = os.path.exists(os.path.join(d, "labels.json"))
+        opts = runs.RunOptions(out=d, seed_batch=batch[prog.index], checkpoint_every=checkpoint_every,
+                               quiet=quiet, resume=resume)
+        runs.prepare_out_dir(opts)
+        cfg = presets.build(p.env, prog.method, p.configs[prog.configs[0]].settings)
+        axis = program_axis(p, prog, spans)
+        if not resume:
+            io.write_json(os.path.join(d, "config.json"), dict(cfg.recipe, sweep={
+                "program": prog.index, "note": "a sweep program: each run's HParams are in ../../sweep.json "
+                                               "(config ids per run in labels.json)"}))
+            io.write_json(os.path.join(d, "labels.json"), axis.labels)
+        say(f"{os.path.relpath(d, out)}: {len(axis.labels['seed'])} runs ({len(set(axis.labels['config']))} "
+            f"configs × seeds), {batch[prog.index]} vmapped at a time" + (" — resuming" if resume else ""))
+        _, code = runs.run(cfg, opts, say, axis=axis)
+        if code in (runs.EXIT_SIGINT, runs.EXIT_SIGTERM):
+            return code
+    return 0
+
+
+__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "same_sweep", "execute",
+           "read_sweep_file", "expand", "plan", "units", "share", "program_axis", "run_dir", "probe_costs",
+           "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]

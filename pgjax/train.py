@@ -40,6 +40,7 @@ from typing import Any, Callable, NamedTuple, Optional
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
 
 from pgjax import normalize
@@ -166,16 +167,15 @@ def validate_hparams(hp: HParams) -> None:
               "reward_scale": "> 0"}
     for name, ok in checks.items():
         v = getattr(hp, name)
-        try:
-            concrete = jnp.asarray(v)
-            if concrete.ndim == 0 and not isinstance(v, jax.core.Tracer):
-                fv = float(concrete)
-                if math.isnan(fv) or not ok(fv):
-                    raise ValueError(f"{name} must be {ranges[name]}, got {fv}")
-            elif not isinstance(v, jax.core.Tracer) and not bool(jnp.all(jax.vmap(ok)(concrete))):
-                raise ValueError(f"every {name} in the sweep must be {ranges[name]}, got {concrete}")
-        except jax.errors.ConcretizationTypeError:
-            pass
+        if isinstance(v, jax.core.Tracer):
+            continue
+        concrete = np.asarray(v, np.float64)   # host values: no JAX computation (jax.distributed may not be up yet)
+        if concrete.ndim == 0:
+            fv = float(concrete)
+            if math.isnan(fv) or not ok(fv):
+                raise ValueError(f"{name} must be {ranges[name]}, got {fv}")
+        elif not all(not math.isnan(x) and ok(x) for x in concrete.ravel().tolist()):
+            raise ValueError(f"every {name} in the sweep must be {ranges[name]}, got {concrete}")
 
 
 class Runner(NamedTuple):
