@@ -34,6 +34,7 @@ bench: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/rollout.py
 	$(PY) benchmarks/progress_overhead.py
 	$(PY) benchmarks/seed_sweep.py
+	$(PY) benchmarks/sweep.py
 	$(PY) benchmarks/fisher.py
 	$(PY) benchmarks/tetris.py
 	$(PY) benchmarks/vs_brax_ppo.py
@@ -44,6 +45,7 @@ bench: $(STAMP) $(BRAX_VENV)/.installed
 
 bench-fast: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/seed_sweep.py --fast
+	$(PY) benchmarks/sweep.py --fast
 	$(PY) benchmarks/vs_brax_ppo.py --fast
 	$(PY) benchmarks/locomotion.py --fast --envs hopper --seeds 2
 
