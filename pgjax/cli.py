@@ -409,8 +409,7 @@ def sweep_command(a) -> int:
             say(f"pgjax: sweep interrupted; rerun the same command to continue ({out})")
             return code
         if nproc > 1:
-            from jax.experimental import multihost_utils
-            multihost_utils.sync_global_devices("pgjax-sweep-trained")
+            _barrier("pgjax-sweep-trained")
         if pid == 0:
             from pgjax import stats
             rows = stats.summarise_sweep(out, record, reps=a.reps)
@@ -420,6 +419,19 @@ def sweep_command(a) -> int:
         return 0
     except runs.RunError as e:
         raise UsageError(str(e)) from None
+
+
+def _barrier(name: str, timeout_s: float = 7 * 24 * 3600.0) -> None:
+    """Wait until every process of ``jax.distributed`` arrives: the coordination service's barrier
+    with an explicit (a week's) timeout — the processes' shares may take very different times —
+    else a gloo collective (``multihost_utils.sync_global_devices``)."""
+    from jax._src import distributed   # private: the client is not exported; guarded
+    client = getattr(distributed.global_state, "client", None)
+    if client is not None and hasattr(client, "wait_at_barrier"):
+        client.wait_at_barrier(name, int(timeout_s * 1000))
+    else:
+        from jax.experimental import multihost_utils
+        multihost_utils.sync_global_devices(name)
 
 
 def _sweep_batches(plan, batch, devices: int, cache, say) -> dict:
