@@ -15,8 +15,8 @@ short budget: ``--iterations`` updates, evaluated at the start and the end), eac
 
 Reported per side: the training time (the run directories' ``run_s``: chunks and evaluations,
 compile excluded), the process wall time, and the speed-up over ``sequential`` on both; plus the
-per-run cost of the rollout at batch 1 and 16 (``probe_costs``), which says whether the per-env
-step cost falls with batch (an accelerator) or is flat (MJX on a CPU). JSON in ``--out``.
+per-run cost of a training iteration at batch 1 and 16 (``probe_costs``), which says whether the
+per-run cost falls with batch (an accelerator) or is flat (MJX on a CPU). JSON in ``--out``.
 
     .venv/bin/python benchmarks/sweep.py              # ≈ 15 minutes on 2 idle cores
     .venv/bin/python benchmarks/sweep.py --fast       # tiny: checks that it runs
@@ -49,6 +49,8 @@ def parse_args(argv=None):
     p.add_argument("--seeds", type=int, default=4)
     p.add_argument("--iterations", type=int, default=8)
     p.add_argument("--sides", default="sequential,vmapped,vmapped-all,2 devices,2 processes")
+    p.add_argument("--other-sides", default="sequential,vmapped,vmapped-all",
+                   help="sides at the --num-envs after the first (the parallel sides run at the first only)")
     p.add_argument("--out", default=DEFAULT_OUT)
     p.add_argument("--fast", action="store_true", help="tiny grid and budget (a smoke test)")
     return p.parse_args(argv)
@@ -81,6 +83,9 @@ def _run_side(side, base, work, rule_batch):
         r = subprocess.run(cmd, env=env, capture_output=True, text=True)
         codes, err = [r.returncode], r.stderr
     wall = time.perf_counter() - t0
+    refused = next((ln for ln in err.splitlines() if ln.startswith("pgjax: error:")), None)
+    if codes == [2] and refused:      # e.g. several CPU devices with Brax physics: refused in one line
+        return {"side": side, "refused": refused, "wall_s": wall, "train_s": None, "batch_arg": batch}
     if any(codes):
         raise SystemExit(f"{side}: pgjax sweep failed ({codes}):\n{err[-3000:]}")
     per_proc = {}   # process -> (run_s, compile_s) summed over its program dirs; processes run side by side
@@ -121,12 +126,12 @@ def main(argv=None):
         a.out = os.path.join(HERE, "out", "sweep-fast") if a.out == DEFAULT_OUT else a.out
     else:
         grid = GRID
-    sides = a.sides.split(",")
     hw = common.hardware_record(measure_speed=not a.fast)
     print(common.hardware_line(hw), file=sys.stderr)
     os.makedirs(a.out, exist_ok=True)
     results = []
-    for n in [int(x) for x in a.num_envs.split(",")]:
+    for j, n in enumerate(int(x) for x in a.num_envs.split(",")):
+        sides = a.sides.split(",") if j == 0 else a.other_sides.split(",")
         over = dict(num_envs=n, num_iterations=a.iterations, eval_every=a.iterations,
                     **({"episode_length": 100, "eval_envs": 2} if a.fast else {}))
         settings = [f"--{k.replace('_', '-')}={v}" for k, v in over.items()]
@@ -134,7 +139,7 @@ def main(argv=None):
                 "--seeds", str(a.seeds), *settings, "--quiet", "--cache", ""]
         cfg = presets.make_config(a.env, "gae", **over)
         costs = sweep.probe_costs(cfg, [1, 16])
-        rule_batch, _ = sweep.choose_batch(cfg, 16 * a.seeds, "benchmark", None)
+        rule_batch = 16   # replaced by the batch the vmapped side's own rule chooses
         work = os.path.join(a.out, f"work-{a.env}-{n}envs")
         sides_res = []
         for side in sides:
@@ -146,8 +151,10 @@ def main(argv=None):
             if side == "vmapped":     # the batch the sweep's own rule chose: the later sides use it
                 m = re.search(r"batches \{0: (\d+)\}", sides_res[-1]["sweep_line"])
                 rule_batch = int(m.group(1)) if m else rule_batch
-            print(f"  train {sides_res[-1]['train_s']:.1f} s, wall {sides_res[-1]['wall_s']:.1f} s; "
-                  f"{sides_res[-1]['sweep_line']}", file=sys.stderr, flush=True)
+            r = sides_res[-1]
+            print(f"  refused: {r['refused']}" if r.get("refused") else
+                  f"  train {r['train_s']:.1f} s, wall {r['wall_s']:.1f} s; {r['sweep_line']}",
+                  file=sys.stderr, flush=True)
         by = {r["side"]: r for r in sides_res}
         check = None
         if "vmapped" in by and "2 processes" in by:
@@ -156,8 +163,9 @@ def main(argv=None):
             check = bool(same)
         seq = by.get("sequential")
         for r in sides_res:
-            r["speedup_train"] = seq["train_s"] / r["train_s"] if seq else None
-            r["speedup_wall"] = seq["wall_s"] / r["wall_s"] if seq else None
+            ok = seq and r.get("train_s")
+            r["speedup_train"] = seq["train_s"] / r["train_s"] if ok else None
+            r["speedup_wall"] = seq["wall_s"] / r["wall_s"] if ok else None
         results.append({"num_envs": n, "runs": 16 * a.seeds, "iterations": a.iterations,
                         "seconds_per_run_at_batch": {str(k): v for k, v in costs.items()},
                         "per_env_cost_ratio_16_vs_1": costs[16] / costs[1], "rule_batch": rule_batch,
@@ -172,12 +180,15 @@ def main(argv=None):
     for res in results:
         regime = "falls with batch" if res["per_env_cost_ratio_16_vs_1"] < 0.8 else "flat or rising"
         for r in res["sides"]:
+            if r.get("refused"):
+                rows.append([res["num_envs"], r["side"], r["batch_arg"], "refused", "—", "—", "—", r["refused"][:60]])
+                continue
             rows.append([res["num_envs"], r["side"], r["batch_arg"], f"{r['train_s']:.1f}", f"{r['wall_s']:.1f}",
                          f"{r['speedup_train']:.2f}×", f"{r['speedup_wall']:.2f}×",
                          f"{res['per_env_cost_ratio_16_vs_1']:.2f} ({regime})"])
     common.print_table("pgjax sweep vs one after another (16 configs × seeds)",
                        ["envs/run", "side", "--batch", "train s", "wall s", "speed-up train", "speed-up wall",
-                        "per-run rollout cost 16 vs 1"], rows)
+                        "per-run iteration cost 16 vs 1"], rows)
     for res in results:
         print(f"{res['num_envs']} envs: 2 processes identical to one: {res['two_processes_identical_to_one']}")
     print(f"written {path}")

@@ -385,6 +385,10 @@ def sweep_command(a) -> int:
     try:
         _set_cache(a.cache)
         import jax
+        from pgjax.xla_cpu import multi_device_refusal
+        why = multi_device_refusal(plan.env)
+        if why:
+            raise UsageError(why)
         devices = len(jax.local_devices())
         if old is not None and not a.overwrite:
             batch = {int(k): v for k, v in old["batch"].items()}
@@ -445,8 +449,8 @@ def _sweep_batches(plan, batch, devices: int, cache, say) -> dict:
             cfg = presets.build(plan.env, prog.method, plan.configs[prog.configs[0]].settings)
             import jax
             dev = jax.local_devices()[0]
-            key = (f"{plan.env}|{prog.structure.get('backend', '-')}|{dev.platform}:{dev.device_kind}|"
-                   f"num_envs={prog.structure['num_envs']}|num_steps={cfg.num_steps}")
+            shape = {k: v for k, v in prog.structure.items() if k not in ("num_iterations", "eval_every")}
+            key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
             path = default_cache_dir() if cache is None else cache
             rule = os.path.join(os.path.dirname(path.rstrip("/")), "batch_rule.json") if path else None
             b, rec = sweep.choose_batch(cfg, r, key, rule, say=say)
@@ -504,6 +508,10 @@ def main(argv=None) -> int:
             from pgjax.xla_cpu import enable_sweep_hang_workaround
             enable_sweep_hang_workaround()
         cfg, opts = build(a)
+        from pgjax.xla_cpu import multi_device_refusal
+        why = multi_device_refusal(cfg.recipe["env"])
+        if why:
+            raise UsageError(why)
         io.write_json(os.path.join(opts.out, "config.json"), config_record(cfg, opts))
         _set_cache(a.cache)
         summary, code = runs.run(cfg, opts)

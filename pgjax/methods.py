@@ -93,6 +93,14 @@ METHODS: Dict[str, Method] = {
         OBJECTIVES["ppo"], "GAE actor-critic with PPO's clipped surrogate",
         "Schulman et al. 2017 (beyond the lecture)", "`estimators.ppo_clip_loss` on GAE advantages",
         _SGD + _CRITIC + ("lam", "clip_eps"), minibatched=True),
+    "q_actor_critic": Method(
+        OBJECTIVES["q_actor_critic"], "actor-critic with a learned Q(s, a), TD targets through V, "
+        "weights Q − q_baseline·V", "Eqs. 11.8.1–11.8.2 (the policy gradient theorem with Q_φ)",
+        "`objectives.q_values`, `action_input`", _SGD + _CRITIC + ("q_baseline",), minibatched=True),
+    "q_actor_critic_mc": Method(
+        OBJECTIVES["q_actor_critic_mc"], "actor-critic with a learned Q(s, a) on Monte Carlo "
+        "returns-to-go, weights Q − q_baseline·V", "Eqs. 11.8.1–11.8.2",
+        "`objectives.q_values`, `action_input`", _SGD + _CRITIC + ("q_baseline",)),
     "npg": Method(
         OBJECTIVES["gae"], "natural policy gradient on GAE advantages, KL-normalised step",
         "Eqs. 11.10.7–11.10.12", "`natural_train.natural_policy_gradient`, "

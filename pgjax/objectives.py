@@ -25,11 +25,13 @@ from pgjax.networks import value_apply
 
 
 class Objective(NamedTuple):
-    """``prepare`` and ``loss`` of one estimator; ``needs_episodes``: Monte Carlo (whole-episode) estimator."""
+    """``prepare`` and ``loss`` of one estimator; ``needs_episodes``: Monte Carlo (whole-episode)
+    estimator; ``q_critic``: the params carry an action-value critic ``params["q"]`` (Q_φ(s, a))."""
     prepare: Callable
     loss: Callable
     needs_episodes: bool
     uses_critic: bool
+    q_critic: bool = False
 
 
 def value_input(obs) -> jax.Array:
@@ -41,6 +43,14 @@ def value_input(obs) -> jax.Array:
         leaves = [jnp.ravel(x).astype(jnp.float32) for x in jax.tree.leaves(obs) if x.dtype != bool]
         return jnp.concatenate(leaves)
     return obs
+
+
+def action_input(obs, action) -> jax.Array:
+    """The flat action input of Q_φ(s, a) for one step: the chosen action's features
+    ``obs["features"][a]`` for per-action-feature observations (Gibbs policies), else the action."""
+    if isinstance(obs, dict) and "features" in obs:
+        return obs["features"][action].astype(jnp.float32)
+    return jnp.ravel(action).astype(jnp.float32)
 
 
 def _map_tb(fn, *xs):
@@ -55,6 +65,12 @@ def log_probs(policy, params, traj) -> jax.Array:
 def values(params, obs) -> jax.Array:
     """V_φ(s) for every step, ``[T, B]``."""
     return _map_tb(lambda o: value_apply(params["value"], value_input(o)), obs)
+
+
+def q_values(params, obs, action) -> jax.Array:
+    """Q_φ(s, a) for every step, ``[T, B]``: the critic ``params["q"]`` on [value input, action input]."""
+    return _map_tb(lambda o, a: value_apply(params["q"], jnp.concatenate([value_input(o), action_input(o, a)])),
+                   obs, action)
 
 
 def entropies(policy, params, traj) -> jax.Array:
@@ -185,6 +201,33 @@ def _ppo_loss(policy, params, traj, extras, hp):
                      value_targets=extras["targets"])
 
 
+# --- a learned action-value critic (§11.8: the policy gradient theorem with Q_φ) ------------------
+
+def _q_td_prepare(policy, params, traj, hp):
+    """TD targets y_t = r_t + γ(1 − terminated_t)·V_φ(s_{t+1}) at the old params (s_{t+1} the true
+    next state, also at a time limit): E[y | s, a] = Q^π(s, a) when V_φ = V^π, so Q_φ and V_φ both
+    regress on y (V_φ's is the TD(0) target of ``actor_critic``)."""
+    nv = values(params, traj.next_obs)
+    return {"targets": traj.reward + hp.gamma * (1.0 - traj.terminated) * nv}
+
+
+def _q_mc_prepare(policy, params, traj, hp):
+    """Monte Carlo targets: the discounted reward-to-go G_t of each (whole) episode."""
+    return {"targets": _returns_to_go(traj, hp)}
+
+
+def _q_loss(policy, params, traj, extras, hp):
+    """Policy weights ψ_t = Q_φ(s_t, a_t) − q_baseline·V_φ(s_t) (held fixed), plus both critics'
+    regressions on the targets, each weighted by vf_coef."""
+    q = q_values(params, traj.obs, traj.action)
+    v = values(params, traj.obs)
+    w = jax.lax.stop_gradient(q - hp.q_baseline * v)
+    loss, aux = _weighted(policy, params, traj, w, hp, value_targets=extras["targets"])
+    ql = jnp.mean(_seq(est.value_loss, q, extras["targets"])) / q.shape[0]
+    aux["q_loss"] = ql
+    return loss + hp.vf_coef * ql, aux
+
+
 OBJECTIVES: dict[str, Objective] = {
     "reinforce": Objective(_no_extras, _reinforce_loss, True, False),
     "reward_to_go": Objective(_no_extras, _rtg_loss, True, False),
@@ -194,7 +237,10 @@ OBJECTIVES: dict[str, Objective] = {
     "actor_critic": Objective(_td_prepare, _critic_loss, False, True),
     "gae": Objective(_gae_prepare, _critic_loss, False, True),
     "ppo": Objective(_gae_prepare, _ppo_loss, False, True),
+    "q_actor_critic": Objective(_q_td_prepare, _q_loss, False, True, q_critic=True),
+    "q_actor_critic_mc": Objective(_q_mc_prepare, _q_loss, True, True, q_critic=True),
 }
 """Estimator names (the CLI's ``--estimator``) → objectives. Lecture equations: reinforce 11.4.3 /
 Alg. 20; reward_to_go 11.5.1; baseline (learned V) and time_baseline 11.5.4; eligibility Alg. 21;
-actor_critic 11.8.8 with a TD(0) critic; gae Schulman et al. 2016; ppo Schulman et al. 2017."""
+actor_critic 11.8.8 with a TD(0) critic; gae Schulman et al. 2016; ppo Schulman et al. 2017;
+q_actor_critic / q_actor_critic_mc 11.8.1–11.8.2 with a fitted Q_φ (TD / Monte Carlo targets)."""

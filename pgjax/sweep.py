@@ -284,26 +284,25 @@ def run_dir(out: str, prog: Program, process_id: int = 0, num_processes: int = 1
 
 # --- the batching rule -------------------------------------------------------------------------
 
-def probe_costs(cfg: TrainConfig, batches: Sequence[int], steps: int = 16, repeats: int = 3) -> Dict[int, float]:
-    """Seconds per run of a ``steps``-step rollout of ``b`` runs' envs at once (B = b·num_envs, the
-    config's policy at its initial params), for each ``b`` of ``batches``: the env and policy cost
-    of vmapping b runs together. The best of ``repeats`` timings after a warm-up call."""
-    from pgjax import rollout as ro
-    params = cfg.policy.init(jax.random.PRNGKey(0))
+def probe_costs(cfg: TrainConfig, batches: Sequence[int], repeats: int = 2) -> Dict[int, float]:
+    """Seconds per run of one training iteration (rollout and update, as ``train_chunk`` runs them)
+    of ``b`` runs vmapped together, for each ``b`` of ``batches``: the best of ``repeats`` calls
+    after a warm-up call, divided by b. One compile per b (what makes the probe cost tens of
+    seconds on MJX; ``choose_batch`` remembers the result)."""
+    import dataclasses
+    one = dataclasses.replace(cfg, num_iterations=1, eval_every=1)
+    init, train_chunk, _ = make_stages(one)
     out = {}
     for b in batches:
-        n = b * cfg.num_envs
-
-        def go(key, n=n):
-            state = ro.reset(cfg.env, key, n)
-            state, traj = ro.rollout(cfg.env, cfg.policy, params, state, key, steps, cfg.action_to_env)
-            return jnp.sum(traj.reward)
-        f = jax.jit(go)
-        jax.block_until_ready(f(jax.random.PRNGKey(1)))
+        keys = seed_keys(0, b)
+        f_init = jax.jit(jax.vmap(init, in_axes=(0, None)))
+        f = jax.jit(jax.vmap(train_chunk, in_axes=(0, None)))
+        runner = jax.block_until_ready(f_init(keys, cfg.hparams))
+        runner = jax.block_until_ready(f(runner, cfg.hparams)[0])
         best = np.inf
-        for i in range(repeats):
+        for _ in range(repeats):
             t0 = time.perf_counter()
-            jax.block_until_ready(f(jax.random.PRNGKey(2 + i)))
+            runner = jax.block_until_ready(f(runner, cfg.hparams)[0])
             best = min(best, time.perf_counter() - t0)
         out[b] = best / b
     return out
@@ -319,9 +318,9 @@ def batch_from_costs(costs: Mapping[int, float], tolerance: float = 0.05) -> int
 def choose_batch(cfg: TrainConfig, num_runs: int, key: str, cache_path: Optional[str] = None,
                  max_probe: int = 16, say: Callable[[str], None] = lambda m: None) -> Tuple[int, dict]:
     """``(batch, record)``: how many runs of ``cfg``'s program to vmap together (``batch_from_costs``
-    over powers of two up to ``min(num_runs, max_probe)``), measured once per ``key`` — (env,
-    backend, device, num_envs) — and remembered in the JSON file ``cache_path``."""
-    cands = [b for b in (1, 2, 4, 8, 16, 32, 64) if b <= min(num_runs, max_probe)]
+    over 1, 4, 16 and ``min(num_runs, max_probe)``), measured once per ``key`` — (env, backend,
+    device, program structure) — and remembered in the JSON file ``cache_path``."""
+    cands = sorted({b for b in (1, 4, 16, 64) if b <= min(num_runs, max_probe)} | {min(num_runs, max_probe)})
     table = {}
     if cache_path and os.path.exists(cache_path):
         try:

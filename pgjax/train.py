@@ -45,7 +45,7 @@ import optax
 
 from pgjax import normalize
 from pgjax.networks import value_init
-from pgjax.objectives import Objective, value_input
+from pgjax.objectives import Objective, action_input, value_input
 from pgjax.policies import Policy
 from pgjax.rollout import evaluate, reset, rollout
 
@@ -64,6 +64,7 @@ class HParams(NamedTuple):
     fisher_beta: float = 0.2  # running-average weight β of the empirical Fisher (Eq. 11.10.11)
     npg_lambda: float = 0.5   # λ of the fixed-multiplier natural step Δθ = G̃⁻¹g / 2λ (Eq. 11.10.12)
     reward_scale: float = 1.0  # rewards are multiplied by it before the estimators (not in eval)
+    q_baseline: float = 1.0    # q_actor_critic: policy weights Q_φ(s, a) − q_baseline · V_φ(s)
 
 
 def default_optimizer(hp: HParams, total_updates: int, anneal_lr: bool = False) -> optax.GradientTransformation:
@@ -160,11 +161,11 @@ def validate_hparams(hp: HParams) -> None:
               "clip_eps": lambda v: v > 0, "max_grad_norm": lambda v: v > 0,
               "max_kl": lambda v: v > 0, "damping": lambda v: v >= 0,
               "fisher_beta": lambda v: 0 < v <= 1, "npg_lambda": lambda v: v > 0,
-              "reward_scale": lambda v: v > 0}
+              "reward_scale": lambda v: v > 0, "q_baseline": lambda v: 0 <= v <= 1}
     ranges = {"lr": "> 0", "gamma": "in [0, 1]", "lam": "in [0, 1]", "ent_coef": ">= 0",
               "vf_coef": ">= 0", "clip_eps": "> 0", "max_grad_norm": "> 0", "max_kl": "> 0",
               "damping": ">= 0", "fisher_beta": "in (0, 1]", "npg_lambda": "> 0",
-              "reward_scale": "> 0"}
+              "reward_scale": "> 0", "q_baseline": "in [0, 1]"}
     for name, ok in checks.items():
         v = getattr(hp, name)
         if isinstance(v, jax.core.Tracer):
@@ -266,11 +267,17 @@ def make_stages(config: TrainConfig):
     make_optimizer = lambda hp: config.optimizer(hp, total_updates, config.anneal_lr)
     obs_example = jax.eval_shape(lambda k: env.reset(k).obs, jax.random.PRNGKey(0))
     obs_size = int(jax.eval_shape(value_input, obs_example).shape[0])
+    if config.objective.q_critic:
+        act_example = jax.eval_shape(lambda k, o: policy.sample(policy.init(k), o, k), jax.random.PRNGKey(0),
+                                     obs_example)
+        q_action_size = int(jax.eval_shape(action_input, obs_example, act_example).shape[0])
 
     def init(key, hp: HParams) -> Runner:
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
         params = {"policy": policy.init(k_pol),
                   "value": value_init(k_val, obs_size, config.value_hidden)}
+        if config.objective.q_critic:   # Q_φ(s, a) on [value input, action input]; its own key
+            params["q"] = value_init(jax.random.fold_in(k_val, 1), obs_size + q_action_size, config.value_hidden)
         opt_state = make_optimizer(hp).init(params)
         env_state = reset(env, k_env, config.num_envs)
         zeros = jnp.zeros((config.num_envs,), jnp.float32)

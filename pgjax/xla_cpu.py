@@ -56,3 +56,20 @@ def warn_if_sweep_may_hang(num_seeds: int) -> None:
                   "runs deadlocked on jaxlib 0.10.2 here. Call "
                   "pgjax.xla_cpu.enable_sweep_hang_workaround() before JAX's first computation, or "
                   "set the flag in XLA_FLAGS.", RuntimeWarning, stacklevel=3)
+
+
+CPU_DEVICES_HANG = ("splitting the run axis over several XLA:CPU devices (--xla_force_host_platform_device_count) "
+                    "deadlocks on Brax physics under jaxlib 0.10.2, with or without " + SWEEP_HANG_FLAG
+                    + " (BUILD_NOTES, 'Sweeps'); run on one CPU device, on GPUs, or as several processes "
+                    "(--num-processes)")
+
+
+def multi_device_refusal(env_name: str) -> "str | None":
+    """Why this process's devices cannot share a run axis for ``env_name``, or None: several
+    XLA:CPU devices with a Brax env deadlocked (every thread parked); pgjax's own envs run."""
+    import jax
+    from pgjax import envs
+    devices = jax.local_devices()
+    if len(devices) > 1 and devices[0].platform == "cpu" and envs.spec(env_name).backends:
+        return f"{env_name}: {CPU_DEVICES_HANG}"
+    return None

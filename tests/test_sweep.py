@@ -168,10 +168,10 @@ def test_the_batching_rule_never_picks_a_batch_slower_per_run_and_is_measured_on
     monkeypatch.setattr(sweep, "probe_costs", lambda cfg, bs: calls.append(bs) or {b: 1.0 / b for b in bs})
     cfg = presets.make_config("two_action", "reinforce")
     path = str(tmp_path / "rule.json")
-    assert sweep.choose_batch(cfg, 6, "k", path)[0] == 4
-    assert sweep.choose_batch(cfg, 6, "k", path)[0] == 4 and calls == [[1, 2, 4]]
+    assert sweep.choose_batch(cfg, 6, "k", path)[0] == 6
+    assert sweep.choose_batch(cfg, 6, "k", path)[0] == 6 and calls == [[1, 4, 6]]     # measured once
     monkeypatch.undo()
-    measured = sweep.probe_costs(cfg, [1, 2], steps=2, repeats=1)
+    measured = sweep.probe_costs(cfg, [1, 2], repeats=1)       # one training iteration per call
     assert set(measured) == {1, 2} and all(v > 0 for v in measured.values())
 
 
@@ -251,3 +251,11 @@ def test_two_localhost_processes_merge_to_the_single_process_sweep(tmp_path):
     assert sorted(os.listdir(os.path.join(two, "runs"))) == ["gae-p0-proc0of2", "gae-p0-proc1of2"]
     assert "3 configs" in outs[0][0] and "configs" not in outs[1][0]   # process 0 merges and reports
     _compare(one, two, exact=True)
+
+
+def test_several_cpu_devices_with_brax_physics_are_refused_in_one_line(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "pgjax", "sweep", "--env", "inverted_pendulum", "--seeds", "2",
+                        "--out", str(tmp_path / "o"), "--cache", ""], capture_output=True, text=True, timeout=300,
+                       env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"))
+    err = [ln for ln in r.stderr.splitlines() if ln.startswith("pgjax")]
+    assert r.returncode == 2 and len(err) == 1 and "deadlocks on Brax physics" in err[0], r.stderr[-2000:]

@@ -1,0 +1,87 @@
+"""The learned action-value critic (``q_actor_critic``, ``q_actor_critic_mc``; §11.8's policy
+gradient theorem with Q_φ) against exact quantities of the tabular MDP (``pgjax.exact``): with the
+policy frozen, the TD-fitted Q_φ matches the exact Q^π (linear solve) and the Monte Carlo one, at
+γ = 0, the rewards; the policy gradient theorem evaluated with the fitted Q_φ (enumerating states
+under the exact d_γ and actions under π) matches the exact ∇J_γ with or without the V baseline,
+and the baseline lowers the exact per-sample variance; training with it improves J."""
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from pgjax import exact, methods, presets
+from pgjax.objectives import q_values, values
+from pgjax.policies import gibbs
+from pgjax.train import default_optimizer, make_stages
+
+
+def _frozen_policy(hp, total, anneal):
+    """The default optimiser on the critics, zero steps on the policy: the critics fit a fixed π."""
+    label = lambda p: {k: jax.tree.map(lambda _: "frozen" if k == "policy" else "fit", v) for k, v in p.items()}
+    return optax.multi_transform({"frozen": optax.set_to_zero(), "fit": default_optimizer(hp, total, anneal)}, label)
+
+
+def _fit(method, gamma, iterations=400):
+    cfg = presets.make_config("tabular", method, gamma=gamma, lr=0.05, num_envs=64, num_iterations=iterations,
+                              eval_every=iterations, anneal_lr=True, episode_length=10)
+    cfg = dataclasses.replace(cfg, value_hidden=(), optimizer=_frozen_policy)   # linear critics: exact tables
+    init, chunk, _ = make_stages(cfg)
+    runner, _ = jax.jit(chunk)(jax.jit(init)(jax.random.PRNGKey(0), cfg.hparams), cfg.hparams)
+    env = cfg.env.unwrapped
+    S, A = env.mdp.r.shape
+    obs = jax.tree.map(lambda x: jnp.repeat(x[:, None], A, 1), jax.vmap(env._obs)(jnp.arange(S)))
+    q = q_values(runner.params, obs, jnp.tile(jnp.arange(A), (S, 1)))
+    v = values(runner.params, obs)[:, 0]
+    return env.mdp, runner.params["policy"], np.asarray(q), np.asarray(v)
+
+
+def test_the_td_fitted_q_matches_the_exact_q_and_gives_the_exact_gradient_with_and_without_baseline():
+    gamma = 0.9
+    mdp, theta, q_fit, v_fit = _fit("q_actor_critic", gamma)
+    pi = exact.policy_table(mdp, theta)
+    v, q = exact.table_values(mdp, pi, gamma)
+    assert np.max(np.abs(q_fit - np.asarray(q))) < 0.03          # |Q| ≈ 3–4 here; Monte Carlo + SGD noise
+    assert np.max(np.abs(v_fit - np.asarray(v))) < 0.03
+    d = exact.table_state_distribution(mdp, pi, gamma)
+    A = mdp.r.shape[1]
+    scores = jax.vmap(lambda f: jax.vmap(lambda a: gibbs.score(theta, f, a))(jnp.arange(A)))(mdp.features)
+    g_exact = np.asarray(exact.policy_gradient_theorem(mdp, theta, gamma))
+    second = {}
+    for b in (0.0, 1.0):
+        w = q_fit - b * v_fit[:, None]
+        g = np.asarray(jnp.einsum("s,sa,sad,sa->d", d, pi, scores, w)) / (1 - gamma)
+        assert np.linalg.norm(g - g_exact) < 0.05 * np.linalg.norm(g_exact), b
+        second[b] = float(jnp.einsum("s,sa,sad,sa->", d, pi, scores ** 2, w ** 2))   # E‖score·ψ‖²
+    assert second[1.0] < 0.2 * second[0.0]       # the V baseline: same mean, far smaller second moment
+
+
+def test_monte_carlo_targets_fit_the_rewards_at_gamma_zero():
+    mdp, theta, q_fit, _ = _fit("q_actor_critic_mc", 0.0, iterations=200)
+    np.testing.assert_allclose(q_fit, mdp.r, atol=1e-3)                # Q^π = r when γ = 0
+
+
+@pytest.mark.parametrize("method", ["q_actor_critic", "q_actor_critic_mc"])
+def test_training_with_a_q_critic_improves_the_exact_return(method):
+    cfg = presets.make_config("tabular", method, gamma=0.9, num_iterations=100, eval_every=100, lr=0.05)
+    init, chunk, _ = make_stages(cfg)
+    r0 = jax.jit(init)(jax.random.PRNGKey(1), cfg.hparams)
+    r1, _ = jax.jit(chunk)(r0, cfg.hparams)
+    mdp = cfg.env.unwrapped.mdp
+    J = lambda th: float(exact.discounted_return(mdp, th, 0.9))
+    pi = jnp.full(mdp.r.shape, 1.0 / mdp.r.shape[1])
+    for _ in range(50):                                   # policy iteration: the optimal J*
+        pi = jax.nn.one_hot(jnp.argmax(exact.table_values(mdp, pi, 0.9)[1], 1), mdp.r.shape[1])
+    best = float(exact.table_return(mdp, pi, 0.9))
+    j0, j1 = J(r0.params["policy"]), J(r1.params["policy"])
+    assert j1 > j0 + 0.5 * (best - j0), (j0, j1, best)
+    assert methods.method(method).objective.q_critic and "q" in r1.params
+
+
+def test_q_baseline_is_a_checked_hyperparameter():
+    with pytest.raises(presets.ConfigError, match="q_baseline must be in"):
+        presets.make_config("tabular", "q_actor_critic", q_baseline=1.5)
+    with pytest.raises(presets.ConfigError, match="q_baseline is not used by gae"):
+        presets.make_config("tabular", "gae", q_baseline=0.5)
