@@ -47,11 +47,19 @@ def interval_estimates(scores: Sequence[float], reps: int = 2000, seed: int = 0,
     # rliable's aggregate_median is the median over tasks of per-task means; over seeds of one task
     # the median is the plain one
     agg = lambda s: np.array([metrics.aggregate_mean(s), np.median(s), metrics.aggregate_iqm(s)])
-    with warnings.catch_warnings():   # arch (under rliable) deprecates the RandomState rliable passes it
-        warnings.simplefilter("ignore", FutureWarning)
-        point, ci = rly.get_interval_estimates({"x": x.reshape(-1, 1)}, agg, method="percentile", reps=reps,
-                                               confidence_interval_size=confidence,
-                                               random_state=np.random.RandomState(seed))
+    # The resampling also draws from NumPy's global RNG (measured: the same call gave other intervals
+    # after other draws), so it is seeded with ``seed`` for the call and restored afterwards: the
+    # intervals are a function of (scores, reps, seed) alone — a sweep's merge is deterministic.
+    saved = np.random.get_state()
+    try:
+        np.random.seed(seed)
+        with warnings.catch_warnings():   # arch (under rliable) deprecates the RandomState rliable passes it
+            warnings.simplefilter("ignore", FutureWarning)
+            point, ci = rly.get_interval_estimates({"x": x.reshape(-1, 1)}, agg, method="percentile", reps=reps,
+                                                   confidence_interval_size=confidence,
+                                                   random_state=np.random.RandomState(seed))
+    finally:
+        np.random.set_state(saved)
     return {k: (float(point["x"][i]), float(ci["x"][0, i]), float(ci["x"][1, i])) for i, k in enumerate(STATISTICS)}
 
 

@@ -19,6 +19,7 @@ checkpoints, exact resume). ``pgjax.stats.summarise_sweep`` merges the directori
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import os
@@ -364,6 +365,23 @@ def same_sweep(a: Mapping, b: Mapping) -> bool:
     return all(json.dumps(a.get(k), sort_keys=True) == json.dumps(b.get(k), sort_keys=True) for k in keys)
 
 
+@contextlib.contextmanager
+def _local_devices_only(on: bool):
+    """While building an env under ``jax.distributed``: ``jax.devices()`` answers this process's
+    devices. MJX's ``put_model`` places the model on ``jax.devices()[0]`` — process 0's device — so
+    on every other process the model's arrays were non-addressable and compiling the run failed
+    ("Closing over jax.Array that spans non-addressable devices")."""
+    if not on:
+        yield
+        return
+    saved = jax.devices
+    jax.devices = lambda backend=None: jax.local_devices(backend=backend)
+    try:
+        yield
+    finally:
+        jax.devices = saved
+
+
 def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, num_processes: int = 1,
             checkpoint_every: int = 1, quiet: bool = False,
             say: Callable[[str], None] = lambda m: None) -> int:
@@ -385,7 +403,8 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
         opts = runs.RunOptions(out=d, seed_batch=batch[prog.index], checkpoint_every=checkpoint_every,
                                quiet=quiet, resume=resume)
         runs.prepare_out_dir(opts)
-        cfg = presets.build(p.env, prog.method, p.configs[prog.configs[0]].settings)
+        with _local_devices_only(num_processes > 1):
+            cfg = presets.build(p.env, prog.method, p.configs[prog.configs[0]].settings)
         axis = program_axis(p, prog, spans)
         if not resume:
             io.write_json(os.path.join(d, "config.json"), dict(cfg.recipe, sweep={

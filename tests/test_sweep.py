@@ -190,6 +190,11 @@ def test_bootstrap_intervals_agree_with_a_direct_numpy_bootstrap():
         p, lo, hi = est[k]
         assert p == pytest.approx(point[k], rel=1e-12)
         np.testing.assert_allclose([lo, hi], np.percentile(boot[k], [2.5, 97.5]), atol=0.1 * x.std())
+    np.random.seed(0)
+    first = stats.interval_estimates(x[:4], reps=2000, seed=5)
+    np.random.seed(99)                                        # other draws before: the same intervals
+    assert stats.interval_estimates(x[:4], reps=2000, seed=5) == first
+    assert np.random.get_state()[1][0] == np.random.RandomState(99).get_state()[1][0]   # state restored
     assert stats.interval_estimates([np.nan, 2.0])["iqm"] == (2.0, 2.0, 2.0)
     assert all(np.isnan(v) for v in stats.interval_estimates([np.nan])["mean"])
 
