@@ -117,8 +117,20 @@ def _sweep_csv(out):
         return [{k: v for k, v in r.items() if k != "wall_s"} for r in csv.DictReader(f)]
 
 
+def _save(a, grid, results, hw):
+    rec = {"env": a.env, "method": "gae", "grid": grid, "seeds": a.seeds, "results": results, "hardware": hw,
+           "when": time.strftime("%Y-%m-%d %H:%M")}
+    path = os.path.join(a.out, f"sweep-{a.env}.json")
+    with open(path + ".tmp", "w") as f:
+        json.dump(rec, f, indent=1)
+    os.replace(path + ".tmp", path)
+    return path
+
+
 def main(argv=None):
     a = parse_args(argv)
+    from pgjax.xla_cpu import enable_sweep_hang_workaround
+    enable_sweep_hang_workaround()   # the probe below vmaps 16 MJX runs in this process (it hung without)
     from pgjax import presets, sweep
     if a.fast:
         a.num_envs, a.seeds, a.iterations = "8", 2, 2
@@ -170,12 +182,8 @@ def main(argv=None):
                         "seconds_per_run_at_batch": {str(k): v for k, v in costs.items()},
                         "per_env_cost_ratio_16_vs_1": costs[16] / costs[1], "rule_batch": rule_batch,
                         "two_processes_identical_to_one": check, "sides": sides_res})
-    rec = {"env": a.env, "method": "gae", "grid": grid, "seeds": a.seeds, "results": results, "hardware": hw,
-           "when": time.strftime("%Y-%m-%d %H:%M")}
-    path = os.path.join(a.out, f"sweep-{a.env}.json")
-    with open(path + ".tmp", "w") as f:
-        json.dump(rec, f, indent=1)
-    os.replace(path + ".tmp", path)
+        _save(a, grid, results, hw)   # after every setting: an interrupted benchmark keeps the finished ones
+    path = _save(a, grid, results, hw)
     rows = []
     for res in results:
         regime = "falls with batch" if res["per_env_cost_ratio_16_vs_1"] < 0.8 else "flat or rising"

@@ -399,7 +399,7 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
         if os.path.exists(summary) and io.read_json(summary).get("status") == "finished":
             say(f"{os.path.relpath(d, out)}: finished earlier, skipped")
             continue
-        resume = os.path.exists(os.path.join(d, "labels.json"))
+        resume = os.path.exists(os.path.join(d, "config.json"))   # written last of the two below
         opts = runs.RunOptions(out=d, seed_batch=batch[prog.index], checkpoint_every=checkpoint_every,
                                quiet=quiet, resume=resume)
         runs.prepare_out_dir(opts)
@@ -407,10 +407,10 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
             cfg = presets.build(p.env, prog.method, p.configs[prog.configs[0]].settings)
         axis = program_axis(p, prog, spans)
         if not resume:
+            io.write_json(os.path.join(d, "labels.json"), axis.labels)
             io.write_json(os.path.join(d, "config.json"), dict(cfg.recipe, sweep={
                 "program": prog.index, "note": "a sweep program: each run's HParams are in ../../sweep.json "
                                                "(config ids per run in labels.json)"}))
-            io.write_json(os.path.join(d, "labels.json"), axis.labels)
         say(f"{os.path.relpath(d, out)}: {len(axis.labels['seed'])} runs ({len(set(axis.labels['config']))} "
             f"configs × seeds), {batch[prog.index]} vmapped at a time" + (" — resuming" if resume else ""))
         _, code = runs.run(cfg, opts, say, axis=axis)
