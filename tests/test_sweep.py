@@ -93,6 +93,8 @@ def test_each_run_of_a_sweep_equals_that_run_trained_alone_and_a_diverged_config
     assert table[0]["finite_seeds"] == table[1]["finite_seeds"] == "2"
     assert float(table[1]["final_iqm_lo"]) <= float(table[1]["final_iqm"]) <= float(table[1]["final_iqm_hi"])
     assert sorted(os.listdir(os.path.join(out, "figures"))) == ["curves_reinforce.png", "final_vs_lr.png"]
+    assert cli.main(["eval", os.path.join(out, "runs", "reinforce-p0")]) == 2      # one line, not a traceback
+    assert "program directory of a pgjax sweep" in capsys.readouterr().err
 
 
 def test_an_interrupted_sweep_resumes_to_the_same_bytes_and_a_rerun_skips_what_finished(tmp_path, capsys):
@@ -227,16 +229,6 @@ def _compare(a, b, exact=True):
     return sa, sb
 
 
-@pytest.mark.slow
-def test_two_simulated_cpu_devices_split_the_run_axis_and_agree_with_one(tmp_path):
-    one, two = str(tmp_path / "one"), str(tmp_path / "two")
-    subprocess.run(SUB + ["--out", one], env=_env(), check=True, capture_output=True, timeout=300)
-    r = subprocess.run(SUB + ["--out", two], env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
-                       check=True, capture_output=True, text=True, timeout=300)
-    assert "2 local device(s)" in r.stderr
-    _compare(one, two, exact=False)
-
-
 def _free_port():
     with socket.socket() as s:
         s.bind(("localhost", 0))
@@ -244,8 +236,11 @@ def _free_port():
 
 
 @pytest.mark.slow
-def test_two_localhost_processes_merge_to_the_single_process_sweep(tmp_path):
-    one, two = str(tmp_path / "one"), str(tmp_path / "two")
+def test_two_cpu_devices_and_two_localhost_processes_agree_with_one_process_on_one_device(tmp_path):
+    """One reference sweep; the same sweep on 2 simulated CPU devices (each group's run axis
+    split: equal to rtol 1e-5) and as 2 ``jax.distributed`` processes on localhost (merged
+    results identical: every metrics row and ``sweep.csv`` less its wall time)."""
+    one, dev2, two = str(tmp_path / "one"), str(tmp_path / "dev2"), str(tmp_path / "two")
     subprocess.run(SUB + ["--out", one], env=_env(), check=True, capture_output=True, timeout=300)
     port = _free_port()
     procs = [subprocess.Popen(SUB + ["--out", two, "--coordinator", f"localhost:{port}", "--num-processes", "2",
@@ -256,6 +251,10 @@ def test_two_localhost_processes_merge_to_the_single_process_sweep(tmp_path):
     assert sorted(os.listdir(os.path.join(two, "runs"))) == ["gae-p0-proc0of2", "gae-p0-proc1of2"]
     assert "3 configs" in outs[0][0] and "configs" not in outs[1][0]   # process 0 merges and reports
     _compare(one, two, exact=True)
+    r = subprocess.run(SUB + ["--out", dev2], env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"),
+                       check=True, capture_output=True, text=True, timeout=300)
+    assert "2 local device(s)" in r.stderr
+    _compare(one, dev2, exact=False)
 
 
 def test_several_cpu_devices_with_brax_physics_are_refused_in_one_line(tmp_path):
