@@ -129,6 +129,17 @@ def _save(a, grid, results, hw):
 
 def main(argv=None):
     a = parse_args(argv)
+    from pgjax import envs
+    known = {"sequential", "vmapped", "vmapped-all", "2 devices", "2 processes"}
+    try:
+        sizes = [int(x) for x in a.num_envs.split(",")]
+    except ValueError:
+        raise SystemExit(f"error: --num-envs: expected comma-separated integers, got {a.num_envs!r}") from None
+    bad = sorted(set(a.sides.split(",")) - known) + sorted(set(a.other_sides.split(",")) - known)
+    if a.env not in envs.ENVS or bad or min(sizes) < 1 or a.seeds < 1 or a.iterations < 1:
+        raise SystemExit(f"error: bad arguments (env {a.env!r} must be one of pgjax list's envs; sides from "
+                         f"{', '.join(sorted(known))}{'; unknown ' + ', '.join(bad) if bad else ''}; "
+                         "--num-envs, --seeds, --iterations positive)")
     from pgjax.xla_cpu import enable_sweep_hang_workaround
     enable_sweep_hang_workaround()   # the probe below vmaps 16 MJX runs in this process (it hung without)
     from pgjax import presets, sweep
