@@ -218,5 +218,6 @@ if __name__ == "__main__":
     try:
         sys.exit(main())
     except KeyboardInterrupt:
-        print("sweep benchmark: interrupted (nothing written for the setting in progress)", file=sys.stderr)
-        sys.exit(130)
+        print("sweep benchmark: interrupted (nothing written for the setting in progress)", file=sys.stderr,
+              flush=True)
+        os._exit(130)   # a normal exit segfaulted in JAX's teardown while a compile was in flight (seen)
