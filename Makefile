@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BRAX_VENV := benchmarks/.venv-brax
 
-.PHONY: venv test demo bench bench-fast clean lock lint
+.PHONY: venv test test-long demo bench bench-fast clean lock lint
 
 # constraints.txt pins the whole resolved set the project was measured with (`make lock` regenerates it).
 $(STAMP): pyproject.toml constraints.txt
@@ -17,8 +17,13 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
+# The suite (under 10 minutes on 2 cores from a cold compilation cache). The few end-to-end runs
+# that compile MJX training programs or start several processes are marked `long`: `make test-long`.
 test: $(STAMP)
-	$(PY) -m pytest -n 2 --dist loadfile --durations=15 tests
+	$(PY) -m pytest -n 2 --dist loadfile --durations=15 -m "not long" tests
+
+test-long: $(STAMP)
+	$(PY) -m pytest -n 2 --durations=15 -m long tests
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

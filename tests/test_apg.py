@@ -238,7 +238,7 @@ def test_mjx_env_is_rejected_until_made_differentiable():
         differentiable(envs.wrap_for_training(bare, 10))
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_one_apg_update_through_brax_inverted_pendulum_is_finite():
     """Spring backend (the cheapest Brax pipeline to compile a gradient through)."""
     bare = envs.make("inverted_pendulum", backend="spring", wrap=False)

@@ -101,6 +101,7 @@ def test_seed_batches_match_all_seeds_vmapped(tmp_path):
     assert _tiny(tmp_path / "bad", extra=["--seed-batch", "3"]) == 2
 
 
+@pytest.mark.long
 def test_shortened_demo_learns_inverted_pendulum(tmp_path):
     """The demo's config on Brax inverted_pendulum (MJX), 2 seeds, about 2/5 of its steps.
 

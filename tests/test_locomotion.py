@@ -61,6 +61,7 @@ def test_tanh_squashed_density_integrates_to_one_and_matches_the_cdf():
         assert abs(part - norm.cdf((np.arctanh(c) - mu) / 0.8)) < 1e-4
 
 
+@pytest.mark.long
 def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_actions():
     pytest.importorskip("brax")
     from pgjax.train import make_train

@@ -78,11 +78,12 @@ def test_methods_of_each_code_path_train_one_iteration_on_the_tabular_mdp(tmp_pa
 def test_every_method_traces_on_the_other_envs_and_one_trains(env, tmp_path):
     """Every accepted method traces its whole chunk program; on pgjax's envs gae (a critic method)
     compiles and trains one iteration through the CLI (every pair: PGJAX_ALL_PAIRS=1, minutes).
-    The Brax env is traced with the spring backend (MJX traces ~5x slower here), apg with MJX,
-    whose solver loop it must replace to differentiate."""
+    The Brax env traces one method per code path (the methods differ only in objective and
+    update, which the continuous lqr env traces for every method) with the spring backend (MJX
+    traces ~5x slower here), and apg with MJX, whose solver loop it must replace to differentiate."""
     brax = {"backend": "spring"} if envs.spec(env).backends else {}
     for m in methods.METHODS:
-        if not methods.refusal(m, env):
+        if not methods.refusal(m, env) and (not brax or m in TRAINED + ("gae", "apg")):
             _trace(env, m, **({} if m == "apg" else brax))
     if not brax:  # Brax inverted_pendulum trains (gae) in test_cli's shortened demo
         assert main(_argv(env, "gae", tmp_path / "gae")) == 0

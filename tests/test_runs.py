@@ -103,8 +103,13 @@ def test_sigkill_at_random_moments_leaves_complete_files_and_resume_finishes_ide
         resume = (out / "config.json").exists()
         p = subprocess.Popen(cmd + (["train", "--resume", str(out), "--quiet"] if resume else argv(out)),
                              cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        if attempt == 0:   # anywhere: start-up, compilation or training
-            time.sleep(rng.uniform(0.1, 0.6) * wall)
+        if attempt == 0:   # anywhere: start-up, compilation or training, but before the end
+            # A faster second start (compilation cache, less load) must not let the run finish
+            # before the kill: stop waiting once a seeded number of chunks (< 20) is done.
+            until, cap = time.time() + rng.uniform(0.1, 0.6) * wall, rng.randint(1, 8)
+            while time.time() < until and (summary() or {}).get("chunks_done", 0) < cap \
+                    and p.poll() is None:
+                time.sleep(0.02)
         else:              # during training: after this process's first chunk, within a few chunks
             before = (summary() or {}).get("chunks_done", 0)
             deadline = time.time() + 300

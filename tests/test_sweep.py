@@ -235,7 +235,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
-@pytest.mark.slow
+@pytest.mark.long
 def test_two_cpu_devices_and_two_localhost_processes_agree_with_one_process_on_one_device(tmp_path):
     """One reference sweep; the same sweep on 2 simulated CPU devices (each group's run axis
     split: equal to rtol 1e-5) and as 2 ``jax.distributed`` processes on localhost (merged
