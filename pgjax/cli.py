@@ -272,6 +272,32 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="address of process 0")
     g.add_argument("--num-processes", type=int, default=None, help="processes in the sweep")
     g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 … P-1")
+    dg = sub.add_parser("diagnose", help="bias, variance and cosine of estimators against the exact gradient",
+                        description="For each method, estimate the policy gradient from N fresh episodes "
+                                    "(M independent batches per N) on an env with an exact gradient and "
+                                    "compare with it: per-component bias z-scores, tr Cov, mean cosine, the N "
+                                    "for a target cosine. Writes OUT/diagnostics.csv, .json and .png.")
+    dg.add_argument("--env", default="tabular", help="env with an exact gradient (default tabular): "
+                    + ", ".join(n for n, s in envs.ENVS.items() if s.exact_gradient is not None))
+    dg.add_argument("--methods", default="reinforce,reward_to_go,baseline,gae",
+                    help="comma-separated methods (default reinforce,reward_to_go,baseline,gae)")
+    dg.add_argument("--ns", default="1,4,16,64,256", help="episodes per estimate, ascending (default 1,4,16,64,256)")
+    dg.add_argument("--batches", type=int, default=200, help="independent estimates per N (default 200)")
+    dg.add_argument("--horizon", type=int, default=None, help="episode length T (default: the env preset's)")
+    dg.add_argument("--gamma", type=float, default=1.0,
+                    help="discount γ of the objective (default 1); < 1 adds the γᵗ-weighted variants")
+    dg.add_argument("--cosine", type=float, default=0.9, help="target cosine for the sample count (default 0.9)")
+    dg.add_argument("--seed", type=int, default=0, help="seed of the params and the episodes (default 0)")
+    dg.add_argument("--out", default="runs/diagnose", help="output directory (default runs/diagnose)")
+    dg.add_argument("--cache", default=None, help="persistent XLA compilation cache dir ('' = off)")
+    rp = sub.add_parser("reproduce", help="one small experiment per claim of the lecture, written to OUT/REPORT.md",
+                        description="Run one named experiment per claim of the lecture (pgjax.reproduce.CLAIMS) "
+                                    "and write OUT/REPORT.md: section, equation, claim, reference, measured "
+                                    "value, verdict and the command that reproduces each row.")
+    rp.add_argument("--fast", action="store_true", help="fewer samples (the same code)")
+    rp.add_argument("--only", default="", metavar="NAMES", help="comma-separated claim names (default: all)")
+    rp.add_argument("--out", default="runs/reproduce", help="output directory (default runs/reproduce)")
+    rp.add_argument("--cache", default=None, help="persistent XLA compilation cache dir ('' = off)")
     ls = sub.add_parser("list", help="list envs, methods and presets",
                         description="List envs, methods, refused pairs (and presets).")
     ls.add_argument("--presets", action="store_true", help="also print the presets table")
@@ -475,6 +501,85 @@ def _print_sweep(rows, swept, out: str) -> None:
     print(f"artefacts: {out}/{{sweep.json, sweep.csv, figures/, runs/*/metrics.csv}}")
 
 
+def _int_list(flag: str, text: str) -> list:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"{flag} must be comma-separated integers, got {text!r}") from None
+
+
+def diagnose_command(a) -> int:
+    """``pgjax diagnose``: rows streamed to OUT/diagnostics.csv as each (method, N) finishes."""
+    from pgjax import diagnostics, io, runs, stats
+    names = [m.strip() for m in a.methods.split(",") if m.strip()]
+    ns = _int_list("--ns", a.ns)
+    if not 0 < a.cosine < 1:
+        raise UsageError(f"--cosine must be in (0, 1), got {a.cosine}")
+    try:
+        diagnostics.check_request(a.env, names, ns, a.batches, a.horizon, a.gamma)
+    except (diagnostics.DiagnosticsError, ValueError) as e:
+        raise UsageError(str(e)) from None
+    os.makedirs(a.out, exist_ok=True)
+    _set_cache(a.cache)
+    done = []
+    print(f"{'method':24s} {'N':>5s} {'max|z|':>7s} {'tr Cov':>10s} {'N·trCov':>10s} {'cos':>6s}", flush=True)
+
+    def progress(row):
+        done.append(row)
+        stats.write_csv(os.path.join(a.out, "diagnostics.csv"), done)
+        print(f"{diagnostics.label(row):24s} {row['N']:5d} {row['bias_max_z']:7.2f} {row['var_trace']:10.4g} "
+              f"{row['n_var_trace']:10.4g} {row['cosine']:6.3f}", flush=True)
+    try:
+        rows = diagnostics.diagnose(a.env, names, ns, a.batches, a.horizon, a.gamma, a.seed, a.cosine,
+                                    progress=progress)
+    except KeyboardInterrupt:
+        print(f"pgjax: interrupted; {len(done)} finished rows in {a.out}/diagnostics.csv", file=sys.stderr)
+        return runs.EXIT_SIGINT
+    stats.write_csv(os.path.join(a.out, "diagnostics.csv"), rows)
+    record = dict(env=a.env, methods=names, ns=ns, batches=a.batches, horizon=a.horizon, gamma=a.gamma,
+                  seed=a.seed, cosine_target=a.cosine, rows=rows, versions=io.package_versions())
+    io.write_json(os.path.join(a.out, "diagnostics.json"), record)
+    diagnostics.plot(rows, os.path.join(a.out, "diagnostics.png"),
+                     f"{a.env}: estimators against the exact ∇J (γ = {a.gamma}, {a.batches} estimates per N)")
+    print(f"N for mean cosine ≥ {a.cosine}: " + ", ".join(
+        f"{diagnostics.label(r)} {r['n_for_cosine']:.3g}" for r in rows if r["N"] == ns[-1]))
+    flagged = [f"{diagnostics.label(r)} at N={r['N']}" for r in rows if not r["unbiased"]]
+    print("bias beyond the Bonferroni bound: " + (", ".join(flagged) or "none"))
+    print(f"artefacts: {a.out}/{{diagnostics.csv, diagnostics.json, diagnostics.png}}")
+    return 0
+
+
+def reproduce_command(a) -> int:
+    """``pgjax reproduce``: REPORT.md rewritten after every claim (an interrupted run keeps its rows)."""
+    from pgjax import io, reproduce, runs
+    try:
+        names = reproduce.check_only([n.strip() for n in a.only.split(",") if n.strip()])
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    _set_cache(a.cache)
+    v = io.package_versions()
+    header = (f"Written by `pgjax reproduce{' --fast' if a.fast else ''}` "
+              f"(pgjax {v.get('pgjax')}, jax {v.get('jax')}). "
+              "Verdicts: **holds**; **does not hold**; **erratum** — the lecture's statement as printed is "
+              "wrong and the row says what is measured instead.")
+    done = []
+
+    def progress(line):
+        print(line, flush=True)
+    try:
+        for n in names:
+            done += reproduce.run([n], a.fast, progress=lambda line: progress(f"[{len(done) + 1}/{len(names)}]"
+                                                                             + line.split("]", 1)[1]))
+            reproduce.write(a.out, done, a.fast, header)
+    except KeyboardInterrupt:
+        print(f"pgjax: interrupted; {len(done)} finished rows in {a.out}/REPORT.md", file=sys.stderr)
+        return runs.EXIT_SIGINT
+    bad = [r["name"] for r in done if r["verdict"] in ("error", reproduce.FAILS)]
+    print(f"report: {a.out}/REPORT.md; "
+          + (f"not holding or failed: {', '.join(bad)}" if bad else "every claim checked"))
+    return 1 if any(r["verdict"] == "error" for r in done) else 0
+
+
 def main(argv=None) -> int:
     a = parser().parse_args(argv)
     from pgjax import io, runs
@@ -499,6 +604,10 @@ def main(argv=None) -> int:
             return 0 if r["finite"] else runs.EXIT_DIVERGED
         if a.cmd == "sweep":
             return sweep_command(a)
+        if a.cmd == "diagnose":
+            return diagnose_command(a)
+        if a.cmd == "reproduce":
+            return reproduce_command(a)
         if a.cmd == "demo":
             from pgjax.presets import SETTINGS
             for k in SETTINGS:

@@ -59,6 +59,7 @@ class Method(NamedTuple):
 
 _SGD = ("lr", "max_grad_norm", "gamma", "ent_coef", "reward_scale")   # every optax-stepped method
 _CRITIC = ("vf_coef",)
+_W = ("discount_weighting",)   # estimators with per-step weights ψ_t (γᵗ-weighting applies)
 
 
 def _apg_update(config):
@@ -72,51 +73,51 @@ METHODS: Dict[str, Method] = {
         "`estimators.reinforce_loss`, `episode_returns`", _SGD),
     "reward_to_go": Method(
         OBJECTIVES["reward_to_go"], "REINFORCE with reward-to-go", "Eq. 11.5.1",
-        "`estimators.reward_to_go`, `reward_to_go_loss`", _SGD),
+        "`estimators.reward_to_go`, `reward_to_go_loss`", _SGD + _W),
     "baseline": Method(
         OBJECTIVES["baseline"], "reward-to-go minus a learned V(s) baseline", "Eq. 11.5.4",
-        "`estimators.baseline_loss` with a learned V(s)", _SGD + _CRITIC),
+        "`estimators.baseline_loss` with a learned V(s)", _SGD + _CRITIC + _W),
     "time_baseline": Method(
         OBJECTIVES["time_baseline"], "reward-to-go minus a time-indexed leave-one-out batch baseline",
-        "Eq. 11.5.4", "`estimators.baseline_loss` + `batch_mean_baseline`", _SGD),
+        "Eq. 11.5.4", "`estimators.baseline_loss` + `batch_mean_baseline`", _SGD + _W),
     "eligibility": Method(
         OBJECTIVES["eligibility"], "eligibility-trace REINFORCE", "Alg. 21",
         "`estimators.eligibility_trace_loss` / `eligibility_trace_gradient`", _SGD),
     "actor_critic": Method(
         OBJECTIVES["actor_critic"], "actor-critic with a TD(0) critic", "Eq. 11.8.8",
-        "`estimators.actor_critic_loss` with TD(0) advantages", _SGD + _CRITIC, minibatched=True),
+        "`estimators.actor_critic_loss` with TD(0) advantages", _SGD + _CRITIC + _W, minibatched=True),
     "gae": Method(
         OBJECTIVES["gae"], "GAE(γ, λ) actor-critic", "Eq. 11.8.8 + Schulman et al. 2016",
-        "`estimators.gae_advantages` + `actor_critic_loss`", _SGD + _CRITIC + ("lam",),
+        "`estimators.gae_advantages` + `actor_critic_loss`", _SGD + _CRITIC + ("lam",) + _W,
         minibatched=True),
     "ppo": Method(
         OBJECTIVES["ppo"], "GAE actor-critic with PPO's clipped surrogate",
         "Schulman et al. 2017 (beyond the lecture)", "`estimators.ppo_clip_loss` on GAE advantages",
-        _SGD + _CRITIC + ("lam", "clip_eps"), minibatched=True),
+        _SGD + _CRITIC + ("lam", "clip_eps") + _W, minibatched=True),
     "q_actor_critic": Method(
         OBJECTIVES["q_actor_critic"], "actor-critic with a learned Q(s, a), TD targets through V, "
         "weights Q − q_baseline·V", "Eqs. 11.8.1–11.8.2 (the policy gradient theorem with Q_φ)",
-        "`objectives.q_values`, `action_input`", _SGD + _CRITIC + ("q_baseline",), minibatched=True),
+        "`objectives.q_values`, `action_input`", _SGD + _CRITIC + ("q_baseline",) + _W, minibatched=True),
     "q_actor_critic_mc": Method(
         OBJECTIVES["q_actor_critic_mc"], "actor-critic with a learned Q(s, a) on Monte Carlo "
         "returns-to-go, weights Q − q_baseline·V", "Eqs. 11.8.1–11.8.2",
-        "`objectives.q_values`, `action_input`", _SGD + _CRITIC + ("q_baseline",)),
+        "`objectives.q_values`, `action_input`", _SGD + _CRITIC + ("q_baseline",) + _W),
     "npg": Method(
         OBJECTIVES["gae"], "natural policy gradient on GAE advantages, KL-normalised step",
         "Eqs. 11.10.7–11.10.12", "`natural_train.natural_policy_gradient`, "
         "`natural.gauss_newton_kl_fvp`, `natural_gradient`, `trust_region_step`",
-        _SGD + _CRITIC + ("lam", "max_kl", "damping"), optimizer=natural_train.npg_optimizer,
+        _SGD + _CRITIC + ("lam", "max_kl", "damping") + _W, optimizer=natural_train.npg_optimizer,
         optimizer_args=natural_train.natural_optimizer_args),
     "trpo": Method(
         OBJECTIVES["gae"], "TRPO: natural step + backtracking line search on surrogate and KL",
         "§11.10 + Schulman et al. 2015", "`natural_train.trust_region_policy_gradient`, "
-        "`natural.trpo_step`, `mean_kl`", _SGD + _CRITIC + ("lam", "max_kl", "damping"),
+        "`natural.trpo_step`, `mean_kl`", _SGD + _CRITIC + ("lam", "max_kl", "damping") + _W,
         optimizer=natural_train.trpo_optimizer, optimizer_args=natural_train.natural_optimizer_args),
     "npg_empirical": Method(
         OBJECTIVES["time_baseline"], "the lecture's NPG: running-average empirical Fisher, "
         "KL-normalised step, on baselined reward-to-go", "Eqs. 11.10.11–11.10.12",
         "`natural_train.empirical_natural_gradient`, `empirical_npg_optimizer`",
-        _SGD + ("max_kl", "damping", "fisher_beta"), optimizer=natural_train.empirical_npg_optimizer,
+        _SGD + ("max_kl", "damping", "fisher_beta") + _W, optimizer=natural_train.empirical_npg_optimizer,
         optimizer_args=natural_train.empirical_npg_optimizer_args),
     "apg": Method(  # the objective only shapes the loop's own rollout (metrics); apg re-simulates
         OBJECTIVES["gae"], "analytic policy gradient through the differentiable env",

@@ -118,6 +118,8 @@ def _assemble(policy, params, traj, hp, surrogate, seq, value_targets=None):
     """
     lp = log_probs(policy, params, traj)
     T = lp.shape[0]
+    if "weights" in seq:   # γᵗ-weighting (hp.discount_weighting = 1; exactly 1 at 0, bit for bit)
+        seq = dict(seq, weights=seq["weights"] * discount_weights(traj, hp))
     pg = jnp.mean(_seq(lambda lp_, s: surrogate(lp_, s, hp), lp, seq)) / T
     ent = jnp.mean(entropies(policy, params, traj))
     loss = pg - hp.ent_coef * ent
@@ -128,6 +130,14 @@ def _assemble(policy, params, traj, hp, surrogate, seq, value_targets=None):
         loss = loss + hp.vf_coef * vl
         aux["value_loss"] = vl
     return loss, aux
+
+
+def discount_weights(traj, hp) -> jax.Array:
+    """``[T, B]`` step weights γ^(t·w), t = ``traj.time`` (steps since the episode began) and
+    w = ``hp.discount_weighting``: w = 1 makes Σ_t γᵗ ∇log π_t ψ_t unbiased for the discounted
+    objective J_γ (Nota & Thomas 2020; §11.5's G_t estimates γ⁻ᵗ of its share otherwise), w = 0
+    gives weights 1 (the common form, biased for γ < 1)."""
+    return jax.lax.stop_gradient(hp.gamma ** (traj.time.astype(jnp.float32) * hp.discount_weighting))
 
 
 def _weighted(policy, params, traj, weights, hp, value_targets=None):
@@ -146,8 +156,9 @@ def _returns_to_go(traj, hp):
 # --- Monte Carlo estimators (whole episodes; the rollout resets every iteration) -------------------
 
 def _reinforce_loss(policy, params, traj, extras, hp):
+    """The total discounted return weights every step: already unbiased for J_γ (no γᵗ-weighting)."""
     w = _seq(lambda r, d: est.episode_returns(r, d, hp.gamma), traj.reward, traj.done)
-    return _weighted(policy, params, traj, w, hp)
+    return _weighted(policy, params, traj, w, hp._replace(discount_weighting=0.0))
 
 
 def _rtg_loss(policy, params, traj, extras, hp):

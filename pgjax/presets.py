@@ -60,7 +60,9 @@ HPARAM_HELP = {"lr": "learning rate", "gamma": "discount γ", "lam": "GAE λ",
                "fisher_beta": "npg_empirical: running-average weight β of the empirical Fisher",
                "npg_lambda": "npg_empirical with the fixed-λ step: Δθ = G̃⁻¹g / 2λ",
                "reward_scale": "rewards are multiplied by it before the estimators (eval unscaled)",
-               "q_baseline": "q_actor_critic: weights Q_φ(s, a) − q_baseline·V_φ(s) (0: Q alone, 1: the advantage)"}
+               "q_baseline": "q_actor_critic: weights Q_φ(s, a) − q_baseline·V_φ(s) (0: Q alone, 1: the advantage)",
+               "discount_weighting": "1: weight step t's term by γᵗ, unbiased for the discounted objective "
+                                     "(Nota & Thomas 2020); 0: the common, biased form"}
 SETTINGS: Dict[str, tuple] = dict(STRUCTURE, **{
     f: (float, HPARAM_HELP.get(f, f.replace("_", " "))) for f in HParams._fields})
 """Every setting a preset or an override may name: ``{name: (type, help)}``."""

@@ -65,6 +65,7 @@ class HParams(NamedTuple):
     npg_lambda: float = 0.5   # λ of the fixed-multiplier natural step Δθ = G̃⁻¹g / 2λ (Eq. 11.10.12)
     reward_scale: float = 1.0  # rewards are multiplied by it before the estimators (not in eval)
     q_baseline: float = 1.0    # q_actor_critic: policy weights Q_φ(s, a) − q_baseline · V_φ(s)
+    discount_weighting: float = 0.0  # 1: step t's score term weighted by γᵗ (unbiased for J_γ); 0: the common form
 
 
 def default_optimizer(hp: HParams, total_updates: int, anneal_lr: bool = False) -> optax.GradientTransformation:
@@ -161,11 +162,12 @@ def validate_hparams(hp: HParams) -> None:
               "clip_eps": lambda v: v > 0, "max_grad_norm": lambda v: v > 0,
               "max_kl": lambda v: v > 0, "damping": lambda v: v >= 0,
               "fisher_beta": lambda v: 0 < v <= 1, "npg_lambda": lambda v: v > 0,
-              "reward_scale": lambda v: v > 0, "q_baseline": lambda v: 0 <= v <= 1}
+              "reward_scale": lambda v: v > 0, "q_baseline": lambda v: 0 <= v <= 1,
+              "discount_weighting": lambda v: 0 <= v <= 1}
     ranges = {"lr": "> 0", "gamma": "in [0, 1]", "lam": "in [0, 1]", "ent_coef": ">= 0",
               "vf_coef": ">= 0", "clip_eps": "> 0", "max_grad_norm": "> 0", "max_kl": "> 0",
               "damping": ">= 0", "fisher_beta": "in (0, 1]", "npg_lambda": "> 0",
-              "reward_scale": "> 0", "q_baseline": "in [0, 1]"}
+              "reward_scale": "> 0", "q_baseline": "in [0, 1]", "discount_weighting": "in [0, 1]"}
     for name, ok in checks.items():
         v = getattr(hp, name)
         if isinstance(v, jax.core.Tracer):

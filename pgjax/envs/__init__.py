@@ -38,6 +38,9 @@ class EnvSpec(NamedTuple):
     help           one line for ``pgjax list``
     unavailable    why the env cannot run under the pinned versions ("" = it can); every method
                    is then refused on it with this reason
+    exact_gradient ``(bare_env, policy_params, horizon, gamma) -> ∇J`` (a pytree like the params) of
+                   J = E Σ_{t<T} γᵗ r_t from the env's start distribution, or None where no exact
+                   gradient is known (``pgjax.diagnostics`` reads it)
     """
     build: Callable
     action_space: str
@@ -47,6 +50,7 @@ class EnvSpec(NamedTuple):
     mlp_policy: bool
     help: str
     unavailable: str = ""
+    exact_gradient: Optional[Callable] = None
 
 
 def _obs_shape(env):
@@ -81,6 +85,36 @@ def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
     from pgjax.policies import linear_gaussian_policy
     n = _obs_shape(env).shape[-1]
     return linear_gaussian_policy(jnp.zeros((env.action_size, n), jnp.float32), sigma), None
+
+
+def tabular_exact_gradient(env, theta, horizon: int, gamma):
+    """∇J of the tabular MDP's finite-horizon objective at Gibbs weights θ (``pgjax.exact``)."""
+    from pgjax.exact import finite_horizon_gradient
+    return finite_horizon_gradient(env.mdp, theta, horizon, gamma)
+
+
+def bandit_exact_gradient(env, theta, horizon: int, gamma):
+    """∇J = Σ_a π(a) ∇log π(a) r(a) of the one-step bandit (§11.8's worked example; horizon 1)."""
+    import jax
+    import jax.numpy as jnp
+
+    from pgjax.policies import gibbs
+    if horizon != 1:
+        raise ValueError(f"the two-action bandit has episodes of one step, got horizon {horizon}")
+    acts = jnp.arange(env.features.shape[0])
+    pi = jax.nn.softmax(env.features @ theta)
+    scores = jax.vmap(lambda a: gibbs.score(theta, env.features, a))(acts)
+    return jnp.einsum("a,ad,a->d", pi, scores, env.rewards)
+
+
+def lqr_exact_gradient(env, params, horizon: int, gamma):
+    """∇J of u = Kx + σε on the LQR env (``pgjax.lqr.gaussian_policy_gradient``, its noise W)."""
+    import jax.numpy as jnp
+
+    from pgjax import lqr
+    W = env.noise_cov if env.noise_cov is not None else jnp.zeros_like(env.A)
+    problem = lqr.LQRProblem(env.A, env.B, env.Q, env.R, horizon, W=W)
+    return lqr.gaussian_policy_gradient(problem, params, env.sigma0, gamma)
 
 
 def _brax(name: str):
@@ -129,11 +163,14 @@ ENVS: Dict[str, EnvSpec] = {
     "humanoid": _brax_row("humanoid", help="Brax/MuJoCo humanoid (locomotion)"),
     "humanoidstandup": _brax_row("humanoidstandup", help="Brax/MuJoCo humanoid standing up"),
     "two_action": EnvSpec(_own("bandit", "TwoActionBandit"), FEATURES, gibbs_for, (), False, False,
-                          "the two-action bandit of §11.8 (features 3 and 1, rewards 1 and 100)"),
+                          "the two-action bandit of §11.8 (features 3 and 1, rewards 1 and 100)",
+                          exact_gradient=bandit_exact_gradient),
     "tabular": EnvSpec(_own("tabular", "random_env"), FEATURES, gibbs_for, (), False, False,
-                       "a random 4-state, 3-action MDP with exact J and ∇J (pgjax.envs.tabular)"),
+                       "a random 4-state, 3-action MDP with exact J and ∇J (pgjax.envs.tabular)",
+                       exact_gradient=tabular_exact_gradient),
     "lqr": EnvSpec(_own("lqr", "LQREnv"), CONTINUOUS, linear_gaussian_for, (), True, False,
-                   "the double-integrator LQR, u = Kx + σε (§11.3; exact ∇J in pgjax.lqr)"),
+                   "the double-integrator LQR, u = Kx + σε (§11.3; exact ∇J in pgjax.lqr)",
+                   exact_gradient=lqr_exact_gradient),
     "tetris": EnvSpec(_own("tetris", "Tetris"), FEATURES, gibbs_for, (), False, False,
                       "10×20 Tetris with afterstate features (Bertsekas–Ioffe / Dellacherie)"),
 }

@@ -1,0 +1,126 @@
+"""``pgjax.diagnostics`` and ``HParams.discount_weighting`` against independent references: the
+exact finite-horizon ∇J of the tabular MDP (``pgjax.exact``, itself checked by enumeration in
+test_estimators.py), ``pgjax.estimators``' single-sequence γᵗ-weighted reward-to-go, numpy."""
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from pgjax import diagnostics, presets
+from pgjax import estimators as est
+from pgjax.cli import main
+from pgjax.objectives import log_probs
+from pgjax.rollout import reset, rollout
+
+
+def test_summary_statistics_match_numpy_and_the_bonferroni_bound():
+    rng = np.random.default_rng(0)
+    exact = np.array([1.0, -2.0, 0.5])
+    g = exact + rng.normal(size=(400, 3)) * np.array([1.0, 2.0, 0.5])
+    s = diagnostics.summarise(g, exact)
+    z = (g.mean(0) - exact) / (g.std(0, ddof=1) / 20.0)
+    assert s["bias_max_z"] == pytest.approx(np.max(np.abs(z)))
+    assert s["var_trace"] == pytest.approx(np.trace(np.cov(g.T)))
+    cos = g @ exact / (np.linalg.norm(g, axis=1) * np.linalg.norm(exact))
+    assert s["cosine"] == pytest.approx(cos.mean())
+    from scipy.stats import norm
+    assert diagnostics.z_bound(3, 0.01) == pytest.approx(norm.ppf(1 - 0.01 / 6))
+    assert s["unbiased"] == (np.max(np.abs(z)) < diagnostics.z_bound(3))
+    assert not diagnostics.summarise(g + 0.3, exact)["unbiased"]          # a shift of 0.3 ≫ 2/20
+    # calibration: unbiased samples are flagged at about the stated level α = 0.01 (binomial,
+    # 1,000 datasets: ≤ 25 flagged fails with probability < 1e-5 if the true rate is 0.01)
+    flagged = sum(not diagnostics.summarise(exact + rng.normal(size=(100, 3)), exact)["unbiased"]
+                  for _ in range(1000))
+    assert 0 < flagged <= 25, flagged
+
+
+def test_samples_for_cosine_interpolates_log_linearly():
+    assert diagnostics.samples_for_cosine([1, 4, 16], [0.2, 0.5, 0.8], 0.65) == pytest.approx(8.0)
+    assert diagnostics.samples_for_cosine([1, 4], [0.95, 0.99], 0.9) == 1.0
+    assert np.isnan(diagnostics.samples_for_cosine([1, 4], [0.1, 0.2], 0.9))
+
+
+def test_gamma_t_weighting_in_training_equals_the_estimator_across_episode_ends():
+    """With discount_weighting = 1 the objective's gradient is −(1/(T·B)) Σ_b of the single-sequence
+    γᵗ-weighted reward-to-go estimator, with t restarting at each episode end inside a sequence;
+    at 0 it is the unweighted one, and the two differ."""
+    gamma, T, B = 0.7, 12, 3
+    grads = {}
+    for w in (0.0, 1.0):
+        cfg = presets.make_config("tabular", "reward_to_go", gamma=gamma, discount_weighting=w, num_envs=B,
+                                  episode_length=5, num_iterations=1, eval_every=1)
+        cfg = dataclasses.replace(cfg, num_steps=T)                    # 12 steps: episodes end inside
+        theta0 = cfg.policy.init(jax.random.PRNGKey(0))
+        params = {"policy": jax.random.normal(jax.random.PRNGKey(1), theta0.shape)}
+        state = reset(cfg.env, jax.random.PRNGKey(2), B)
+        _, traj = rollout(cfg.env, cfg.policy, params["policy"], state, jax.random.PRNGKey(3), T)
+        assert float(traj.done.sum()) >= B * 2                      # two episode ends per sequence
+        obj = cfg.objective
+        extras = obj.prepare(cfg.policy, params, traj, cfg.hparams)
+        grads[w] = jax.grad(lambda p: obj.loss(cfg.policy, p, traj, extras, cfg.hparams)[0])(params)["policy"]
+
+        def reference(th):
+            lp = log_probs(cfg.policy, {"policy": th}, traj)
+            per = [est.reward_to_go_loss(lp[:, b], traj.reward[:, b], traj.done[:, b], gamma,
+                                         step_weights=est.discount_weights(traj.time[:, b].astype(jnp.float32),
+                                                                           gamma) if w else None)
+                   for b in range(B)]
+            return sum(per) / (T * B)
+        np.testing.assert_allclose(grads[w], jax.grad(reference)(params["policy"]), rtol=2e-5, atol=1e-7)
+    assert not np.allclose(grads[0.0], grads[1.0], rtol=1e-2)
+
+
+def test_discount_weighting_is_checked_and_refused_where_unused():
+    with pytest.raises(presets.ConfigError, match="discount_weighting must be in"):
+        presets.make_config("tabular", "gae", discount_weighting=2.0)
+    with pytest.raises(presets.ConfigError, match="discount_weighting is not used by reinforce"):
+        presets.make_config("tabular", "reinforce", discount_weighting=1.0)
+
+
+def test_diagnose_finds_the_bias_of_discounted_reward_to_go_and_none_in_reinforce_or_the_weighted_form():
+    """γ = 0.5, 600 estimates per N (the Bonferroni bound at α = 0.01 over 12 components: 3.34):
+    REINFORCE and γᵗ-weighted reward-to-go pass at N = 1 and 8, the common discounted reward-to-go
+    fails (its bias is O(1) of ∇J here, so its z grows like √M); N·tr Cov is flat (variance ∝ 1/N,
+    within 25%: the tr Cov estimate's own spread at M = 600 is a few %)."""
+    rows = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], ns=(1, 8), num_batches=600, gamma=0.5)
+    by = {(diagnostics.label(r), r["N"]): r for r in rows}
+    assert set(by) == {(m, n) for m in ("reinforce", "reward_to_go", "reward_to_go (γᵗ)") for n in (1, 8)}
+    for n in (1, 8):
+        assert by["reinforce", n]["unbiased"] and by["reward_to_go (γᵗ)", n]["unbiased"], by
+        assert not by["reward_to_go", n]["unbiased"] and by["reward_to_go", n]["bias_rel"] > 0.3
+    for m in ("reinforce", "reward_to_go", "reward_to_go (γᵗ)"):
+        assert by[m, 8]["n_var_trace"] == pytest.approx(by[m, 1]["n_var_trace"], rel=0.25), m
+        assert by[m, 8]["cosine"] > by[m, 1]["cosine"]
+    assert by["reward_to_go (γᵗ)", 1]["var_trace"] < by["reinforce", 1]["var_trace"]
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["--env", "hopper"], "--env hopper has no exact gradient"),
+    (["--methods", "reinforce,nope"], "unknown method 'nope'"),
+    (["--ns", "8,2"], "--ns must be ascending"),
+    (["--ns", "x"], "--ns must be comma-separated integers"),
+    (["--batches", "3"], "--batches must be >= 10"),
+    (["--gamma", "1.5"], "--gamma must be in [0, 1]"),
+    (["--methods", "time_baseline", "--ns", "1,4"], "needs N >= 2"),
+])
+def test_bad_diagnose_input_is_one_line_and_exit_2(tmp_path, capsys, argv, msg):
+    assert main(["diagnose", "--out", str(tmp_path / "d")] + argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and msg in err[0], err
+    assert not (tmp_path / "d").exists()
+
+
+def test_pgjax_diagnose_writes_rows_json_and_figure(tmp_path, capsys):
+    out = tmp_path / "d"
+    assert main(["diagnose", "--methods", "reward_to_go,gae", "--ns", "2,4", "--batches", "20", "--out", str(out),
+                 "--cache", ""]) == 0
+    rec = json.loads((out / "diagnostics.json").read_text())
+    assert [(r["method"], r["N"]) for r in rec["rows"]] == [("reward_to_go", 2), ("reward_to_go", 4),
+                                                            ("gae", 2), ("gae", 4)]
+    assert all(np.isfinite(r["var_trace"]) and -1 <= r["cosine"] <= 1 for r in rec["rows"])
+    assert (out / "diagnostics.png").stat().st_size > 10_000
+    assert len((out / "diagnostics.csv").read_text().splitlines()) == 5
+    assert "bias beyond the Bonferroni bound" in capsys.readouterr().out

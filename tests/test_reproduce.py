@@ -1,0 +1,41 @@
+"""``pgjax reproduce``: the claim table, its report and its door. The cheap claims run here; the
+whole ``--fast`` report is run by hand (BUILD_NOTES: "pgjax reproduce") — each claim's own
+reference is independent of the code it checks (scipy, jax.grad, finite differences, pgjax.exact)."""
+from pgjax import reproduce
+from pgjax.cli import main
+
+
+def test_cheap_claims_write_a_report_row_each_with_its_command(tmp_path, capsys):
+    names = ["riccati", "ddp_linear", "alg21_scale", "worked_example"]
+    assert main(["reproduce", "--fast", "--only", ",".join(names), "--out", str(tmp_path), "--cache", ""]) == 0
+    text = (tmp_path / "REPORT.md").read_text()
+    rows = [ln for ln in text.splitlines() if ln.startswith("| ") and "--only" in ln]
+    assert len(rows) == len(names)
+    for n, row in zip(names, rows):
+        assert f"`pgjax reproduce --only {n} --fast`" in row
+        assert row.count(" | ") == 6                                        # seven cells
+    verdicts = {n: r.split("**")[1] for n, r in zip(names, rows)}
+    assert verdicts == {"riccati": "holds", "ddp_linear": "holds", "alg21_scale": "erratum",
+                        "worked_example": "holds"}, verdicts
+    assert "-20.78" in text and "Checked elsewhere" in text
+    assert "every claim checked" in capsys.readouterr().out
+
+
+def test_every_claim_names_its_section_equation_and_claim():
+    for name, c in reproduce.CLAIMS.items():
+        assert c.section.startswith("§") and c.equation and c.claim and callable(c.run), name
+
+
+def test_an_unknown_claim_is_one_line_and_exit_2(tmp_path, capsys):
+    assert main(["reproduce", "--only", "riccati,nope", "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "unknown claim(s) nope" in err[0]
+    assert not (tmp_path / "r").exists()
+
+
+def test_a_failing_claim_is_reported_as_an_error_row_and_the_others_go_on(monkeypatch):
+    def broken(fast):
+        raise RuntimeError("boom")
+    monkeypatch.setitem(reproduce.CLAIMS, "broken", reproduce.Claim("§0", "none", "a broken row", broken))
+    out = reproduce.run(["broken", "riccati"], fast=True, progress=None)
+    assert [r["verdict"] for r in out] == ["error", "holds"] and "boom" in out[0]["measured"]
