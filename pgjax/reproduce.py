@@ -309,6 +309,255 @@ def ddp_pendulum(fast: bool) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
+# More rows: §11.8 finite horizon, exact critics, §11.9–11.11, Fazel et al.
+# ---------------------------------------------------------------------------------------------
+
+def _tabular_problem(T: int = 10):
+    from pgjax import exact
+    mdp = exact.random_mdp(jax.random.PRNGKey(0))
+    theta = 0.5 * jax.random.normal(jax.random.PRNGKey(3), (mdp.features.shape[-1],))
+    return mdp, theta, T
+
+
+def _visits(mdp, pi, T):
+    """p(s, t) ``[T, S]``: the state distribution at each step from p0 under the table ``pi``."""
+    P_pi = jnp.einsum("sa,sax->sx", pi, mdp.P)
+    return jax.lax.scan(lambda p, _: (p @ P_pi, p), mdp.p0, None, length=T)[1]
+
+
+def pgt_finite_horizon(fast: bool) -> dict:
+    """Eqs. 11.8.1–11.8.2 with d = (1/T) Σ_t p(s, t): the finite-horizon theorem needs a factor T
+    and a time-indexed Q_t."""
+    from pgjax import exact
+    from pgjax.policies import gibbs
+    with jax.enable_x64(True):
+        mdp, theta, T = _tabular_problem()
+        mdp = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), mdp)
+        theta = jnp.asarray(theta, jnp.float64)
+        pi = exact.policy_table(mdp, theta)
+        p = _visits(mdp, pi, T)                                      # [T, S]
+        q, _ = exact.finite_horizon_values(mdp, theta, T)            # [T, S, A]
+        S, A = mdp.r.shape
+        score = jax.vmap(lambda f: jax.vmap(lambda a: gibbs.score(theta, f, a))(jnp.arange(A)))(mdp.features)
+        g = np.asarray(exact.finite_horizon_gradient(mdp, theta, T))
+        right = np.asarray(jnp.einsum("ts,sa,sad,tsa->d", p, pi, score, q))            # Σ_t E_{p(·,t)}[s·Q_t]
+        d = p.mean(0)
+        as_printed = np.asarray(jnp.einsum("s,sa,sad,sa->d", d, pi, score, q[0]))      # E_d[s·Q], Q = Q_0
+        rel = lambda a: float(np.linalg.norm(a - g) / np.linalg.norm(g))
+        timed = np.asarray(jnp.einsum("ts,sa,sad,tsa->d", p, pi, score, q)) / T        # E_d with Q_t: ∇J/T
+    return dict(reference="exact ∇J of the finite-horizon tabular MDP (T = 10), float64",
+                measured=f"Σ_t E_(s~p(·,t)) E_π[∇log π · Q_t] vs ∇J: rel. error {rel(right):.1e}; as printed "
+                         f"(d = (1/T)Σ_t p(s,t), one Q = Q_0): rel. error {rel(as_printed):.2f}; with Q_t but "
+                         f"no factor T: ratio {float(timed @ g / (g @ g)):.4f} (1/T = {1 / T:.1f})",
+                verdict=ERRATUM if rel(right) < 1e-10 and rel(as_printed) > 0.05 else FAILS,
+                note="Finite horizon: ∇J = Σ_t Σ_s p(s,t) Σ_a π(a|s) ∇log π(a|s) Q_t(s,a) = T·E_{t,s}[…] with "
+                     "t uniform; with d = (1/T)Σ_t p(s,t) the expectation needs the factor T and Q must carry "
+                     "the time index (the discounted infinite-horizon form, d_γ and Q^π, is Eq. 11.8.1 as "
+                     "written up to (1 − γ)⁻¹: `pgjax.exact.policy_gradient_theorem`).")
+
+
+def exact_critics_unbiased(fast: bool) -> dict:
+    """GAE(λ = 1) with the exact V_t and actor-critic with the exact Q_t are unbiased for ∇J."""
+    from pgjax import diagnostics, exact
+    from pgjax import estimators as est
+    from pgjax.policies import gibbs
+    mdp, theta, T = _tabular_problem()
+    M = 10000 if fast else 40000
+    q, v = exact.finite_horizon_values(mdp, theta, T)
+    S = mdp.p0.shape[0]
+
+    def one(k):
+        k0, k = jax.random.split(k)
+
+        def step(s, kk):
+            ka, ks = jax.random.split(kk)
+            a = gibbs.sample(theta, mdp.features[s], ka)
+            s2 = jax.random.choice(ks, S, p=mdp.P[s, a])
+            return s2, (s, a, mdp.r[s, a], s2)
+        _, (s, a, r, s2) = jax.lax.scan(step, jax.random.choice(k0, S, p=mdp.p0), jax.random.split(k, T))
+        t = jnp.arange(T)
+        v_t = v[t, s]
+        v_next = jnp.where(t < T - 1, v[jnp.minimum(t + 1, T - 1), s2], 0.0)
+        adv = est.gae_advantages(r, v_t, v_next, jnp.zeros(T), jnp.zeros(T).at[-1].set(1.0), 1.0, 1.0)
+        lp = lambda th: jax.vmap(lambda s_, a_: gibbs.log_prob(th, mdp.features[s_], a_))(s, a)
+        g_gae = -jax.grad(lambda th: est.actor_critic_loss(lp(th), adv))(theta)
+        g_q = -jax.grad(lambda th: est.q_actor_critic_loss(lp(th), q[t, s, a]))(theta)
+        return g_gae, g_q
+    g_gae, g_q = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(4), M))
+    g = exact.finite_horizon_gradient(mdp, theta, T)
+    a, b = diagnostics.summarise(g_gae, g), diagnostics.summarise(g_q, g)
+    return dict(reference=f"exact ∇J (T = 10); Bonferroni bound |z| < {a['z_bound']:.2f}",
+                measured=f"M = {M} episodes: GAE(λ = 1, exact V_t) max |z| {a['bias_max_z']:.2f}, tr Cov "
+                         f"{a['var_trace']:.3g}; actor-critic (exact Q_t) max |z| {b['bias_max_z']:.2f}, "
+                         f"tr Cov {b['var_trace']:.3g}",
+                verdict=_verdict(a["unbiased"] and b["unbiased"]))
+
+
+def correlated_features(fast: bool) -> dict:
+    """§11.9: 100 copies of one feature make the vanilla step on its effective weight 100× larger;
+    the natural step (§11.10) is the same under both parameterisations."""
+    from pgjax import natural
+    with jax.enable_x64(True):
+        key = jax.random.PRNGKey(0)
+        n, A = 256, 10
+        f = jnp.stack([jax.random.poisson(key, 3.0, (n, A)).astype(jnp.float64),
+                       jax.random.randint(jax.random.fold_in(key, 1), (n, A), 0, 20).astype(jnp.float64)], -1)
+        reward = -f[..., 0] - 0.5 * f[..., 1]
+        C = 100
+        g_feat = jnp.concatenate([jnp.repeat(f[..., :1], C, -1), f[..., 1:]], -1)     # [n, A, 101]
+        J = lambda w, ff: jnp.mean(jnp.sum(jax.nn.softmax(ff @ w) * reward, -1))
+        eff = lambda phi: jnp.array([jnp.sum(phi[:C]), phi[C]])
+        w0, phi0 = jnp.array([-0.1, -0.05]), jnp.concatenate([jnp.full((C,), -0.1 / C), jnp.array([-0.05])])
+        gw, gphi = jax.grad(J)(w0, f), jax.grad(J)(phi0, g_feat)
+        ratio = float(eff(gphi)[0] / gw[0])
+        dist = lambda th, ff: ff @ th
+        steps = []
+        for th, ff, gr in ((w0, f, gw), (phi0, g_feat, gphi)):
+            fvp = natural.kl_fvp(dist, th, ff)
+            Fm = jax.vmap(fvp)(jnp.eye(th.shape[0]))
+            steps.append(jnp.linalg.pinv(Fm, rtol=1e-10) @ gr)
+        diff = float(jnp.max(jnp.abs(steps[0] - eff(steps[1]))) / jnp.max(jnp.abs(steps[0])))
+    return dict(reference="§11.9: ×100 (the number of copies); §11.10: the natural step does not depend on it",
+                measured=f"vanilla step on the effective holes weight: ×{ratio:.3f}; natural steps (pseudo-inverse "
+                         f"of the exact Fisher, float64) in effective weights differ by {diff:.1e} (relative)",
+                verdict=_verdict(abs(ratio - C) < 1e-6 * C and diff < 1e-6))
+
+
+def cg_early_stopping(fast: bool) -> dict:
+    """§11.10: each CG iteration on (F + δI) x = g lowers the error in the F-norm (what CG minimises);
+    the residual falls overall but not monotonically, so early stopping trades accuracy for products."""
+    from pgjax import natural
+    from pgjax.networks import mlp_apply, mlp_init
+    key = jax.random.PRNGKey(0)
+    obs = jax.random.normal(key, (512, 8))
+    params = mlp_init(jax.random.fold_in(key, 1), (8, 16, 6))
+    dist = lambda p, o: mlp_apply(p, o)
+    fvp = natural.kl_fvp(dist, params, obs, damping=1e-3)
+    flat = lambda t: ravel_pytree(t)[0]
+    g = jax.tree.map(lambda x: jax.random.normal(jax.random.fold_in(key, 2), x.shape), params)
+    unravel = ravel_pytree(params)[1]
+    Fm = jax.vmap(lambda e: flat(fvp(unravel(e))))(jnp.eye(flat(params).size))
+    x_star = jnp.linalg.solve(Fm, flat(g))
+    res, err = {}, {}
+    for k in (1, 2, 5, 10, 20, 50, 100):
+        x = flat(natural.natural_gradient(g, fvp, cg_iters=k, tol=1e-30))
+        res[k] = float(jnp.linalg.norm(Fm @ x - flat(g)) / jnp.linalg.norm(flat(g)))
+        e = x - x_star
+        err[k] = float(jnp.sqrt(e @ Fm @ e / (x_star @ Fm @ x_star)))
+    ks = list(err)
+    mono = all(err[a] >= err[b] * (1 - 1e-4) for a, b in zip(ks[:-1], ks[1:]))
+    return dict(reference=f"the dense solve of (F + δI) x = g (δ = 1e-3, P = {flat(params).size}, exact F by jvp)",
+                measured="relative F-norm error after " + ", ".join(f"{k}: {v:.2g}" for k, v in err.items())
+                         + " iterations; residual " + ", ".join(f"{v:.2g}" for v in res.values()),
+                verdict=_verdict(mono and err[100] < 0.1 * err[1]),
+                note="CG minimises the F-norm of the error over a growing Krylov space, so that error never "
+                     "rises; the residual may (it did here between 1 and 2 iterations). Return vs CG "
+                     "iterations in training is not measured (CG's iteration count is not a setting yet).")
+
+
+def fazel_lqr(fast: bool) -> dict:
+    """Fazel et al. (2018): exact natural gradient and Gauss–Newton (policy iteration) converge to K*."""
+    from pgjax import lqr
+    with jax.enable_x64(True):
+        s = lqr.double_integrator()
+        A, B, Q, R, S0, K0 = (jnp.asarray(x) for x in (s.A, s.B, s.Q, s.R, s.sigma0, s.K0))
+        K_star, _ = lqr.infinite_horizon(A, B, Q, R)
+        it = {}
+        for name, direction, step, n in (("gradient", lqr.policy_gradient, lqr.gradient_step_size, 3000),
+                                          ("natural", lqr.natural_policy_gradient, lqr.natural_step_size, 300),
+                                          ("Gauss-Newton", lqr.gauss_newton_step, 1.0, 30)):
+            _, errs = lqr.optimise_policy(direction, A, B, Q, R, K0, S0, step, n, K_star)
+            it[name] = lqr.iterations_to_tolerance(np.asarray(errs), 1e-8)
+    ok = all(v > 0 for v in it.values()) and it["Gauss-Newton"] <= it["natural"] < it["gradient"]
+    return dict(reference="K* of the DARE (pgjax.lqr.infinite_horizon, checked against scipy in `riccati`)",
+                measured="iterations to ‖K − K*‖/‖K*‖ ≤ 1e-8 from K0 (double integrator): "
+                         + ", ".join(f"{k} {v}" for k, v in it.items()),
+                verdict=_verdict(ok))
+
+
+def cpi_bound(fast: bool) -> dict:
+    """§11.11: every CPI step improves J by at least the Kakade–Langford bound; with noisy Q̂,
+    approximate policy iteration (α = 0) lowers J on some steps and conservative steps do not."""
+    from pgjax import cpi
+    from pgjax.exact import random_mdp
+    seeds, iters = (4, 30) if fast else (20, 100)
+    with jax.enable_x64(True):
+        keys = jax.random.split(jax.random.PRNGKey(0), seeds)
+        mdps = jax.jit(jax.vmap(lambda k: random_mdp(k, 10, 4, dtype=jnp.float64)))(keys)
+        pi0 = jnp.full((10, 4), 0.25, jnp.float64)
+        run = jax.jit(jax.vmap(jax.vmap(lambda k, m, a: cpi.run_cpi(k, m, pi0, a, 0.9, iters, cpi.noisy_q(0.3)),
+                                        (0, 0, None)), (None, None, 0)))
+        res = run(jax.random.split(jax.random.PRNGKey(1), seeds), mdps, jnp.array([0.0, 0.9]))
+        dJ = np.diff(np.asarray(res.J), axis=-1)
+        bound_ok = np.mean(dJ >= np.asarray(res.bound) - 1e-9, axis=(1, 2))
+        down = np.mean(dJ < -1e-12, axis=(1, 2))
+    return dict(reference="Kakade & Langford (2002), Thm 4.1: ΔJ ≥ the bound on every step",
+                measured=f"{seeds} MDPs × {iters} steps, Q̂ = Q + 0.3·N(0, 1): steps meeting the bound: API "
+                         f"{bound_ok[0]:.2f}, CPI (α = 0.9) {bound_ok[1]:.2f}; steps lowering J: API {down[0]:.2f}, "
+                         f"CPI {down[1]:.2f}",
+                verdict=_verdict(bound_ok.min() == 1.0 and down[1] < down[0]))
+
+
+EXPERIMENTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments")
+
+
+def load_module(name: str, path: str):
+    """A Python file imported as a fresh module named ``name``."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def load_experiment(name: str):
+    """``experiments/<name>.py`` of the repository as a module (the scripts are not a package; their
+    ``import common`` is served by ``experiments/common.py``, loaded once under that name)."""
+    import sys
+    path = os.path.join(EXPERIMENTS, f"{name}.py")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"{path} not found: this claim runs the repository's experiments/ scripts "
+                                "(clone the repository and install it with `make demo`)")
+    common = sys.modules.get("common")
+    if common is None:
+        sys.modules["common"] = load_module("common", os.path.join(EXPERIMENTS, "common.py"))
+    elif os.path.realpath(common.__file__) != os.path.realpath(os.path.join(EXPERIMENTS, "common.py")):
+        raise RuntimeError(f"a module named 'common' from {common.__file__} is already imported")
+    return load_module(name, path)
+
+
+def tetris_natural_gradient(fast: bool) -> dict:
+    """§11.10 (Kakade 2001): on Tetris the natural gradient far outpaces the vanilla one on the same
+    samples; on the 10×20 board with uncapped games it reaches Kakade's ≈ 6,800 lines per game."""
+    import tempfile
+    tpg = load_experiment("tetris_policy_gradient")
+    with tempfile.TemporaryDirectory() as tmp:
+        if fast:
+            argv = ["--height", "10", "--updates", "30", "--eval-every", "15", "--eval-games", "16", "--out", tmp]
+        else:
+            argv = ["--height", "20", "--max-pieces", "0", "--updates", "300", "--eval-every", "50",
+                    "--eval-games", "16", "--final-eval-games", "128", "--out", tmp]
+        import contextlib
+        import io
+        with contextlib.redirect_stdout(io.StringIO()):    # the script's own tables: not the report's
+            r = tpg.main(argv)
+    van, nat = r["vanilla"], r["natural"]
+    finite = all(np.all(np.isfinite(x)) for x in (van["lines"], nat["lines"], van["theta"], nat["theta"]))
+    if fast:
+        v, n = float(van["lines"][-1]), float(nat["lines"][-1])
+        return dict(reference="Kakade (2001): the natural gradient improves where the vanilla one stalls",
+                    measured=f"10×10, games capped at 1,000 pieces, 30 updates of 6,400 placements, greedy "
+                             f"lines/game over 16 games: vanilla {v:.1f}, natural {n:.1f} (from {van['lines'][0]:.1f})",
+                    verdict=_verdict(finite and n > 2 * v))
+    fv, fn = van["final_eval"], nat["final_eval"]
+    return dict(reference="Kakade (2001): ≈ 6,800 lines/game on 10×20 with the natural gradient",
+                measured=f"10×20 uncapped, 300 updates, final θ over 128 fresh games: natural {fn['mean']:,.0f} ± "
+                         f"{fn['se']:,.0f}, vanilla {fv['mean']:,.0f} ± {fv['se']:,.0f} (one seed; seeds 0–4 range "
+                         "5,947–10,284 in BUILD_NOTES)",
+                verdict=_verdict(finite and fn["mean"] > 6800 / 2 and fn["mean"] > 5 * fv["mean"]))
+
+
+# ---------------------------------------------------------------------------------------------
 
 CLAIMS: Dict[str, Claim] = {
     "backprop": Claim("§11.1–11.2", "Eqs. 11.2.1–11.2.3",
@@ -332,18 +581,29 @@ CLAIMS: Dict[str, Claim] = {
                         "on a linear-quadratic problem one DDP/iLQR iteration is Riccati", ddp_linear_is_riccati),
     "ddp_pendulum": Claim("§11.3", "DDP / iLQR (Tassa et al. 2012)",
                           "DDP and iLQR solve a nonlinear swing-up", ddp_pendulum),
+    "pgt_finite_horizon": Claim("§11.8", "Eqs. 11.8.1–11.8.2",
+                                "∇J = E_{s~d, a~π}[∇log π · Q] with d = (1/T) Σ_t p(s, t)", pgt_finite_horizon),
+    "exact_critics": Claim("§11.8", "Eqs. 11.8.2–11.8.8, GAE (Schulman et al. 2016)",
+                           "GAE(λ = 1) and actor-critic with exact critics are unbiased", exact_critics_unbiased),
+    "correlated_features": Claim("§11.9–11.10", "Eqs. 11.10.7–11.10.10",
+                                 "duplicated features scale the vanilla step ×100; the natural step is invariant",
+                                 correlated_features),
+    "cg": Claim("§11.10", "conjugate gradient on F x = g", "early-stopped CG trades residual for iterations",
+                cg_early_stopping),
+    "fazel_lqr": Claim("§11.3, §11.10", "Fazel et al. 2018",
+                       "natural gradient and Gauss–Newton converge to the LQR optimum", fazel_lqr),
+    "cpi_bound": Claim("§11.11", "Kakade & Langford 2002, Thm 4.1",
+                       "CPI's steps improve J by at least the bound", cpi_bound),
+    "tetris_npg": Claim("§11.10", "Eqs. 11.10.11–11.10.12 (Kakade 2001)",
+                        "the natural gradient learns Tetris far faster than the vanilla gradient",
+                        tetris_natural_gradient),
 }
 """The claim table: ``pgjax reproduce --only`` names, REPORT.md rows and the README derive from it."""
 
 NOT_YET = (
-    ("§11.9", "the 100× vanilla step under duplicated features; the natural step's invariance",
-     "python experiments/correlated_features.py"),
-    ("§11.10", "CG early stopping: residual and return vs CG iterations", "python benchmarks/fisher.py"),
-    ("§11.10", "NPG vs vanilla on Tetris (Kakade's ≈ 6,800 lines)", "python experiments/tetris_policy_gradient.py"),
-    ("§11.11", "CPI vs approximate policy iteration; the Kakade–Langford bound", "python experiments/cpi.py"),
-    ("§11.3", "Fazel et al.'s natural gradient and Gauss–Newton on LQR", "python experiments/lqr_riccati.py"),
-    ("§11.8", "GAE(λ = 1) and actor-critic with the exact critic are unbiased",
-     "pytest tests/test_estimators.py -k unbiased"),
+    ("§11.10", "return vs CG iterations in training", "not measured yet"),
+    ("§11.6", "the expansion's r(s_T, a_T) index (T − 1); ∇log(πQ) for ∇log π · Q (Eqs. 11.8.2–11.8.7); "
+              "the softmax denominator's f(s, a) for f(s, a′) (§11.8)", "notation errata: BUILD_NOTES"),
 )
 """Claims checked elsewhere (experiments, tests, BUILD_NOTES) and not yet rows of the report."""
 
