@@ -393,17 +393,21 @@ def exact_critics_unbiased(fast: bool) -> dict:
                 verdict=_verdict(a["unbiased"] and b["unbiased"]))
 
 
+def _placements(n: int = 256, A: int = 10):
+    """A one-step placement problem (float64; call under enable_x64): features (holes, height) of A
+    placements in n states, mean reward −holes − ½·height, and the number of holes copies (100)."""
+    key = jax.random.PRNGKey(0)
+    f = jnp.stack([jax.random.poisson(key, 3.0, (n, A)).astype(jnp.float64),
+                   jax.random.randint(jax.random.fold_in(key, 1), (n, A), 0, 20).astype(jnp.float64)], -1)
+    return f, -f[..., 0] - 0.5 * f[..., 1], 100
+
+
 def correlated_features(fast: bool) -> dict:
     """§11.9: 100 copies of one feature make the vanilla step on its effective weight 100× larger;
     the natural step (§11.10) is the same under both parameterisations."""
     from pgjax import natural
     with jax.enable_x64(True):
-        key = jax.random.PRNGKey(0)
-        n, A = 256, 10
-        f = jnp.stack([jax.random.poisson(key, 3.0, (n, A)).astype(jnp.float64),
-                       jax.random.randint(jax.random.fold_in(key, 1), (n, A), 0, 20).astype(jnp.float64)], -1)
-        reward = -f[..., 0] - 0.5 * f[..., 1]
-        C = 100
+        f, reward, C = _placements()
         g_feat = jnp.concatenate([jnp.repeat(f[..., :1], C, -1), f[..., 1:]], -1)     # [n, A, 101]
         J = lambda w, ff: jnp.mean(jnp.sum(jax.nn.softmax(ff @ w) * reward, -1))
         eff = lambda phi: jnp.array([jnp.sum(phi[:C]), phi[C]])
@@ -498,6 +502,78 @@ def cpi_bound(fast: bool) -> dict:
                 verdict=_verdict(bound_ok.min() == 1.0 and down[1] < down[0]))
 
 
+def notation_errata(fast: bool) -> dict:
+    """Three notational slips, each checked numerically: §11.6's expansion ends with r(s_T, a_T);
+    §11.8's softmax denominator sums exp θᵀf(s, a) over a′; Eqs. 11.8.2–11.8.7 write ∇log(π·Q)."""
+    from pgjax import estimators as est
+    from pgjax.policies import gibbs
+    key = jax.random.PRNGKey(0)
+    T, A, d = 12, 4, 3
+    feats = jax.random.normal(key, (T, A, d))
+    acts = jax.random.randint(jax.random.fold_in(key, 1), (T,), 0, A)
+    rew = jax.random.normal(jax.random.fold_in(key, 2), (T,))
+    theta = jax.random.normal(jax.random.fold_in(key, 3), (d,))
+    lp = lambda th: jax.vmap(gibbs.log_prob, (None, 0, 0))(th, feats, acts)
+    scores = jax.jacrev(lp)(theta)                                           # [T, d]
+    traces = jnp.cumsum(scores, 0)                                           # e_t = Σ_{t'≤t} ∇log π_t'
+    expansion = jnp.sum(rew[:, None] * traces, 0)                            # Σ_t r(s_t, a_t)·e_t, t ≤ T − 1
+    rtg = -jax.grad(lambda th: est.reward_to_go_loss(lp(th), rew, jnp.zeros(T)))(theta)
+    e1 = float(jnp.linalg.norm(expansion - rtg) / jnp.linalg.norm(rtg))
+    f = jnp.array([[3.0], [1.0]])                                           # §11.8's example, θ = 1
+    printed_pi = jnp.exp(f[0] @ jnp.ones(1)) / jnp.sum(jnp.exp(f[0] @ jnp.ones(1)) * jnp.ones(2))
+    right_pi = jax.nn.softmax(f @ jnp.ones(1))[0]
+    q = jnp.array([1.0, 100.0])
+    pi = jax.nn.softmax(f @ jnp.ones(1))
+    sg = jax.lax.stop_gradient
+    printed_g = jax.grad(lambda th: jnp.sum(sg(pi) * jnp.log(jax.nn.softmax(f @ th) * q)))(jnp.ones(1))
+    right_g = jax.grad(lambda th: jnp.sum(sg(pi * q) * jax.nn.log_softmax(f @ th)))(jnp.ones(1))
+    ok = e1 < 1e-5 and abs(float(printed_pi) - 0.5) < 1e-6 and abs(float(printed_g[0])) < 1e-5
+    return dict(reference="the lecture's own results: Δ_T = reward-to-go form; π(a₀|s) ≈ 0.88; ∇̃J ≈ −20.79",
+                measured=f"(a) Σ_(t≤T−1) r_t·e_t vs reward-to-go: rel. error {e1:.1e} (the last term is "
+                         f"r(s_(T−1), a_(T−1))); (b) with f(s, a) in the denominator π(a₀|s) = {float(printed_pi):.2f} "
+                         f"for every θ (with f(s, a′): {float(right_pi):.2f}); (c) E_π[∇log(π·Q)] = "
+                         f"{float(printed_g[0]):.1e} for a fixed critic (E_π[∇log π · Q] = {float(right_g[0]):.2f})",
+                verdict=ERRATUM if ok else FAILS,
+                note="§11.6: the expansion's last term is Σ_(t=0)^(T−1) ∇log π(a_t|s_t) r(s_(T−1), a_(T−1)); "
+                     "§11.8: π(a|s) = exp θᵀf(s, a) / Σ_a′ exp θᵀf(s, a′); Eqs. 11.8.2–11.8.7: "
+                     "∇_θ log π_θ(a|s) · Q(s, a) (as a product; ∇log(π·Q) = ∇log π for a critic that does not "
+                     "depend on θ, whose expectation is 0 by Eq. 11.8.5).")
+
+
+def cg_in_training(fast: bool) -> dict:
+    """§11.10: natural steps with k CG iterations on the duplicated-feature placement problem (101
+    parameters, an ill-conditioned Fisher): the return after a fixed number of KL-normalised steps
+    rises with k, at k Fisher-vector products per step (k = 1 is the KL-normalised vanilla step)."""
+    from pgjax import natural
+    with jax.enable_x64(True):
+        f, reward, C = _placements()
+        g_feat = jnp.concatenate([jnp.repeat(f[..., :1], C, -1), f[..., 1:]], -1)     # [n, A, 101]
+        J = lambda w: jnp.mean(jnp.sum(jax.nn.softmax(g_feat @ w) * reward, -1))
+        dist = lambda th, ff: ff @ th
+        phi0 = jnp.concatenate([jnp.full((C,), -0.1 / C), jnp.array([-0.05])])
+        steps = 20 if fast else 60
+
+        @functools.partial(jax.jit, static_argnums=1)
+        def train(phi, k):
+            def one(p, _):
+                fvp = natural.kl_fvp(dist, p, g_feat, damping=1e-6)
+                return p + natural.trust_region_step(jax.grad(J)(p), fvp, 0.01, k), J(p)
+            return jax.lax.scan(one, phi, None, length=steps)
+        out = {k: float(J(train(phi0, k)[0])) for k in (1, 2, 3, 10)}
+        j0 = float(J(phi0))
+    ks = list(out)
+    ok = all(out[a] <= out[b] + 1e-9 for a, b in zip(ks[:-1], ks[1:])) and out[ks[-1]] > out[ks[0]]
+    return dict(reference=f"the exact objective J by enumeration (J(φ0) = {j0:.3f}; higher is better)",
+                measured=f"J after {steps} steps of KL 0.01 with k CG iterations: "
+                         + ", ".join(f"k = {k}: {v:.4f}" for k, v in out.items()),
+                verdict=_verdict(ok),
+                note="Here the Fisher has rank 2 (the softmax sees only the effective weights), so CG is exact "
+                     "from k = 2; k = 1 is the KL-normalised vanilla step, which the duplicated feature "
+                     "distorts. On the tabular MDP (12 parameters, a Fisher near a multiple of the identity on the "
+                     "gradient's span) the number of CG iterations made no difference to NPG's return "
+                     "(k = 1, 2, 4, 12: 5.064, 5.049, 5.049, 5.049 ± 0.012 after 10 updates, 8 seeds).")
+
+
 EXPERIMENTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments")
 
 
@@ -590,10 +666,14 @@ CLAIMS: Dict[str, Claim] = {
                                  correlated_features),
     "cg": Claim("§11.10", "conjugate gradient on F x = g", "early-stopped CG trades residual for iterations",
                 cg_early_stopping),
+    "cg_training": Claim("§11.10", "Eq. 11.10.12 with CG (Schulman et al. 2015)",
+                         "early-stopped CG trades return for Fisher-vector products", cg_in_training),
     "fazel_lqr": Claim("§11.3, §11.10", "Fazel et al. 2018",
                        "natural gradient and Gauss–Newton converge to the LQR optimum", fazel_lqr),
     "cpi_bound": Claim("§11.11", "Kakade & Langford 2002, Thm 4.1",
                        "CPI's steps improve J by at least the bound", cpi_bound),
+    "notation": Claim("§11.6, §11.8", "the §11.6 expansion; §11.8 softmax; Eqs. 11.8.2–11.8.7",
+                      "three notational slips, each checked against the lecture's own numbers", notation_errata),
     "tetris_npg": Claim("§11.10", "Eqs. 11.10.11–11.10.12 (Kakade 2001)",
                         "the natural gradient learns Tetris far faster than the vanilla gradient",
                         tetris_natural_gradient),
@@ -601,9 +681,10 @@ CLAIMS: Dict[str, Claim] = {
 """The claim table: ``pgjax reproduce --only`` names, REPORT.md rows and the README derive from it."""
 
 NOT_YET = (
-    ("§11.10", "return vs CG iterations in training", "not measured yet"),
-    ("§11.6", "the expansion's r(s_T, a_T) index (T − 1); ∇log(πQ) for ∇log π · Q (Eqs. 11.8.2–11.8.7); "
-              "the softmax denominator's f(s, a) for f(s, a′) (§11.8)", "notation errata: BUILD_NOTES"),
+    ("§11.1–11.3", "Eq. 11.1.12 writes (∂y₂/∂y)ᵀ for (∂y₂/∂x)ᵀ; Eq. 11.1.6 is garbled; the x_(T−2) step has "
+                   "a spurious 2; the final recursion's R_t should be R", "notation errata: BUILD_NOTES "
+                   "\"Back-propagation and LQR\" (the gradients they describe are the `backprop`, `lqr_gradient` "
+                   "and `riccati` rows)"),
 )
 """Claims checked elsewhere (experiments, tests, BUILD_NOTES) and not yet rows of the report."""
 
