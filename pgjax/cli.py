@@ -557,6 +557,7 @@ def reproduce_command(a) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     _set_cache(a.cache)
+    os.makedirs(a.out, exist_ok=True)
     v = io.package_versions()
     header = (f"Written by `pgjax reproduce{' --fast' if a.fast else ''}` "
               f"(pgjax {v.get('pgjax')}, jax {v.get('jax')}). "
@@ -568,8 +569,9 @@ def reproduce_command(a) -> int:
         print(line, flush=True)
     try:
         for n in names:
-            done += reproduce.run([n], a.fast, progress=lambda line: progress(f"[{len(done) + 1}/{len(names)}]"
-                                                                             + line.split("]", 1)[1]))
+            done += reproduce.run([n], a.fast, out=a.out,
+                                  progress=lambda line: progress(f"[{len(done) + 1}/{len(names)}]"
+                                                                 + line.split("]", 1)[1]))
             reproduce.write(a.out, done, a.fast, header)
     except KeyboardInterrupt:
         print(f"pgjax: interrupted; {len(done)} finished rows in {a.out}/REPORT.md", file=sys.stderr)

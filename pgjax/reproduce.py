@@ -28,7 +28,14 @@ class Claim(NamedTuple):
     section: str
     equation: str
     claim: str
-    run: Callable[[bool], dict]   # fast -> {"reference", "measured", "verdict"[, "figure", "note"]}
+    run: Callable[..., dict]   # (fast, out) -> {"reference", "measured", "verdict"[, "figure", "note"]}
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
 
 
 def _verdict(ok: bool) -> str:
@@ -39,7 +46,7 @@ def _verdict(ok: bool) -> str:
 # §11.1–11.3: back-propagation, the LQR gradient, Riccati from gradients
 # ---------------------------------------------------------------------------------------------
 
-def backprop_modules(fast: bool) -> dict:
+def backprop_modules(fast: bool, out: str = "") -> dict:
     """The module sweep of Eqs. 11.2.1–11.2.3 (``pgjax.backprop.mlp_loss_and_grad``) vs ``jax.grad``."""
     from pgjax import backprop
     from pgjax.networks import mlp_init
@@ -66,7 +73,7 @@ def backprop_modules(fast: bool) -> dict:
                 verdict=_verdict(worst < 1e-5))
 
 
-def lqr_open_loop_gradient(fast: bool) -> dict:
+def lqr_open_loop_gradient(fast: bool, out: str = "") -> dict:
     """The adjoint (back-propagated) open-loop LQR gradient vs jax.grad and central differences."""
     from pgjax import lqr
     with jax.enable_x64(True):
@@ -88,7 +95,7 @@ def lqr_open_loop_gradient(fast: bool) -> dict:
                 verdict=_verdict(e_ad < 1e-12 and e_fd < 1e-6))
 
 
-def riccati_from_gradients(fast: bool) -> dict:
+def riccati_from_gradients(fast: bool, out: str = "") -> dict:
     """Gains from zeroing autodiff gradients of the cost-to-go equal the Riccati recursion; the
     recursion's fixed point is scipy's DARE solution."""
     import scipy.linalg as sla
@@ -122,7 +129,7 @@ def _rows(env, methods, ns, batches, **kw):
 MC = ("reinforce", "reward_to_go", "baseline", "time_baseline", "eligibility")
 
 
-def unbiased_estimators(fast: bool) -> dict:
+def unbiased_estimators(fast: bool, out: str = "") -> dict:
     """REINFORCE, reward-to-go, a learned-V baseline, the time baseline and Alg. 21 (×T) are
     unbiased for ∇J of the finite-horizon tabular MDP (γ = 1)."""
     M = 400 if fast else 2000
@@ -135,7 +142,7 @@ def unbiased_estimators(fast: bool) -> dict:
                 verdict=_verdict(all(rows[m, 4]["unbiased"] for m in MC)))
 
 
-def variance_ordering(fast: bool) -> dict:
+def variance_ordering(fast: bool, out: str = "") -> dict:
     """Reward-to-go has less variance than the total return, and a baseline less than reward-to-go."""
     M = 400 if fast else 2000
     rows = _rows("tabular", ("reinforce", "reward_to_go", "time_baseline"), (4,), M)
@@ -148,7 +155,7 @@ def variance_ordering(fast: bool) -> dict:
                 verdict=_verdict(ok))
 
 
-def worked_example(fast: bool) -> dict:
+def worked_example(fast: bool, out: str = "") -> dict:
     """§11.8's two-action example: at θ = 1 the gradient is ≈ −20.79."""
     from pgjax.envs import bandit_exact_gradient, make
     M = 2000 if fast else 20000
@@ -160,18 +167,24 @@ def worked_example(fast: bool) -> dict:
                 verdict=_verdict(abs(g + 20.79) < 0.01 and r["unbiased"]))
 
 
-def discounted_reward_to_go_bias(fast: bool) -> dict:
+def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
     """With γ < 1 the common Σ_t ∇log π_t G_t is biased for ∇J_γ; weighting by γᵗ removes it."""
     M = 600 if fast else 3000
-    rows = _rows("tabular", ("reward_to_go",), (8,), M, gamma=0.5)
+    from pgjax import diagnostics
+    listed = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], (2, 8, 32), M, gamma=0.5)
+    rows = {(diagnostics.label(r), r["N"]): r for r in listed}
     c, w = rows["reward_to_go", 8], rows["reward_to_go (γᵗ)", 8]
+    figure = None
+    if out:
+        figure = "gamma_t_bias.png"
+        diagnostics.plot(listed, os.path.join(out, figure), f"tabular, γ = 0.5, {M} estimates per N")
     return dict(reference="Nota & Thomas (2020): the common estimator is not the gradient of any objective",
                 measured=f"γ = 0.5, N = 8, M = {M}: common max |z| {c['bias_max_z']:.1f}, relative bias "
                          f"{c['bias_rel']:.2f}; γᵗ-weighted max |z| {w['bias_max_z']:.2f} (bound {w['z_bound']:.2f})",
-                verdict=_verdict(not c["unbiased"] and w["unbiased"]))
+                verdict=_verdict(not c["unbiased"] and w["unbiased"]), figure=figure)
 
 
-def eligibility_trace_scale(fast: bool) -> dict:
+def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
     """Alg. 21 as printed: its Δ estimates ∇J / T, not ∇J."""
     from pgjax import estimators as est
     from pgjax import exact
@@ -207,7 +220,7 @@ def eligibility_trace_scale(fast: bool) -> dict:
 # §11.10: the KL's quadratic model
 # ---------------------------------------------------------------------------------------------
 
-def kl_quadratic(fast: bool) -> dict:
+def kl_quadratic(fast: bool, out: str = "") -> dict:
     """KL(π_θ ‖ π_{θ+Δθ}) ≈ ½ΔθᵀFΔθ (the lecture's Eq. 11.10.9 omits the ½)."""
     from pgjax import natural
     key = jax.random.PRNGKey(0)
@@ -242,7 +255,7 @@ def _quad_final(x):
     return jnp.zeros(())
 
 
-def ddp_linear_is_riccati(fast: bool) -> dict:
+def ddp_linear_is_riccati(fast: bool, out: str = "") -> dict:
     """On a linear system with quadratic cost one iLQR (and DDP) iteration is the Riccati solution."""
     from pgjax import ddp, lqr
     with jax.enable_x64(True):
@@ -281,7 +294,7 @@ def _upright(x):
     return 100.0 * ((x[0] - jnp.pi) ** 2 + x[1] ** 2)
 
 
-def ddp_pendulum(fast: bool) -> dict:
+def ddp_pendulum(fast: bool, out: str = "") -> dict:
     """iLQR and DDP swing a pendulum up and reach the optimum of an independent solver."""
     from scipy.optimize import minimize
 
@@ -293,19 +306,32 @@ def ddp_pendulum(fast: bool) -> dict:
         f = jax.jit(jax.value_and_grad(lambda v: ddp.total_cost(_pendulum, _effort, _upright, x0, v.reshape(T, 1))))
         ref = minimize(lambda v: tuple(np.asarray(a, np.float64) for a in f(jnp.asarray(v))), np.zeros(T),
                        jac=True, method="L-BFGS-B", options=dict(maxiter=5000, gtol=1e-10))
-        res = {}
+        res, curves = {}, {}
         for so in (False, True):
             sol = ddp.solve(_pendulum, _effort, _upright, x0, u0, num_iterations=60, second_order=so)
             c = np.asarray(sol.cost)
+            curves["DDP" if so else "iLQR"] = c
             res["DDP" if so else "iLQR"] = (float(c[-1]), int(np.argmax(c <= c[-1] * 1.001)),
                                             bool(np.all(np.diff(c) <= 1e-12)), float(c[0]))
     best = float(ref.fun)
     ok = all(abs(c - best) < 1e-4 * best and mono for c, _, mono, _ in res.values())
+    figure = None
+    if out:
+        figure = "ddp_pendulum.png"
+        plt = _pyplot()
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        for k, c in curves.items():
+            ax.semilogy(np.maximum(c - best, 1e-12), label=k)
+        ax.set(xlabel="iteration", ylabel="cost − L-BFGS-B optimum", title="pendulum swing-up, T = 100")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(os.path.join(out, figure), dpi=110)
+        plt.close(fig)
     return dict(reference=f"scipy L-BFGS-B on the open-loop controls (jax.grad): cost {best:.4f}",
                 measured=f"from {res['iLQR'][3]:.0f} (hanging): " + "; ".join(
                     f"{k} {c:.4f}, monotone {mono}, within 0.1% after {i} iterations"
                     for k, (c, i, mono, _) in res.items()) + " (T = 100)",
-                verdict=_verdict(ok))
+                verdict=_verdict(ok), figure=figure)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -325,7 +351,7 @@ def _visits(mdp, pi, T):
     return jax.lax.scan(lambda p, _: (p @ P_pi, p), mdp.p0, None, length=T)[1]
 
 
-def pgt_finite_horizon(fast: bool) -> dict:
+def pgt_finite_horizon(fast: bool, out: str = "") -> dict:
     """Eqs. 11.8.1–11.8.2 with d = (1/T) Σ_t p(s, t): the finite-horizon theorem needs a factor T
     and a time-indexed Q_t."""
     from pgjax import exact
@@ -356,7 +382,7 @@ def pgt_finite_horizon(fast: bool) -> dict:
                      "written up to (1 − γ)⁻¹: `pgjax.exact.policy_gradient_theorem`).")
 
 
-def exact_critics_unbiased(fast: bool) -> dict:
+def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
     """GAE(λ = 1) with the exact V_t and actor-critic with the exact Q_t are unbiased for ∇J."""
     from pgjax import diagnostics, exact
     from pgjax import estimators as est
@@ -402,7 +428,7 @@ def _placements(n: int = 256, A: int = 10):
     return f, -f[..., 0] - 0.5 * f[..., 1], 100
 
 
-def correlated_features(fast: bool) -> dict:
+def correlated_features(fast: bool, out: str = "") -> dict:
     """§11.9: 100 copies of one feature make the vanilla step on its effective weight 100× larger;
     the natural step (§11.10) is the same under both parameterisations."""
     from pgjax import natural
@@ -427,7 +453,7 @@ def correlated_features(fast: bool) -> dict:
                 verdict=_verdict(abs(ratio - C) < 1e-6 * C and diff < 1e-6))
 
 
-def cg_early_stopping(fast: bool) -> dict:
+def cg_early_stopping(fast: bool, out: str = "") -> dict:
     """§11.10: each CG iteration on (F + δI) x = g lowers the error in the F-norm (what CG minimises);
     the residual falls overall but not monotonically, so early stopping trades accuracy for products."""
     from pgjax import natural
@@ -459,7 +485,7 @@ def cg_early_stopping(fast: bool) -> dict:
                      "iterations in training is not measured (CG's iteration count is not a setting yet).")
 
 
-def fazel_lqr(fast: bool) -> dict:
+def fazel_lqr(fast: bool, out: str = "") -> dict:
     """Fazel et al. (2018): exact natural gradient and Gauss–Newton (policy iteration) converge to K*."""
     from pgjax import lqr
     with jax.enable_x64(True):
@@ -479,7 +505,7 @@ def fazel_lqr(fast: bool) -> dict:
                 verdict=_verdict(ok))
 
 
-def cpi_bound(fast: bool) -> dict:
+def cpi_bound(fast: bool, out: str = "") -> dict:
     """§11.11: every CPI step improves J by at least the Kakade–Langford bound; with noisy Q̂,
     approximate policy iteration (α = 0) lowers J on some steps and conservative steps do not."""
     from pgjax import cpi
@@ -502,7 +528,7 @@ def cpi_bound(fast: bool) -> dict:
                 verdict=_verdict(bound_ok.min() == 1.0 and down[1] < down[0]))
 
 
-def notation_errata(fast: bool) -> dict:
+def notation_errata(fast: bool, out: str = "") -> dict:
     """Three notational slips, each checked numerically: §11.6's expansion ends with r(s_T, a_T);
     §11.8's softmax denominator sums exp θᵀf(s, a) over a′; Eqs. 11.8.2–11.8.7 write ∇log(π·Q)."""
     from pgjax import estimators as est
@@ -540,7 +566,7 @@ def notation_errata(fast: bool) -> dict:
                      "depend on θ, whose expectation is 0 by Eq. 11.8.5).")
 
 
-def cg_in_training(fast: bool) -> dict:
+def cg_in_training(fast: bool, out: str = "") -> dict:
     """§11.10: natural steps with k CG iterations on the duplicated-feature placement problem (101
     parameters, an ill-conditioned Fisher): the return after a fixed number of KL-normalised steps
     rises with k, at k Fisher-vector products per step (k = 1 is the KL-normalised vanilla step)."""
@@ -602,7 +628,7 @@ def load_experiment(name: str):
     return load_module(name, path)
 
 
-def tetris_natural_gradient(fast: bool) -> dict:
+def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
     """§11.10 (Kakade 2001): on Tetris the natural gradient far outpaces the vanilla one on the same
     samples; on the 10×20 board with uncapped games it reaches Kakade's ≈ 6,800 lines per game."""
     import tempfile
@@ -617,6 +643,11 @@ def tetris_natural_gradient(fast: bool) -> dict:
         import io
         with contextlib.redirect_stdout(io.StringIO()):    # the script's own tables: not the report's
             r = tpg.main(argv)
+        figure = None
+        if out:
+            import shutil
+            figure = "tetris_npg.png"
+            shutil.copy(os.path.join(tmp, "tetris_pg.png"), os.path.join(out, figure))
     van, nat = r["vanilla"], r["natural"]
     finite = all(np.all(np.isfinite(x)) for x in (van["lines"], nat["lines"], van["theta"], nat["theta"]))
     if fast:
@@ -624,13 +655,13 @@ def tetris_natural_gradient(fast: bool) -> dict:
         return dict(reference="Kakade (2001): the natural gradient improves where the vanilla one stalls",
                     measured=f"10×10, games capped at 1,000 pieces, 30 updates of 6,400 placements, greedy "
                              f"lines/game over 16 games: vanilla {v:.1f}, natural {n:.1f} (from {van['lines'][0]:.1f})",
-                    verdict=_verdict(finite and n > 2 * v))
+                    verdict=_verdict(finite and n > 2 * v), figure=figure)
     fv, fn = van["final_eval"], nat["final_eval"]
     return dict(reference="Kakade (2001): ≈ 6,800 lines/game on 10×20 with the natural gradient",
                 measured=f"10×20 uncapped, 300 updates, final θ over 128 fresh games: natural {fn['mean']:,.0f} ± "
                          f"{fn['se']:,.0f}, vanilla {fv['mean']:,.0f} ± {fv['se']:,.0f} (one seed; seeds 0–4 range "
                          "5,947–10,284 in BUILD_NOTES)",
-                verdict=_verdict(finite and fn["mean"] > 6800 / 2 and fn["mean"] > 5 * fv["mean"]))
+                verdict=_verdict(finite and fn["mean"] > 6800 / 2 and fn["mean"] > 5 * fv["mean"]), figure=figure)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -697,23 +728,24 @@ def check_only(names) -> list:
     return list(names) or list(CLAIMS)
 
 
-def run(names, fast: bool, progress=print) -> list:
+def run(names, fast: bool, progress=print, out: str = "") -> list:
     """Run the named claims; one result dict per claim (``name``, the claim's fields, the run's,
-    ``seconds``). A claim that raises is reported as such (verdict ``error``), the others go on."""
-    out = []
+    ``seconds``). A claim that raises is reported as such (verdict ``error``), the others go on.
+    Claims that draw a figure write it into ``out`` (none when ``out`` is empty) and name the file."""
+    results = []
     for n in names:
         c = CLAIMS[n]
         t0 = time.perf_counter()
         try:
-            r = c.run(fast)
+            r = c.run(fast, out)
         except Exception as e:   # a broken row must not hide the others; the report shows it
             r = dict(reference="", measured=f"{type(e).__name__}: {e}", verdict="error")
         r = dict(name=n, section=c.section, equation=c.equation, claim=c.claim, **r,
                  seconds=time.perf_counter() - t0)
-        out.append(r)
+        results.append(r)
         if progress:
-            progress(f"[{len(out)}/{len(names)}] {n}: {r['verdict']} ({r['seconds']:.0f} s) — {r['measured']}")
-    return out
+            progress(f"[{len(results)}/{len(names)}] {n}: {r['verdict']} ({r['seconds']:.0f} s) — {r['measured']}")
+    return results
 
 
 def _cell(text: str) -> str:
@@ -731,6 +763,11 @@ def report(results, fast: bool, header: str = "") -> str:
         cmd = f"`pgjax reproduce --only {r['name']}{' --fast' if fast else ''}`"
         lines.append("| " + " | ".join(_cell(x) for x in (r["claim"], r["section"], r["equation"], r["reference"],
                                                           r["measured"], f"**{r['verdict']}**", cmd)) + " |")
+    figures = [r for r in results if r.get("figure")]
+    if figures:
+        lines += ["", "## Figures", ""]
+        for r in figures:
+            lines += [f"**{r['name']}** — {r['claim']}", "", f"![{r['name']}]({r['figure']})", ""]
     notes = [r for r in results if r.get("note")]
     if notes:
         lines += ["", "## Notes", ""] + [f"- **{r['name']}**: {r['note']}" for r in notes]

@@ -6,7 +6,7 @@ from pgjax.cli import main
 
 
 def test_cheap_claims_write_a_report_row_each_with_its_command(tmp_path, capsys):
-    names = ["riccati", "ddp_linear", "alg21_scale", "worked_example"]
+    names = ["riccati", "ddp_linear", "alg21_scale", "worked_example", "ddp_pendulum"]
     assert main(["reproduce", "--fast", "--only", ",".join(names), "--out", str(tmp_path), "--cache", ""]) == 0
     text = (tmp_path / "REPORT.md").read_text()
     rows = [ln for ln in text.splitlines() if ln.startswith("| ") and "--only" in ln]
@@ -16,7 +16,8 @@ def test_cheap_claims_write_a_report_row_each_with_its_command(tmp_path, capsys)
         assert row.count(" | ") == 6                                        # seven cells
     verdicts = {n: r.split("**")[1] for n, r in zip(names, rows)}
     assert verdicts == {"riccati": "holds", "ddp_linear": "holds", "alg21_scale": "erratum",
-                        "worked_example": "holds"}, verdicts
+                        "worked_example": "holds", "ddp_pendulum": "holds"}, verdicts
+    assert "![ddp_pendulum](ddp_pendulum.png)" in text and (tmp_path / "ddp_pendulum.png").stat().st_size > 5000
     assert "-20.78" in text and "Checked elsewhere" in text
     assert "every claim checked" in capsys.readouterr().out
 
@@ -34,7 +35,7 @@ def test_an_unknown_claim_is_one_line_and_exit_2(tmp_path, capsys):
 
 
 def test_a_failing_claim_is_reported_as_an_error_row_and_the_others_go_on(monkeypatch):
-    def broken(fast):
+    def broken(fast, out=""):
         raise RuntimeError("boom")
     monkeypatch.setitem(reproduce.CLAIMS, "broken", reproduce.Claim("§0", "none", "a broken row", broken))
     out = reproduce.run(["broken", "riccati"], fast=True, progress=None)
