@@ -600,6 +600,49 @@ def cg_in_training(fast: bool, out: str = "") -> dict:
                      "(k = 1, 2, 4, 12: 5.064, 5.049, 5.049, 5.049 ± 0.012 after 10 updates, 8 seeds).")
 
 
+def backprop_lqr_errata(fast: bool, out: str = "") -> dict:
+    """§11.1–11.3 slips, each checked against jax.grad: Eq. 11.1.6's linear-module gradients, Eq.
+    11.1.12's (∂y₂/∂y) for (∂y₂/∂x), the x_{T−2} step's spurious 2 and the recursion's R_t for R."""
+    from pgjax import backprop, lqr
+    key = jax.random.PRNGKey(0)
+    w, x = jax.random.normal(key, (5,)), jax.random.normal(jax.random.fold_in(key, 1), (5,))
+    L = lambda y: jnp.sin(y) + y ** 2                     # any scalar loss of y = wᵀx
+    dLdy = jax.grad(L)(w @ x)
+    gw, gx = backprop.LINEAR.backward((w, x), (dLdy,))
+    ref_w, ref_x = jax.grad(lambda w_, x_: L(w_ @ x_), argnums=(0, 1))(w, x)
+    e_lin = float(max(jnp.linalg.norm(gw - ref_w) / jnp.linalg.norm(ref_w),
+                      jnp.linalg.norm(gx - ref_x) / jnp.linalg.norm(ref_x)))
+    f2 = lambda y1, y2: jnp.sum(jnp.tanh(y1) * y2)        # the two copies of x used downstream
+    (g1, g2) = jax.grad(f2, argnums=(0, 1))(x, x)
+    (gb,) = backprop.BRANCH.backward((x,), (g1, g2))
+    ref_b = jax.grad(lambda v: f2(v, v))(x)
+    e_branch = float(jnp.linalg.norm(gb - ref_b) / jnp.linalg.norm(ref_b))
+    with jax.enable_x64(True):
+        s = lqr.double_integrator()
+        A, B, Q, R = (jnp.asarray(v) for v in (s.A, s.B, s.Q, s.R))
+        K, V = lqr.riccati(A, B, Q, R, 2)                 # T = 2: x_0 = x_{T−2}, x_1 = x_{T−1}
+        x0 = jnp.array([1.0, -2.0])
+        u0 = K[0] @ x0                                    # the optimal u_{T−2} for this x_{T−2}
+        x1 = A @ x0 + B @ u0
+        cost_to_go = lambda x_, u_: x_ @ Q @ x_ + u_ @ R @ u_ + (A @ x_ + B @ u_) @ V[1] @ (A @ x_ + B @ u_)
+        ref = jax.grad(cost_to_go)(x0, u0)                # ∇_{x_{T−2}} J at fixed u (and, as ∇_u J = 0, the total)
+        grad_x1 = 2 * V[1] @ x1                           # ∇_{x_{T−1}} J = 2 V_{T−1} x_{T−1}
+        right, printed = 2 * Q @ x0 + A.T @ grad_x1, 2 * Q @ x0 + 2 * A.T @ grad_x1
+        rel = lambda a: float(jnp.linalg.norm(a - ref) / jnp.linalg.norm(ref))
+        e_right, e_printed = rel(right), rel(printed)
+        e_v = float(jnp.linalg.norm(ref - 2 * V[0] @ x0) / jnp.linalg.norm(ref))
+    ok = max(e_lin, e_branch, e_right, e_v) < 1e-6 and e_printed > 0.1
+    return dict(reference="jax.grad of the same modules and of the two-step LQR cost-to-go",
+                measured=f"(a) linear module ∇_w = (dL/dy)x, ∇_x = (dL/dy)w: rel. error {e_lin:.1e}; (b) branch "
+                         f"∇_x = ∇_(y₁) + ∇_(y₂): {e_branch:.1e}; (c) ∇_(x_(T−2)) = 2Qx + Aᵀ∇_(x_(T−1)): "
+                         f"{e_right:.1e}, = 2V_(T−2)x: {e_v:.1e}; as printed (2Aᵀ): {e_printed:.2f}",
+                verdict=ERRATUM if ok else FAILS,
+                note="Eq. 11.1.6 should read ∇_x J = (dL/dy) w and ∇_w J = (dL/dy) x (y = wᵀx); Eq. 11.1.12's "
+                     "(∂y₂/∂y)ᵀ is (∂y₂/∂x)ᵀ; in the x_(T−2) step Eq. 11.3.5 gives 2Qx + Aᵀ∇_(x_(T−1))J "
+                     "(= 2Qx + 2AᵀV_(T−1)(A + BK)x, the lecture's next line, which is right); the final "
+                     "recursion's R_t is the constant R of the problem (the `riccati` row uses R).")
+
+
 EXPERIMENTS = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "experiments")
 
 
@@ -703,6 +746,8 @@ CLAIMS: Dict[str, Claim] = {
                        "natural gradient and Gauss–Newton converge to the LQR optimum", fazel_lqr),
     "cpi_bound": Claim("§11.11", "Kakade & Langford 2002, Thm 4.1",
                        "CPI's steps improve J by at least the bound", cpi_bound),
+    "backprop_lqr_errata": Claim("§11.1–11.3", "Eqs. 11.1.6, 11.1.12, 11.3.5 (the x_(T−2) step), 11.3.12",
+                                 "four slips in the back-propagation and LQR derivations", backprop_lqr_errata),
     "notation": Claim("§11.6, §11.8", "the §11.6 expansion; §11.8 softmax; Eqs. 11.8.2–11.8.7",
                       "three notational slips, each checked against the lecture's own numbers", notation_errata),
     "tetris_npg": Claim("§11.10", "Eqs. 11.10.11–11.10.12 (Kakade 2001)",
@@ -711,12 +756,7 @@ CLAIMS: Dict[str, Claim] = {
 }
 """The claim table: ``pgjax reproduce --only`` names, REPORT.md rows and the README derive from it."""
 
-NOT_YET = (
-    ("§11.1–11.3", "Eq. 11.1.12 writes (∂y₂/∂y)ᵀ for (∂y₂/∂x)ᵀ; Eq. 11.1.6 is garbled; the x_(T−2) step has "
-                   "a spurious 2; the final recursion's R_t should be R", "notation errata: BUILD_NOTES "
-                   "\"Back-propagation and LQR\" (the gradients they describe are the `backprop`, `lqr_gradient` "
-                   "and `riccati` rows)"),
-)
+NOT_YET = ()
 """Claims checked elsewhere (experiments, tests, BUILD_NOTES) and not yet rows of the report."""
 
 
@@ -771,9 +811,10 @@ def report(results, fast: bool, header: str = "") -> str:
     notes = [r for r in results if r.get("note")]
     if notes:
         lines += ["", "## Notes", ""] + [f"- **{r['name']}**: {r['note']}" for r in notes]
-    lines += ["", "## Checked elsewhere, not yet rows of this report", "",
-              "| section | claim | where |", "|---|---|---|"]
-    lines += [f"| {s} | {_cell(c)} | `{w}` |" for s, c, w in NOT_YET]
+    if NOT_YET:
+        lines += ["", "## Checked elsewhere, not yet rows of this report", "",
+                  "| section | claim | where |", "|---|---|---|"]
+        lines += [f"| {s} | {_cell(c)} | `{w}` |" for s, c, w in NOT_YET]
     lines += ["", f"Mode: {mode}; total {sum(r['seconds'] for r in results):.0f} s.", ""]
     return "\n".join(lines)
 
