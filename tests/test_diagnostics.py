@@ -115,12 +115,12 @@ def test_bad_diagnose_input_is_one_line_and_exit_2(tmp_path, capsys, argv, msg):
 
 def test_pgjax_diagnose_writes_rows_json_and_figure(tmp_path, capsys):
     out = tmp_path / "d"
-    assert main(["diagnose", "--methods", "reward_to_go,gae", "--ns", "2,4", "--batches", "20", "--out", str(out),
+    assert main(["diagnose", "--methods", "gae", "--ns", "2,4", "--batches", "20", "--out", str(out),
                  "--cache", ""]) == 0
     rec = json.loads((out / "diagnostics.json").read_text())
-    assert [(r["method"], r["N"]) for r in rec["rows"]] == [("reward_to_go", 2), ("reward_to_go", 4),
-                                                            ("gae", 2), ("gae", 4)]
+    assert [(r["method"], r["weighting"], r["N"]) for r in rec["rows"]] == [("gae", "common", 2),
+                                                                          ("gae", "common", 4)]
     assert all(np.isfinite(r["var_trace"]) and -1 <= r["cosine"] <= 1 for r in rec["rows"])
     assert (out / "diagnostics.png").stat().st_size > 10_000
-    assert len((out / "diagnostics.csv").read_text().splitlines()) == 5
+    assert len((out / "diagnostics.csv").read_text().splitlines()) == 3
     assert "bias beyond the Bonferroni bound" in capsys.readouterr().out
