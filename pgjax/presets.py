@@ -48,6 +48,7 @@ STRUCTURE: Dict[str, tuple] = {
     "hidden": (tuple, "hidden layer sizes of the MLP policy and critic"),
     "squash": (str, "Gaussian policy in the [-1, 1] box: clip (tanh-bounded mean, sample clipped) "
                     "or tanh (tanh-squashed Gaussian)"),
+    "init_log_std": (float, "initial log σ of the Gaussian policy in the box (σ before the tanh)"),
     "anneal_lr": (bool, "anneal the learning rate linearly to 0 over the run"),
     "normalize_obs": (bool, "normalise observations by their running mean and variance "
                             "(flat float observations: Brax envs, lqr)"),
@@ -70,7 +71,7 @@ SETTINGS: Dict[str, tuple] = dict(STRUCTURE, **{
 GENERIC: Dict[str, Any] = dict(
     num_envs=64, num_steps=32, num_iterations=500, eval_every=50, eval_envs=8, num_epochs=4,
     num_minibatches=4, lr=3e-4, gamma=0.99, lam=0.95, ent_coef=0.0, episode_length=1000,
-    hidden=(64, 64), anneal_lr=True, normalize_obs=False, squash="clip")
+    hidden=(64, 64), anneal_lr=True, normalize_obs=False, squash="clip", init_log_std=0.0)
 
 _LOCOMOTION: Dict[str, Any] = dict(
     normalize_obs=True, squash="tanh", num_envs=64, num_steps=64, num_epochs=10, num_minibatches=16,
@@ -134,7 +135,7 @@ def applicable(env: str, method: str) -> tuple:
     if e.mlp_policy or m.uses_critic:
         keys.add("hidden")
     if e.policy is envs.box_gaussian_for:
-        keys.add("squash")
+        keys |= {"squash", "init_log_std"}
     if _flat_obs(e) and m.update is gradient_update:  # apg re-simulates and never reads traj.obs
         keys.add("normalize_obs")
     return tuple(k for k in SETTINGS if k in keys)
@@ -211,6 +212,8 @@ def resolve(env: str, method: str, total_steps: Optional[int] = None, **override
     if e.backends:
         base.setdefault("backend", e.backends[0])
     s = {k: _coerce(k, overrides[k] if k in overrides else base[k]) for k in keys}
+    if "init_log_std" in s and not math.isfinite(s["init_log_std"]):
+        raise ConfigError(f"init_log_std must be finite, got {s['init_log_std']}")
     if "squash" in s and s["squash"] not in envs.SQUASHES:
         raise ConfigError(f"squash must be one of {', '.join(envs.SQUASHES)}, got {s['squash']!r}")
     if "backend" in s and s["backend"] not in e.backends:
@@ -258,7 +261,7 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
     hidden = s.get("hidden", base["hidden"])
     bare = envs.make(env, wrap=False, backend=s.get("backend"),
                      differentiable=DIFFERENTIABLE in m.needs and bool(e.backends))
-    policy, act = e.policy(bare, hidden, **({"squash": s["squash"]} if "squash" in s else {}))
+    policy, act = e.policy(bare, hidden, **{k: s[k] for k in ("squash", "init_log_std") if k in s})
     hp_fields = {k: v for k, v in s.items() if k in HParams._fields}
     num_steps = s["episode_length"] if m.episodic else s["num_steps"]
     cfg = TrainConfig(

@@ -117,3 +117,17 @@ def test_the_locomotion_summary_scores_seeds_and_times_the_targets(tmp_path, mon
     # at step 0 (mean 500), the goal level 1000 never
     assert p["steps_to_brax_final"] == 0 and p["steps_to_goal"] is None
     assert b["wall_s"] == 35.0 and p["wall_s"] == 25.0 and (tmp_path / "locomotion_hopper.png").exists()
+
+
+def test_init_log_std_reaches_the_box_policy_and_old_recipes_default_to_zero():
+    """The Brax rows' Gaussian policy starts at log σ = init_log_std; a config.json recorded before
+    the setting existed rebuilds with the former σ = 1; non-finite values are refused."""
+    import jax
+    cfg = presets.make_config("hopper", "ppo", init_log_std=-1.0)
+    p = cfg.policy.init(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(p["log_std"]), -1.0)
+    old = dict(cfg.recipe, settings={k: v for k, v in cfg.recipe["settings"].items() if k != "init_log_std"})
+    p_old = presets.config_from_recipe(old).policy.init(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(p_old["log_std"]), 0.0)
+    with pytest.raises(presets.ConfigError, match="init_log_std must be finite"):
+        presets.make_config("hopper", "ppo", init_log_std=float("inf"))

@@ -69,13 +69,14 @@ SQUASHES = ("clip", "tanh")
 sample clipped; ``tanh`` = a tanh-squashed Gaussian (the sample u recorded, tanh(u) sent)."""
 
 
-def box_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip"):
-    """Gaussian MLP policy for Brax's [-1, 1] box, by ``squash`` (``SQUASHES``)."""
+def box_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip", init_log_std: float = 0.0):
+    """Gaussian MLP policy for Brax's [-1, 1] box, by ``squash`` (``SQUASHES``), log σ from ``init_log_std``."""
     from pgjax.policies import clip_to_box, gaussian_mlp_policy, tanh_to_box
     if squash not in SQUASHES:
         raise ValueError(f"unknown squash {squash!r}; valid: {', '.join(SQUASHES)}")
     return (gaussian_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden),
-                                bounded_mean=squash == "clip"), clip_to_box if squash == "clip" else tanh_to_box)
+                                init_log_std=float(init_log_std), bounded_mean=squash == "clip"),
+            clip_to_box if squash == "clip" else tanh_to_box)
 
 
 def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
