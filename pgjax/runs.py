@@ -196,18 +196,24 @@ def divergence(params, opt_state, iter_metrics: dict, first_iteration: int, ids:
     return None
 
 
+def finite_runs(tree) -> np.ndarray:
+    """``[R]`` bool: every floating leaf of ``tree`` is finite in run r (leaves carry the run axis
+    first; scalar leaves are not per run and are skipped); ``True`` (0-d) when there are none."""
+    import jax
+    ok = np.ones((), bool)
+    for x in jax.tree.leaves(tree):
+        x = np.asarray(x)
+        if np.issubdtype(x.dtype, np.floating) and x.ndim:
+            ok = ok & np.all(np.isfinite(x.reshape(x.shape[0], -1)), axis=1)
+    return ok
+
+
 def diverged_runs(params, opt_state, iter_metrics: dict) -> np.ndarray:
     """``[R]`` bool: run r's loss (at an iteration not skipped on purpose), params or optimiser
     state is non-finite in this chunk (leaves carry the run axis first)."""
     loss = np.asarray(iter_metrics["loss"], float)                 # [R, I]
     skipped = np.asarray(iter_metrics.get("nonfinite_grad", np.zeros_like(loss)), float) > 0
-    bad = np.any(~np.isfinite(loss) & ~skipped, axis=1)
-    import jax
-    for x in jax.tree.leaves((params, opt_state)):
-        x = np.asarray(x)
-        if np.issubdtype(x.dtype, np.floating) and x.ndim:
-            bad |= ~np.all(np.isfinite(x.reshape(x.shape[0], -1)), axis=1)
-    return bad
+    return np.any(~np.isfinite(loss) & ~skipped, axis=1) | ~finite_runs((params, opt_state))
 
 
 def local_sharding(num_runs: int):
@@ -491,7 +497,7 @@ def render_html(cfg, params, path: str, seed: int = 0, obs_stats=None) -> str:
     return path
 
 
-__all__ = ["RunAxis", "RunOptions", "RunError", "run", "diverged_runs", "local_sharding",
+__all__ = ["RunAxis", "RunOptions", "RunError", "run", "diverged_runs", "finite_runs", "local_sharding",
            "load_run", "evaluate_run", "render_html", "prepare_out_dir",
            "check_options", "seed_ids", "divergence", "EXIT_FINISHED", "EXIT_DIVERGED", "EXIT_SIGINT",
            "EXIT_SIGTERM"]

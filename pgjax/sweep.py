@@ -73,8 +73,9 @@ def run_sweep(config: TrainConfig, keys: jax.Array, hparams: HParams,
     init_v = jax.jit(jax.vmap(init))
     chunk_v = jax.jit(jax.vmap(train_chunk)).lower(jax.eval_shape(init_v, keys, hparams), hparams).compile()
     eval_v = jax.jit(jax.vmap(lambda run: jnp.mean(evaluate_runner(run))))
+    from pgjax.runs import diverged_runs, finite_runs
     runner = jax.block_until_ready(init_v(keys, hparams))
-    finite = _finite(runner.params)
+    finite = finite_runs(runner.params)
     evals = [np.where(finite, np.asarray(eval_v(runner)), np.nan)]
     compile_s = time.perf_counter() - t0      # init + chunk compile + first eval (its compile too)
     wall, train_s, eval_s = [compile_s], [], []
@@ -84,7 +85,7 @@ def run_sweep(config: TrainConfig, keys: jax.Array, hparams: HParams,
         t1 = time.perf_counter()
         runner, m = jax.block_until_ready(chunk_v(runner, hparams))
         t2 = time.perf_counter()
-        finite &= _finite(runner.params) & _finite(m)
+        finite &= ~diverged_runs(runner.params, runner.opt_state, m)   # the rule pgjax.runs applies
         evals.append(np.where(finite, np.asarray(eval_v(runner)), np.nan))
         t3 = time.perf_counter()
         train_s.append(t2 - t1)
@@ -97,13 +98,6 @@ def run_sweep(config: TrainConfig, keys: jax.Array, hparams: HParams,
     return {"eval_return": np.stack(evals), "env_steps": np.arange(len(evals)) * steps_per_chunk,
             "wall_s": np.asarray(wall), "train_s": np.asarray(train_s), "eval_s": np.asarray(eval_s),
             "finite": finite, "iter": it, "compile_s": compile_s, "run_s": wall[-1] - compile_s, "runs": r}
-
-
-def _finite(tree) -> np.ndarray:
-    """``[R]`` bool: every leaf of run r is finite (leaves carry the run axis first)."""
-    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(x.dtype, jnp.inexact)]
-    ok = [np.asarray(jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=1)) for x in leaves]
-    return np.logical_and.reduce(ok) if ok else np.ones((), bool)
 
 
 # --- sweeps on disk: plan, batching rule, execution -------------------------------------------
