@@ -91,7 +91,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     "hopper": dict(_LOCOMOTION, backend="spring"),
     "walker2d": dict(_LOCOMOTION, backend="spring"),
     "halfcheetah": dict(_LOCOMOTION, backend="spring"),
-    "ant": dict(_LOCOMOTION, backend="mjx"),
+    "ant": dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0),
     "humanoid": dict(_LOCOMOTION, backend="spring"),
     "reacher": dict(_LOCOMOTION, backend="spring"),
     "tabular": dict(num_envs=64, num_steps=10, num_iterations=200, eval_every=20, num_epochs=1,
@@ -300,7 +300,7 @@ def markdown_table() -> str:
     """The README's presets table (as ``ppo`` reads them), generated from ``PRESETS``."""
     cols = ["backend", "num_envs", "num_steps", "num_iterations", "eval_every", "num_epochs",
             "num_minibatches", "lr", "anneal_lr", "gamma", "lam", "max_grad_norm", "episode_length",
-            "hidden", "normalize_obs", "squash"]
+            "hidden", "normalize_obs", "squash", "init_log_std"]
     rows = ["| env | " + " | ".join(cols) + " | policy |", "|---" * (len(cols) + 2) + "|"]
     for name in list(PRESETS) + ["(generic)"]:
         d = dict(GENERIC) if name == "(generic)" else defaults(name, "ppo")
@@ -308,7 +308,7 @@ def markdown_table() -> str:
         d["backend"] = "mjx" if e is None else d.get("backend", e.backends[0] if e.backends else "—")
         d["max_grad_norm"] = d.get("max_grad_norm", HParams().max_grad_norm)
         if e is not None and e.policy is not envs.box_gaussian_for:
-            d["squash"] = "—"
+            d["squash"] = d["init_log_std"] = "—"
         policy = "—" if e is None else e.policy.__name__.replace("_for", "")
         vals = [",".join(map(str, d[c])) if isinstance(d[c], tuple) else f"{d[c]:g}"
                 if isinstance(d[c], float) else str(d[c]) for c in cols]
