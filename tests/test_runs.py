@@ -86,6 +86,7 @@ def _check_files_complete(out):
     return not (out / "summary.json").exists() or json.loads((out / "summary.json").read_text())["status"]
 
 
+@pytest.mark.long
 def test_sigkill_at_random_moments_leaves_complete_files_and_resume_finishes_identically(tmp_path):
     """A 20-chunk run killed up to 3 times at random moments (seeded), each time resumed; then finished.
     Its metrics.csv equals the uninterrupted run's byte for byte."""
