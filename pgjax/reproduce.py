@@ -184,25 +184,33 @@ def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
                 verdict=_verdict(not c["unbiased"] and w["unbiased"]), figure=figure)
 
 
+def _tabular_episode(mdp, theta, T: int, key):
+    """One T-step episode of the Gibbs policy θ on ``mdp``, sampled from its tables:
+    ``(s, a, r, s_next)`` ``[T]`` each and ``log_probs(θ') -> [T]`` along it."""
+    from pgjax.policies import gibbs
+    S = mdp.p0.shape[0]
+    k0, key = jax.random.split(key)
+
+    def step(s, kk):
+        ka, ks = jax.random.split(kk)
+        a = gibbs.sample(theta, mdp.features[s], ka)
+        s2 = jax.random.choice(ks, S, p=mdp.P[s, a])
+        return s2, (s, a, mdp.r[s, a], s2)
+    _, (s, a, r, s2) = jax.lax.scan(step, jax.random.choice(k0, S, p=mdp.p0), jax.random.split(key, T))
+    log_probs = lambda th: jax.vmap(lambda s_, a_: gibbs.log_prob(th, mdp.features[s_], a_))(s, a)
+    return s, a, r, s2, log_probs
+
+
 def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
     """Alg. 21 as printed: its Δ estimates ∇J / T, not ∇J."""
     from pgjax import estimators as est
     from pgjax import exact
-    from pgjax.policies import gibbs
     T, M = 10, (2000 if fast else 20000)
     mdp = exact.random_mdp(jax.random.PRNGKey(0))
     theta = jnp.zeros(mdp.features.shape[-1])
-    S = mdp.p0.shape[0]
 
-    def one(k):   # one episode of T steps from p0, sampled directly from the tables
-        k0, k = jax.random.split(k)
-
-        def step(s, kk):
-            ka, ks = jax.random.split(kk)
-            a = gibbs.sample(theta, mdp.features[s], ka)
-            return jax.random.choice(ks, S, p=mdp.P[s, a]), (s, a, mdp.r[s, a])
-        _, (s, a, r) = jax.lax.scan(step, jax.random.choice(k0, S, p=mdp.p0), jax.random.split(k, T))
-        lp = lambda th: jax.vmap(lambda s_, a_: gibbs.log_prob(th, mdp.features[s_], a_))(s, a)
+    def one(k):
+        _, _, r, _, lp = _tabular_episode(mdp, theta, T, k)
         return -jax.grad(lambda th: est.eligibility_trace_loss(lp(th), r, jnp.zeros(T), 1.0))(theta)
     d = np.asarray(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(1), M)), np.float64)
     g = np.asarray(exact.finite_horizon_gradient(mdp, theta, T), np.float64)
@@ -386,26 +394,16 @@ def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
     """GAE(λ = 1) with the exact V_t and actor-critic with the exact Q_t are unbiased for ∇J."""
     from pgjax import diagnostics, exact
     from pgjax import estimators as est
-    from pgjax.policies import gibbs
     mdp, theta, T = _tabular_problem()
     M = 10000 if fast else 40000
     q, v = exact.finite_horizon_values(mdp, theta, T)
-    S = mdp.p0.shape[0]
 
     def one(k):
-        k0, k = jax.random.split(k)
-
-        def step(s, kk):
-            ka, ks = jax.random.split(kk)
-            a = gibbs.sample(theta, mdp.features[s], ka)
-            s2 = jax.random.choice(ks, S, p=mdp.P[s, a])
-            return s2, (s, a, mdp.r[s, a], s2)
-        _, (s, a, r, s2) = jax.lax.scan(step, jax.random.choice(k0, S, p=mdp.p0), jax.random.split(k, T))
+        s, a, r, s2, lp = _tabular_episode(mdp, theta, T, k)
         t = jnp.arange(T)
         v_t = v[t, s]
         v_next = jnp.where(t < T - 1, v[jnp.minimum(t + 1, T - 1), s2], 0.0)
         adv = est.gae_advantages(r, v_t, v_next, jnp.zeros(T), jnp.zeros(T).at[-1].set(1.0), 1.0, 1.0)
-        lp = lambda th: jax.vmap(lambda s_, a_: gibbs.log_prob(th, mdp.features[s_], a_))(s, a)
         g_gae = -jax.grad(lambda th: est.actor_critic_loss(lp(th), adv))(theta)
         g_q = -jax.grad(lambda th: est.q_actor_critic_loss(lp(th), q[t, s, a]))(theta)
         return g_gae, g_q
