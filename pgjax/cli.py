@@ -565,14 +565,12 @@ def reproduce_command(a) -> int:
               "wrong and the row says what is measured instead.")
     done = []
 
-    def progress(line):
-        print(line, flush=True)
+    def finished(results):            # after every claim: the report so far
+        done[:] = results
+        reproduce.write(a.out, results, a.fast, header)
     try:
-        for n in names:
-            done += reproduce.run([n], a.fast, out=a.out,
-                                  progress=lambda line: progress(f"[{len(done) + 1}/{len(names)}]"
-                                                                 + line.split("]", 1)[1]))
-            reproduce.write(a.out, done, a.fast, header)
+        reproduce.run(names, a.fast, out=a.out, progress=lambda line: print(line, flush=True),
+                      on_result=finished)
     except KeyboardInterrupt:
         print(f"pgjax: interrupted; {len(done)} finished rows in {a.out}/REPORT.md", file=sys.stderr)
         return runs.EXIT_SIGINT

@@ -33,7 +33,7 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax import envs, methods, presets
 from pgjax.rollout import reset, rollout
-from pgjax.train import make_stages
+from pgjax.train import gradient_update, make_stages
 
 COLUMNS = ("method", "weighting", "N", "batches", "bias_rel", "bias_max_z", "z_bound", "unbiased",
            "var_trace", "n_var_trace", "cosine", "cosine_se", "mse", "exact_norm", "n_for_cosine")
@@ -134,7 +134,7 @@ def check_request(env: str, method_names: Sequence[str], ns: Sequence[int], num_
         why = methods.refusal(m, env)
         if why:
             raise DiagnosticsError(f"--methods: {why}")
-        if methods.method(m).update is not methods.gradient_update:
+        if methods.method(m).update is not gradient_update:
             raise DiagnosticsError(f"--methods: {m} re-simulates its own gradient (not an objective's estimate)")
     if not ns or any(int(n) != n or n < 1 for n in ns) or list(ns) != sorted(set(ns)):
         raise DiagnosticsError(f"--ns must be ascending distinct positive integers, got {list(ns)}")

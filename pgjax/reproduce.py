@@ -766,10 +766,11 @@ def check_only(names) -> list:
     return list(names) or list(CLAIMS)
 
 
-def run(names, fast: bool, progress=print, out: str = "") -> list:
+def run(names, fast: bool, progress=print, out: str = "", on_result=None) -> list:
     """Run the named claims; one result dict per claim (``name``, the claim's fields, the run's,
     ``seconds``). A claim that raises is reported as such (verdict ``error``), the others go on.
-    Claims that draw a figure write it into ``out`` (none when ``out`` is empty) and name the file."""
+    Claims that draw a figure write it into ``out`` (none when ``out`` is empty) and name the file.
+    ``on_result(results so far)`` is called after each claim (``pgjax reproduce`` rewrites REPORT.md)."""
     results = []
     for n in names:
         c = CLAIMS[n]
@@ -781,6 +782,8 @@ def run(names, fast: bool, progress=print, out: str = "") -> list:
         r = dict(name=n, section=c.section, equation=c.equation, claim=c.claim, **r,
                  seconds=time.perf_counter() - t0)
         results.append(r)
+        if on_result:
+            on_result(list(results))
         if progress:
             progress(f"[{len(results)}/{len(names)}] {n}: {r['verdict']} ({r['seconds']:.0f} s) — {r['measured']}")
     return results
