@@ -169,15 +169,15 @@ def diagnose(env: str, method_names: Sequence[str], ns: Sequence[int] = (1, 4, 1
     for m in method_names:
         weightings = [0.0] + ([1.0] if gamma < 1 and "discount_weighting" in presets.applicable(env, m) else [])
         for w in weightings:
-            block = []
+            block, params = [], None
             for n in ns:
                 cfg = _config(env, m, int(n), horizon, gamma, w, overrides)
-                init = make_stages(cfg)[0]
-                params = jax.jit(init)(k_init, cfg.hparams).params
-                if policy_params is not None:
-                    params = dict(params, policy=jax.tree.map(jnp.asarray, policy_params))
-                exact = ravel_pytree(envs.spec(env).exact_gradient(cfg.env.unwrapped, params["policy"],
-                                                                   horizon, gamma))[0]
+                if params is None:   # the params and ∇J do not depend on N: once per method and weighting
+                    params = jax.jit(make_stages(cfg)[0])(k_init, cfg.hparams).params
+                    if policy_params is not None:
+                        params = dict(params, policy=jax.tree.map(jnp.asarray, policy_params))
+                    exact = ravel_pytree(envs.spec(env).exact_gradient(cfg.env.unwrapped, params["policy"],
+                                                                       horizon, gamma))[0]
                 g = gradient_estimates(cfg, params, jax.random.fold_in(k_est, int(n)), num_batches)
                 row = dict(method=m, weighting="γᵗ" if w else "common", N=int(n),
                            **summarise(g, exact, alpha))
