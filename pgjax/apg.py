@@ -33,6 +33,7 @@ import jax.numpy as jnp
 import optax
 
 from pgjax.envs import make, wrap_for_training
+from pgjax.policies import entropy_estimate
 from pgjax.rollout import reset
 
 RewardFn = Callable[[jax.Array, jax.Array, jax.Array, jax.Array], jax.Array]
@@ -142,7 +143,7 @@ def apg_rewards(env, policy, policy_params, key: jax.Array, num_envs: int, num_s
         r = env_r if reward_fn is None else reward_fn(state.obs, action, next_obs, env_r)
         done = jax.lax.stop_gradient(jnp.asarray(nstate.done, jnp.float32))
         next_disc = jnp.where(done > 0, 1.0, disc * gamma)
-        ent = policy.entropy(policy_params, state.obs)
+        ent = entropy_estimate(policy, policy_params, state.obs, action)
         return nstate, next_disc, (disc * r, ent, env_r, done)
 
     batched = jax.vmap(one_env)

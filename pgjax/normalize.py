@@ -116,7 +116,8 @@ def normalized_policy(policy: Policy, stats) -> Policy:
         entropy=lambda p, o: policy.entropy(p, f(o)),
         mode=lambda p, o: policy.mode(p, f(o)),
         dist=lambda p, o: policy.dist(p, f(o)),
-        discrete=policy.discrete)
+        discrete=policy.discrete,
+        entropy_at=None if policy.entropy_at is None else (lambda p, o, a: policy.entropy_at(p, f(o), a)))
 
 
 __all__ = ["RunningStats", "init", "batch_stats", "merge", "update", "variance", "normalize",

@@ -22,6 +22,7 @@ import jax.numpy as jnp
 
 from pgjax import estimators as est
 from pgjax.networks import value_apply
+from pgjax.policies import entropy_estimate
 
 
 class Objective(NamedTuple):
@@ -74,7 +75,9 @@ def q_values(params, obs, action) -> jax.Array:
 
 
 def entropies(policy, params, traj) -> jax.Array:
-    return _map_tb(lambda o: policy.entropy(params["policy"], o), traj.obs)
+    """The policy's entropy at every step, ``[T, B]`` (``policies.entropy_estimate``: estimated at
+    the recorded action where it has no closed form)."""
+    return _map_tb(lambda o, a: entropy_estimate(policy, params["policy"], o, a), traj.obs, traj.action)
 
 
 def _seq(fn, *args):

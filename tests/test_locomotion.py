@@ -61,6 +61,68 @@ def test_tanh_squashed_density_integrates_to_one_and_matches_the_cdf():
         assert abs(part - norm.cdf((np.arctanh(c) - mu) / 0.8)) < 1e-4
 
 
+def _one_layer_gaussian(mu, log_std):
+    """A Gaussian policy whose mean is ``mu`` at obs [0] (one linear layer, zero weights)."""
+    mu = jnp.asarray(mu, jnp.float32)
+    return {"mean": [{"w": jnp.zeros((1, mu.size)), "b": mu}], "log_std": jnp.asarray(log_std, jnp.float32)}
+
+
+def _squashed_entropy_quadrature(mu, sigma):
+    """H[tanh(u)], u ~ N(mu, sigma²), as −∫ p log p over a in (−1, 1) with p(a) = N(atanh a)/(1 − a²)."""
+    from scipy import integrate as scipy_integrate
+    from scipy.stats import norm
+
+    def integrand(a):
+        logp = norm.logpdf(np.arctanh(a), mu, sigma) - np.log1p(-a * a)
+        return -np.exp(logp) * logp
+    return scipy_integrate.quad(integrand, -1 + 1e-12, 1 - 1e-12, limit=400, points=[np.tanh(mu)])[0]
+
+
+def test_the_squashed_entropy_estimate_and_its_gradient_match_quadrature():
+    """``gaussian.tanh_entropy`` at u ~ π: mean over 400k draws vs the entropy of tanh(u) by quadrature
+    (per dimension, summed), and its mean gradient vs central differences of the quadrature, within
+    5 standard errors; saturated means lower it (what the bonus penalises)."""
+    mu, log_std = np.array([0.3, -1.5]), np.array([-0.4, 0.2])
+    params = _one_layer_gaussian(mu, log_std)
+    obs = jnp.zeros(1)
+    u = mu + np.exp(log_std) * np.asarray(jax.random.normal(jax.random.PRNGKey(0), (400_000, 2)))
+    u = jnp.asarray(u, jnp.float32)
+    est = jax.vmap(lambda a: gaussian.tanh_entropy(params, obs, a))(u)
+    ref = sum(_squashed_entropy_quadrature(m, np.exp(s)) for m, s in zip(mu, log_std))
+    se = float(jnp.std(est)) / np.sqrt(u.shape[0])
+    assert abs(float(jnp.mean(est)) - ref) < 5 * se, (float(jnp.mean(est)), ref, se)
+    assert ref < float(gaussian.entropy(params, obs))             # the Jacobian term is negative
+    grads = jax.vmap(jax.grad(lambda p, a: gaussian.tanh_entropy(p, obs, a)), in_axes=(None, 0))(params, u)
+    h = 1e-4
+    for i in range(2):
+        for name, g in (("mean", grads["mean"][0]["b"][:, i]), ("log_std", grads["log_std"][:, i])):
+            lo, hi = [np.array(mu), np.array(log_std)], [np.array(mu), np.array(log_std)]
+            j = 0 if name == "mean" else 1
+            lo[j][i] -= h
+            hi[j][i] += h
+            fd = (_squashed_entropy_quadrature(hi[0][i], np.exp(hi[1][i]))
+                  - _squashed_entropy_quadrature(lo[0][i], np.exp(lo[1][i]))) / (2 * h)
+            se = float(jnp.std(g)) / np.sqrt(u.shape[0])
+            assert abs(float(jnp.mean(g)) - fd) < 5 * se + 1e-4, (name, i, float(jnp.mean(g)), fd, se)
+    far = _one_layer_gaussian([4.0, 4.0], log_std)
+    assert float(gaussian.tanh_entropy(far, obs, jnp.array([4.0, 4.0]))) < float(jnp.mean(est)) - 5.0
+
+
+def test_a_tanh_squashed_policy_reports_the_squashed_entropy_through_the_normaliser_and_a_clipped_one_the_gaussian():
+    from pgjax import normalize
+    from pgjax.policies import entropy_estimate, gaussian_mlp_policy
+    stats = normalize.update(normalize.init(jnp.zeros(3)), jnp.array([[0.0, 1.0, 2.0], [2.0, 3.0, 0.0]]))
+    o, a = jnp.array([1.0, -2.0, 0.5]), jnp.array([2.5, -0.1])
+    for squashed in (True, False):
+        pol = gaussian_mlp_policy(3, 2, (8,), init_log_std=-0.5, bounded_mean=not squashed, tanh_squashed=squashed)
+        p = pol.init(jax.random.PRNGKey(1))
+        h = float(entropy_estimate(normalize.normalized_policy(pol, stats), p, o, a))
+        on = normalize.normalize(stats, o)
+        want = gaussian.tanh_entropy(p, on, a) if squashed else gaussian.entropy(p, on)
+        assert h == pytest.approx(float(want), rel=1e-6)
+        assert (h < float(gaussian.entropy(p, on))) == squashed
+
+
 @pytest.mark.long
 def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_actions():
     pytest.importorskip("brax")
@@ -71,6 +133,7 @@ def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_act
     s = cfg.recipe["settings"]
     assert (s["backend"], s["normalize_obs"], s["squash"]) == ("spring", True, "tanh")
     assert cfg.action_to_env is tanh_to_box                    # u recorded, tanh(u) sent, tanh(μ) in eval
+    assert cfg.policy.entropy_at is not None                   # the entropy bonus is the squashed policy's
     assert presets.resolve("hopper", "ppo")["squash"] == "tanh"   # the preset: BUILD_NOTES, "Locomotion"
     assert float(jnp.max(jnp.abs(presets.make_config("hopper", "ppo", squash="clip", **small).action_to_env(
         jnp.array([-3.0, 0.0, 2.0]))))) == 1.0

@@ -75,7 +75,8 @@ def box_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip"
     if squash not in SQUASHES:
         raise ValueError(f"unknown squash {squash!r}; valid: {', '.join(SQUASHES)}")
     return (gaussian_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden),
-                                init_log_std=float(init_log_std), bounded_mean=squash == "clip"),
+                                init_log_std=float(init_log_std), bounded_mean=squash == "clip",
+                                tanh_squashed=squash == "tanh"),
             clip_to_box if squash == "clip" else tanh_to_box)
 
 

@@ -11,7 +11,7 @@ one training loop serve every family. ``dist`` returns the distribution paramete
 """
 from __future__ import annotations
 
-from typing import Any, Callable, NamedTuple, Sequence
+from typing import Any, Callable, NamedTuple, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -28,6 +28,16 @@ class Policy(NamedTuple):
     mode: Callable[[Any, Any], jax.Array]
     dist: Callable[[Any, Any], Any]
     discrete: bool
+    entropy_at: Optional[Callable[[Any, Any, Any], jax.Array]] = None
+    """Where the entropy has no closed form: an estimate at a recorded action ``(params, obs, action)``
+    (the tanh-squashed Gaussian's); None: ``entropy``, which ignores the action."""
+
+
+def entropy_estimate(policy: Policy, params, obs, action) -> jax.Array:
+    """The policy's entropy at ``obs``: ``entropy_at`` at the recorded ``action`` where set, else ``entropy``."""
+    if policy.entropy_at is None:
+        return policy.entropy(params, obs)
+    return policy.entropy_at(params, obs, action)
 
 
 def clip_to_box(action):
@@ -41,7 +51,7 @@ def tanh_to_box(u):
     The policy is then a tanh-squashed Gaussian (Haarnoja et al. 2018, App. C): its log-density
     is log N(u) − Σ log(1 − tanh(u)²), and the Jacobian term does not depend on the parameters, so
     likelihood ratios, score functions and KLs of the Gaussian over u are those of the squashed
-    policy (the entropy is the Gaussian's, a common stand-in)."""
+    policy; the entropy is not (``gaussian.tanh_entropy`` estimates it at the recorded u)."""
     return jnp.tanh(u)
 
 
@@ -77,10 +87,12 @@ def categorical_mlp_policy(obs_size: int, num_actions: int, hidden: Sequence[int
 
 
 def gaussian_mlp_policy(obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64),
-                        init_log_std: float = 0.0, bounded_mean: bool = False) -> Policy:
+                        init_log_std: float = 0.0, bounded_mean: bool = False,
+                        tanh_squashed: bool = False) -> Policy:
     """Diagonal Gaussian with MLP mean and learned state-independent log-std (Brax control).
 
-    ``bounded_mean`` = tanh on the mean (see ``gaussian.dist``).
+    ``bounded_mean`` = tanh on the mean (see ``gaussian.dist``); ``tanh_squashed``: the env receives
+    tanh of the sample (``tanh_to_box``), so the entropy is the squashed one's, ``gaussian.tanh_entropy``.
     """
     b = bounded_mean
     return Policy(
@@ -88,7 +100,8 @@ def gaussian_mlp_policy(obs_size: int, action_size: int, hidden: Sequence[int] =
         log_prob=lambda p, o, a: gaussian.log_prob(p, o, a, b),
         sample=lambda p, o, k: gaussian.sample(p, o, k, b), entropy=gaussian.entropy,
         mode=lambda p, o: gaussian.mode(p, o, b), dist=lambda p, o: gaussian.dist(p, o, b),
-        discrete=False)
+        discrete=False,
+        entropy_at=(lambda p, o, a: gaussian.tanh_entropy(p, o, a, b)) if tanh_squashed else None)
 
 
 def linear_gaussian_policy(K0, sigma) -> Policy:
@@ -100,5 +113,5 @@ def linear_gaussian_policy(K0, sigma) -> Policy:
         discrete=False)
 
 
-__all__ = ["Policy", "clip_to_box", "tanh_to_box", "gibbs", "categorical", "gaussian", "linear_gaussian",
-           "gibbs_policy", "categorical_mlp_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]
+__all__ = ["Policy", "entropy_estimate", "clip_to_box", "tanh_to_box", "gibbs", "categorical", "gaussian",
+           "linear_gaussian", "gibbs_policy", "categorical_mlp_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]

@@ -110,6 +110,26 @@ def entropy(params, obs: jax.Array) -> jax.Array:
     return jnp.sum(_log_std("gaussian.entropy", params) + 0.5 * (_LOG_2PI + 1.0))
 
 
+def _log1m_tanh_sq(x):
+    """log(1 − tanh(x)²) = 2(log 2 − x − softplus(−2x)), finite for any |x|."""
+    return 2.0 * (math.log(2.0) - x - jax.nn.softplus(-2.0 * x))
+
+
+def tanh_entropy(params, obs: jax.Array, action: jax.Array, bounded_mean: bool = False) -> jax.Array:
+    """Entropy of a = tanh(u), u ~ N(μ(s), σ²), estimated at one recorded sample u = ``action [m]``.
+
+    H[tanh(u)] = H[u] + E Σ_i log(1 − tanh(u_i)²) (change of variables; Haarnoja et al. 2018,
+    App. C); the expectation is estimated at ũ = μ + σ ⊙ sg((u − μ)/σ), equal to u in value and
+    differentiated as a reparameterised sample, so the bonus penalises saturating means. Unbiased,
+    with its gradient, when u was drawn from the policy at ``params``. Scalar.
+    """
+    mean, log_std = _dist("gaussian.tanh_entropy", params, obs, bounded_mean)
+    u = _action("gaussian.tanh_entropy", action, mean)
+    std = jnp.exp(log_std)
+    u = mean + std * jax.lax.stop_gradient((u - mean) / std)
+    return jnp.sum(log_std + 0.5 * (_LOG_2PI + 1.0) + _log1m_tanh_sq(u))
+
+
 def mode(params, obs: jax.Array, bounded_mean: bool = False) -> jax.Array:
     """The mean action μ(s), the deterministic evaluation action."""
     return _dist("gaussian.mode", params, obs, bounded_mean)[0]
