@@ -7,6 +7,11 @@ again with a fresh cache directory twice (the second = warm: every program loade
     .venv/bin/python benchmarks/compile_time.py                       # the demo's preset, mjx vs spring
     .venv/bin/python benchmarks/compile_time.py --env hopper --method ppo --backends spring
     .venv/bin/python benchmarks/compile_time.py --grow                # epochs / minibatches / eval envs
+    .venv/bin/python benchmarks/compile_time.py --cli                 # whole `pgjax train` processes
+
+``--cli`` times whole ``pgjax train`` processes of the preset (``--steps`` shortens them; process wall and the run's own
+``compile_s``): cold (fresh cache), warm with the program cache (``pgjax.programs``: no tracing),
+and warm with XLA's cache alone (``PGJAX_PROGRAM_CACHE=0``: traced again, compiled from disk).
 """
 from __future__ import annotations
 
@@ -61,6 +66,44 @@ def measure(settings, cache):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def cli_run(env, method, backend, cache, programs_on=True, steps=None):
+    """One ``pgjax train`` process (the preset, ``steps`` env steps): ``{"process_s", "compile_s", "run_s"}``."""
+    import os
+    over = ["--env", env, "--method", method, "--seeds", "1", "--quiet", "--cache", cache]
+    if steps:
+        over += ["--steps", str(steps)]
+    if backend:
+        over += ["--backend", backend]
+    with tempfile.TemporaryDirectory() as out:
+        env_vars = dict(os.environ, PGJAX_PROGRAM_CACHE="1" if programs_on else "0")
+        t = time.perf_counter()
+        r = subprocess.run([sys.executable, "-m", "pgjax", "train", *over, "--out", out + "/r"],
+                           capture_output=True, text=True, env=env_vars)
+        wall = time.perf_counter() - t
+        if r.returncode:
+            raise SystemExit(r.stderr[-2000:])
+        with open(os.path.join(out, "r", "summary.json")) as f:
+            s = json.load(f)
+    return {"process_s": wall, "compile_s": s["compile_s"], "run_s": s["run_s"]}
+
+
+def cli_main(a, hw):
+    """Cold / warm (programs) / warm (XLA only) ``pgjax train`` processes, one table."""
+    rows, results = [], {}
+    for b in a.backends.split(","):
+        with tempfile.TemporaryDirectory() as d1, tempfile.TemporaryDirectory() as d2:
+            cases = [("cold", d1, True), ("warm, program cache", d1, True),
+                     ("warm, XLA cache only", d2, False)]
+            cli_run(a.env, a.method, b, d2, programs_on=False, steps=a.steps)   # warms d2 without programs
+            for label, d, on in cases:
+                m = cli_run(a.env, a.method, b, d, programs_on=on, steps=a.steps)
+                results[f"{b} {label}"] = m
+                rows.append([f"{b} {label}", f"{m['compile_s']:.1f}", f"{m['run_s']:.1f}", f"{m['process_s']:.1f}"])
+    common.print_table(f"{a.env}/{a.method}: `pgjax train` processes (s)",
+                       ["case", "compile (run's own)", "train + eval", "process"], rows)
+    return results
+
+
 def row(label, m):
     stages = ("init", "train_chunk", "eval")
     tl = sum(m[s]["trace_lower_s"] for s in stages)
@@ -75,10 +118,18 @@ def main(argv=None):
     p.add_argument("--method", default="gae")
     p.add_argument("--backends", default="mjx,spring")
     p.add_argument("--grow", action="store_true", help="also vary epochs, minibatches and eval envs")
+    p.add_argument("--cli", action="store_true", help="time whole `pgjax train` processes instead")
+    p.add_argument("--steps", type=int, default=None, help="--cli: env steps per run (default: the preset's)")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     hw = common.hardware_record()
     print(common.hardware_line(hw), file=sys.stderr)
+    if a.cli:
+        results = cli_main(a, hw)
+        if a.json:
+            with open(a.json, "w") as f:
+                json.dump({"results": results, "hardware": hw}, f, indent=1)
+        return
     cases = [(f"{b} cold", dict(backend=b), None) for b in a.backends.split(",")]
     if a.grow:
         b = a.backends.split(",")[0]

@@ -248,6 +248,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
     import jax
     from tqdm import tqdm
 
+    from pgjax import programs
     from pgjax.train import make_stages, seed_keys
 
     check_options(opts if axis is None else opts._replace(seed_batch=None))  # a sweep's last group may be smaller
@@ -280,11 +281,19 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
             shardings = [local_sharding(b - a) for a, b in spans]
             place = lambda tree, sh: jax.device_put(tree, sh)   # sh None: the default device
             hps = [place(h, sh) if axis else h for h, sh in zip(hps, shardings)]
-            v_init = jax.jit(jax.vmap(init, in_axes=(0, hp_axis)))
-            v_chunk = jax.jit(jax.vmap(train_chunk, in_axes=(0, hp_axis)), donate_argnums=0)
-            v_eval = jax.jit(jax.vmap(evaluate_runner))
+            # Each program compiled once per group size; its traced form kept beside XLA's cache (pgjax.programs).
+            where = programs.directory_for(jax.config.jax_compilation_cache_dir)
+            aot = lambda fn, args, label, donate=(): programs.compile_cached(
+                fn, args, label=label, recipe=cfg.recipe, directory=where, donate_argnums=donate)
+            v_init = jax.vmap(init, in_axes=(0, hp_axis))
+            v_chunk = jax.vmap(train_chunk, in_axes=(0, hp_axis))
+            v_eval = jax.vmap(evaluate_runner)
             eval_keys = lambda g: jax.vmap(lambda kk: jax.random.fold_in(kk, 7))(g.key)  # = run_chunk's
-            groups = [place(v_init(place(keys[a:b], sh), h), sh) for (a, b), sh, h in zip(spans, shardings, hps)]
+            inits = {}
+            for (a, b), sh, h in zip(spans, shardings, hps):
+                if b - a not in inits:
+                    inits[b - a] = aot(v_init, (place(keys[a:b], sh), h), "init")
+            groups = [place(inits[b - a](place(keys[a:b], sh), h), sh) for (a, b), sh, h in zip(spans, shardings, hps)]
             diverged = np.zeros(len(ids), bool)
             start, evals, initial, csv_bytes, run_s_before = 0, [], None, 0, 0.0
             if opts.resume and io.latest_step(out) is not None:
@@ -299,13 +308,14 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                 say(f"resuming {out} after chunk {start} of {num_chunks}")
             elif os.path.exists(csv_path):  # resume of a run killed before its first checkpoint
                 os.remove(csv_path)
-            programs = {}   # group size -> (chunk, eval) executables: one pair per distinct size
+            compiled = {}   # group size -> (chunk, eval) executables: one pair per distinct size
             for g, h, (a, b) in zip(groups, hps, spans):
-                if b - a not in programs:
-                    programs[b - a] = (v_chunk.lower(g, h).compile(), v_eval.lower(g, eval_keys(g)).compile())
+                if b - a not in compiled:
+                    compiled[b - a] = (aot(v_chunk, (g, h), "train_chunk", donate=(0,)),
+                                       aot(v_eval, (g, eval_keys(g)), "evaluate"))
             if initial is None:
                 ev_keys = jax.vmap(lambda kk: jax.random.fold_in(kk, 11))(keys)
-                initial = np.concatenate([np.asarray(programs[b - a][1](g, place(ev_keys[a:b], sh)))
+                initial = np.concatenate([np.asarray(compiled[b - a][1](g, place(ev_keys[a:b], sh)))
                                           for g, (a, b), sh in zip(groups, spans, shardings)]).mean(-1)
             jax.block_until_ready(groups)
             if sig.pending is not None:  # the raise was swallowed (e.g. inside a gc callback)
@@ -346,9 +356,9 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
         sig.immediate, sig.pending = False, None
         try:
             for c in range(start, num_chunks):
-                outs = [programs[b - a][0](g, h) for g, h, (a, b) in zip(groups, hps, spans)]
+                outs = [compiled[b - a][0](g, h) for g, h, (a, b) in zip(groups, hps, spans)]
                 groups = [place(o[0], sh) for o, sh in zip(outs, shardings)]   # keep every leaf split
-                outs = [{"iter": it, "eval_return": programs[b - a][1](g, eval_keys(g))}
+                outs = [{"iter": it, "eval_return": compiled[b - a][1](g, eval_keys(g))}
                         for g, (_, it), (a, b) in zip(groups, outs, spans)]
                 m = jax.tree.map(lambda *xs: np.concatenate(xs), *[jax.device_get(o) for o in outs])
                 params, opt_state = jax.tree.map(
