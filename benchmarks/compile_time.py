@@ -66,10 +66,12 @@ def measure(settings, cache):
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
-def cli_run(env, method, backend, cache, programs_on=True, steps=None):
-    """One ``pgjax train`` process (the preset, ``steps`` env steps): ``{"process_s", "compile_s", "run_s"}``."""
+def cli_run(env, method, backend, cache, programs_on=True, steps=None, seeds=1):
+    """One ``pgjax train`` process (the preset, ``steps`` env steps, ``seeds`` vmapped seeds):
+    ``{"process_s", "compile_s", "initial_eval_s", "run_s"}`` (the run's own ``compile_s`` is its set-up:
+    compile, init and the step-0 evaluation, which ``initial_eval_s`` times)."""
     import os
-    over = ["--env", env, "--method", method, "--seeds", "1", "--quiet", "--cache", cache]
+    over = ["--env", env, "--method", method, "--seeds", str(seeds), "--quiet", "--cache", cache]
     if steps:
         over += ["--steps", str(steps)]
     if backend:
@@ -84,7 +86,7 @@ def cli_run(env, method, backend, cache, programs_on=True, steps=None):
             raise SystemExit(r.stderr[-2000:])
         with open(os.path.join(out, "r", "summary.json")) as f:
             s = json.load(f)
-    return {"process_s": wall, "compile_s": s["compile_s"], "run_s": s["run_s"]}
+    return {"process_s": wall, "compile_s": s["compile_s"], "initial_eval_s": s["initial_eval_s"], "run_s": s["run_s"]}
 
 
 def cli_main(a, hw):
@@ -94,13 +96,15 @@ def cli_main(a, hw):
         with tempfile.TemporaryDirectory() as d1, tempfile.TemporaryDirectory() as d2:
             cases = [("cold", d1, True), ("warm, program cache", d1, True),
                      ("warm, XLA cache only", d2, False)]
-            cli_run(a.env, a.method, b, d2, programs_on=False, steps=a.steps)   # warms d2 without programs
+            run = lambda d, on: cli_run(a.env, a.method, b, d, programs_on=on, steps=a.steps, seeds=a.seeds)
+            run(d2, False)                                                      # warms d2 without programs
             for label, d, on in cases:
-                m = cli_run(a.env, a.method, b, d, programs_on=on, steps=a.steps)
+                m = run(d, on)
                 results[f"{b} {label}"] = m
-                rows.append([f"{b} {label}", f"{m['compile_s']:.1f}", f"{m['run_s']:.1f}", f"{m['process_s']:.1f}"])
-    common.print_table(f"{a.env}/{a.method}: `pgjax train` processes (s)",
-                       ["case", "compile (run's own)", "train + eval", "process"], rows)
+                rows.append([f"{b} {label}", f"{m['compile_s'] - m['initial_eval_s']:.1f}",
+                             f"{m['initial_eval_s']:.1f}", f"{m['run_s']:.1f}", f"{m['process_s']:.1f}"])
+    common.print_table(f"{a.env}/{a.method} × {a.seeds} seeds: `pgjax train` processes (s)",
+                       ["case", "compile + init", "step-0 eval", "train + eval", "process"], rows)
     return results
 
 
@@ -120,6 +124,7 @@ def main(argv=None):
     p.add_argument("--grow", action="store_true", help="also vary epochs, minibatches and eval envs")
     p.add_argument("--cli", action="store_true", help="time whole `pgjax train` processes instead")
     p.add_argument("--steps", type=int, default=None, help="--cli: env steps per run (default: the preset's)")
+    p.add_argument("--seeds", type=int, default=1, help="--cli: vmapped seeds (the demo: 8)")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     hw = common.hardware_record()

@@ -313,11 +313,13 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                 if b - a not in compiled:
                     compiled[b - a] = (aot(v_chunk, (g, h), "train_chunk", donate=(0,)),
                                        aot(v_eval, (g, eval_keys(g)), "evaluate"))
+            jax.block_until_ready(groups)
+            t_initial = time.perf_counter()
             if initial is None:
                 ev_keys = jax.vmap(lambda kk: jax.random.fold_in(kk, 11))(keys)
                 initial = np.concatenate([np.asarray(compiled[b - a][1](g, place(ev_keys[a:b], sh)))
                                           for g, (a, b), sh in zip(groups, spans, shardings)]).mean(-1)
-            jax.block_until_ready(groups)
+            initial_eval_s = time.perf_counter() - t_initial
             if sig.pending is not None:  # the raise was swallowed (e.g. inside a gc callback)
                 raise Interrupted(sig.pending)
         except Interrupted as e:
@@ -347,6 +349,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                     "best_eval_return_mean": float(finite_curve.max()) if finite_curve.size else None,
                     "initial_eval_return_mean": float(np.mean(initial)),
                     "wall_s": compile_s + run_s, "compile_s": compile_s, "run_s": run_s,
+                    "initial_eval_s": initial_eval_s,   # the step-0 evaluation, a part of compile_s
                     "env_steps": int(done * steps_per_chunk),
                     "env_steps_all_seeds": int(done * steps_per_chunk * len(ids)),
                     "env_steps_per_s": done * steps_per_chunk * len(ids) / max(run_s, 1e-9),
