@@ -91,7 +91,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     "hopper": dict(_LOCOMOTION, backend="spring"),
     "walker2d": dict(_LOCOMOTION, backend="spring"),
     "halfcheetah": dict(_LOCOMOTION, backend="spring"),
-    "ant": dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0),
+    "ant": dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0, ent_coef=0.01),
     "humanoid": dict(_LOCOMOTION, backend="spring"),
     "reacher": dict(_LOCOMOTION, backend="spring"),
     "tabular": dict(num_envs=64, num_steps=10, num_iterations=200, eval_every=20, num_epochs=1,
@@ -300,7 +300,7 @@ def markdown_table() -> str:
     """The README's presets table (as ``ppo`` reads them), generated from ``PRESETS``."""
     cols = ["backend", "num_envs", "num_steps", "num_iterations", "eval_every", "num_epochs",
             "num_minibatches", "lr", "anneal_lr", "gamma", "lam", "max_grad_norm", "episode_length",
-            "hidden", "normalize_obs", "squash", "init_log_std"]
+            "hidden", "normalize_obs", "squash", "init_log_std", "ent_coef"]
     rows = ["| env | " + " | ".join(cols) + " | policy |", "|---" * (len(cols) + 2) + "|"]
     for name in list(PRESETS) + ["(generic)"]:
         d = dict(GENERIC) if name == "(generic)" else defaults(name, "ppo")
