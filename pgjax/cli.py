@@ -479,7 +479,7 @@ def _sweep_batches(plan, batch, devices: int, cache, say) -> dict:
             key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
             path = default_cache_dir() if cache is None else cache
             rule = os.path.join(os.path.dirname(path.rstrip("/")), "batch_rule.json") if path else None
-            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say)
+            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=sweep.probe_costs_isolated)
             say(f"batching rule for program {prog.index} ({key}): seconds per run "
                 + ", ".join(f"{k}: {v:.3g}" for k, v in rec["seconds_per_run"].items()) + f" -> {b}")
         else:

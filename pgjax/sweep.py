@@ -303,6 +303,66 @@ def probe_costs(cfg: TrainConfig, batches: Sequence[int], repeats: int = 2) -> D
     return out
 
 
+_PROBE_CHILD = r"""
+import json, sys
+from pgjax.xla_cpu import enable_sweep_hang_workaround
+enable_sweep_hang_workaround()
+import jax
+recipe, batches, cache = json.loads(sys.argv[1]), json.loads(sys.argv[2]), sys.argv[3]
+if cache:
+    jax.config.update("jax_compilation_cache_dir", cache)
+from pgjax import presets, sweep
+cfg = presets.config_from_recipe(recipe)
+for b in batches:
+    print(json.dumps({str(b): sweep.probe_costs(cfg, [b])[b]}), flush=True)
+"""
+
+
+class ProbeHung(RuntimeError):
+    """The batching-rule probe produced nothing within its time limit (and was killed)."""
+
+
+def probe_costs_isolated(cfg: TrainConfig, batches: Sequence[int], timeout_s: float = 300.0,
+                         command: Optional[Sequence[str]] = None) -> Dict[int, float]:
+    """``probe_costs`` in a child process that is killed when one batch takes over ``timeout_s``
+    (compile included): the seed-vmapped MJX programs have deadlocked XLA:CPU (BUILD_NOTES, "Seed
+    sweep"), a probe once hung 25 minutes, and a hung thread cannot be stopped from inside. Needs
+    ``cfg.recipe`` (the child rebuilds the config from it); raises ``ProbeHung``."""
+    import queue
+    import subprocess
+    import sys
+    import threading
+    if cfg.recipe is None:
+        raise ValueError("probe_costs_isolated needs a config built by pgjax.presets (its recipe)")
+    cmd = list(command) if command else [sys.executable, "-c", _PROBE_CHILD]
+    cache = jax.config.jax_compilation_cache_dir or ""
+    child = subprocess.Popen(cmd + [json.dumps(cfg.recipe), json.dumps(list(batches)), cache],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines: "queue.Queue[Optional[str]]" = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in child.stdout] + [lines.put(None)], daemon=True).start()
+    err: List[str] = []
+    threading.Thread(target=lambda: err.extend(child.stderr), daemon=True).start()
+    out: Dict[int, float] = {}
+    try:
+        while len(out) < len(batches):
+            try:
+                line = lines.get(timeout=timeout_s)
+            except queue.Empty:
+                raise ProbeHung(f"the batching-rule probe gave no result for batch {batches[len(out)]} "
+                                f"within {timeout_s:g} s") from None
+            if line is None:
+                child.wait()
+                raise RuntimeError(f"the batching-rule probe failed (exit {child.returncode}): "
+                                   + "".join(err[-5:]).strip()[-500:])
+            if line.startswith("{"):
+                out.update({int(k): float(v) for k, v in json.loads(line).items()})
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    return out
+
+
 def batch_from_costs(costs: Mapping[int, float], tolerance: float = 0.05) -> int:
     """The largest probed batch whose per-run cost is within ``tolerance`` of the cheapest: never
     (beyond the tolerance) slower per run than any other probed batch, the unbatched 1 included."""
@@ -311,10 +371,13 @@ def batch_from_costs(costs: Mapping[int, float], tolerance: float = 0.05) -> int
 
 
 def choose_batch(cfg: TrainConfig, num_runs: int, key: str, cache_path: Optional[str] = None,
-                 max_probe: int = 16, say: Callable[[str], None] = lambda m: None) -> Tuple[int, dict]:
+                 max_probe: int = 16, say: Callable[[str], None] = lambda m: None,
+                 probe: Optional[Callable] = None) -> Tuple[int, dict]:
     """``(batch, record)``: how many runs of ``cfg``'s program to vmap together (``batch_from_costs``
     over 1, 4, 16 and ``min(num_runs, max_probe)``), measured once per ``key`` — (env, backend,
-    device, program structure) — and remembered in the JSON file ``cache_path``."""
+    device, program structure) — and remembered in the JSON file ``cache_path``. ``probe``
+    (default ``probe_costs``) measures; a ``ProbeHung`` probe gives batch 1, not remembered."""
+    probe = probe or probe_costs
     cands = sorted({b for b in (1, 4, 16, 64) if b <= min(num_runs, max_probe)} | {min(num_runs, max_probe)})
     table = {}
     if cache_path and os.path.exists(cache_path):
@@ -326,7 +389,11 @@ def choose_batch(cfg: TrainConfig, num_runs: int, key: str, cache_path: Optional
     rec = table.get(key)
     if rec is None or not set(map(str, cands)) <= set(rec["seconds_per_run"]):
         say(f"measuring the batching rule for {key} (batches {cands})")
-        costs = probe_costs(cfg, cands)
+        try:
+            costs = probe(cfg, cands)
+        except ProbeHung as e:
+            say(f"{e}: killed; this program's runs go one at a time (batch 1), nothing remembered")
+            return 1, {"seconds_per_run": {}, "hung": str(e)}
         rec = {"seconds_per_run": {str(b): c for b, c in costs.items()}, "measured": time.strftime("%Y-%m-%d %H:%M")}
         if cache_path:
             table[key] = rec
@@ -415,4 +482,4 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
 
 __all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "same_sweep", "execute",
            "read_sweep_file", "expand", "plan", "units", "share", "program_axis", "run_dir", "probe_costs",
-           "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]
+           "probe_costs_isolated", "ProbeHung", "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]

@@ -177,6 +177,30 @@ def test_the_batching_rule_never_picks_a_batch_slower_per_run_and_is_measured_on
     assert set(measured) == {1, 2} and all(v > 0 for v in measured.values())
 
 
+def test_the_probe_runs_in_a_child_that_is_killed_when_it_hangs_and_the_sweep_then_goes_one_run_at_a_time(tmp_path):
+    import sys
+    import time
+    cfg = presets.make_config("two_action", "reinforce")
+    measured = sweep.probe_costs_isolated(cfg, [1, 2], timeout_s=120)
+    assert set(measured) == {1, 2} and all(v > 0 for v in measured.values())
+    t = time.perf_counter()
+    with pytest.raises(sweep.ProbeHung, match="no result for batch 1 within 2 s"):
+        sweep.probe_costs_isolated(cfg, [1, 2], timeout_s=2,
+                                   command=[sys.executable, "-c", "import time; time.sleep(60)"])
+    assert time.perf_counter() - t < 30                                    # killed, not waited for
+    with pytest.raises(RuntimeError, match="probe failed .exit 3.*boom"):
+        sweep.probe_costs_isolated(cfg, [1], timeout_s=60,
+                                   command=[sys.executable, "-c", "import sys; sys.exit('boom') if 0 else "
+                                            "(sys.stderr.write('boom'), sys.exit(3))"])
+    path = str(tmp_path / "rule.json")
+    said = []
+
+    def hung(cfg, bs):
+        raise sweep.ProbeHung("the probe hung")
+    assert sweep.choose_batch(cfg, 6, "k", path, say=said.append, probe=hung)[0] == 1
+    assert not (tmp_path / "rule.json").exists() and "batch 1" in said[-1]
+
+
 def test_bootstrap_intervals_agree_with_a_direct_numpy_bootstrap():
     """rliable's percentile intervals vs resampling the seeds with numpy: the same statistic, so
     the endpoints agree within Monte Carlo error — with 20,000 resamples each, the 2.5% quantile's
