@@ -140,6 +140,7 @@ def main(argv=None):
         b = a.backends.split(",")[0]
         cases += [(f"{b} epochs 8", dict(backend=b, num_epochs=8), None),
                   (f"{b} minibatches 16", dict(backend=b, num_minibatches=16, num_envs=64), None),
+                  (f"{b} envs 256", dict(backend=b, num_envs=256), None),
                   (f"{b} eval envs 64", dict(backend=b, eval_envs=64), None),
                   (f"{b} eval_every 100", dict(backend=b, eval_every=100, num_iterations=200), None)]
     rows, results = [], {}
