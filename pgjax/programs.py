@@ -1,6 +1,6 @@
 """A run's traced programs kept on disk, so that a warm start skips tracing as well as compiling.
 
-``compile(fn, args, ...)`` is ``jax.jit(fn).lower(*args).compile()`` where the lowered program
+``compile_cached(fn, args, ...)`` is ``jax.jit(fn).lower(*args).compile()`` where the lowered program
 is taken from, or written to, ``directory`` as a ``jax.export`` artefact (StableHLO plus the
 output tree). On a hit nothing of ``fn`` is traced: the artefact is deserialised and compiled, and
 XLA's persistent compilation cache then finds the compiled executable too. Tracing the MJX
@@ -90,7 +90,7 @@ def _single_device(leaves) -> bool:
 
 
 def compile_cached(fn: Callable, args: tuple, *, label: str, recipe: Any, directory: Optional[str],
-            donate_argnums: Sequence[int] = ()) -> Callable:
+                   donate_argnums: Sequence[int] = ()) -> Callable:
     """``jax.jit(fn, donate_argnums).lower(*args).compile()``, its lowered program read from or
     written to ``directory`` (None, no ``recipe``, or several devices: not kept). Returns a callable
     of arguments shaped like ``args``; outputs as ``fn``'s."""
