@@ -124,7 +124,9 @@ def _train(tmp_path, name, cache, programs_on):
     return (out / "metrics.csv").read_text(), json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.long
 def test_a_cli_run_from_the_program_cache_writes_the_same_metrics(tmp_path):
+    """Three CLI processes (≈ 25 s): in ``make test-long``; the suite's other CLI runs use the cache too."""
     cache = str(tmp_path / "cache")
     first, _ = _train(tmp_path, "a", cache, True)
     n = len(os.listdir(os.path.join(cache, "programs")))
