@@ -117,7 +117,8 @@ def normalized_policy(policy: Policy, stats) -> Policy:
         mode=lambda p, o: policy.mode(p, f(o)),
         dist=lambda p, o: policy.dist(p, f(o)),
         discrete=policy.discrete,
-        entropy_at=None if policy.entropy_at is None else (lambda p, o, a: policy.entropy_at(p, f(o), a)))
+        log_prob_entropy=None if policy.log_prob_entropy is None
+        else (lambda p, o, a: policy.log_prob_entropy(p, f(o), a)))
 
 
 __all__ = ["RunningStats", "init", "batch_stats", "merge", "update", "variance", "normalize",

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 
 from pgjax import estimators as est
 from pgjax.networks import value_apply
-from pgjax.policies import entropy_estimate
+from pgjax.policies import entropy_estimate, log_prob_and_entropy
 
 
 class Objective(NamedTuple):
@@ -119,12 +119,13 @@ def _assemble(policy, params, traj, hp, surrogate, seq, value_targets=None):
     ``surrogate`` is a per-sequence function (``_plain_surrogate``, ``_ppo_clip_surrogate``, ...);
     ``seq`` is a dict of ``[T, B]`` arrays handed to it one sequence (``[T]``) at a time.
     """
-    lp = log_probs(policy, params, traj)
+    lp, ent_t = _map_tb(lambda o, a: log_prob_and_entropy(policy, params["policy"], o, a),
+                        traj.obs, traj.action)   # one policy pass for both (``Policy.log_prob_entropy``)
     T = lp.shape[0]
     if "weights" in seq:   # γᵗ-weighting (hp.discount_weighting = 1; exactly 1 at 0, bit for bit)
         seq = dict(seq, weights=seq["weights"] * discount_weights(traj, hp))
     pg = jnp.mean(_seq(lambda lp_, s: surrogate(lp_, s, hp), lp, seq)) / T
-    ent = jnp.mean(entropies(policy, params, traj))
+    ent = jnp.mean(ent_t)
     loss = pg - hp.ent_coef * ent
     aux = {"policy_loss": pg, "entropy": ent, "value_loss": jnp.zeros(())}
     if value_targets is not None:

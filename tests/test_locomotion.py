@@ -123,6 +123,56 @@ def test_a_tanh_squashed_policy_reports_the_squashed_entropy_through_the_normali
         assert (h < float(gaussian.entropy(p, on))) == squashed
 
 
+def _dots(fn, *args):
+    """Matrix products in the jaxpr of ``fn(*args)``, nested jaxprs (vmap, pjit) included."""
+    def count(jaxpr):
+        n = 0
+        for eq in jaxpr.eqns:
+            n += eq.primitive.name == "dot_general"
+            for v in eq.params.values():
+                for sub in (v if isinstance(v, (list, tuple)) else [v]):
+                    inner = getattr(sub, "jaxpr", sub)
+                    if hasattr(inner, "eqns"):
+                        n += count(inner)
+        return n
+    return count(jax.make_jaxpr(fn)(*args).jaxpr)
+
+
+def test_the_training_loss_runs_the_policy_network_once_for_log_prob_and_entropy():
+    """The fused ``log_prob_entropy`` equals the separate functions (values and gradients), and the
+    loss's gradient has as many matrix products for a tanh-squashed or categorical policy (entropy
+    from the network) as for a clipped Gaussian (entropy from log σ alone): one network pass."""
+    from pgjax import objectives
+    from pgjax.policies import categorical, categorical_mlp_policy, gaussian_mlp_policy
+    from pgjax.rollout import Trajectory
+    key = jax.random.PRNGKey(3)
+    o, a = jax.random.normal(key, (5,)), jnp.array([0.7, -2.0])
+    p = gaussian.init(key, 5, 2, (16, 16), -0.5)
+    both = lambda q: sum(gaussian.log_prob_tanh_entropy(q, o, a))
+    sep = lambda q: gaussian.log_prob(q, o, a) + gaussian.tanh_entropy(q, o, a)
+    np.testing.assert_allclose(both(p), sep(p), rtol=1e-6)
+    for g1, g2 in zip(jax.tree.leaves(jax.grad(both)(p)), jax.tree.leaves(jax.grad(sep)(p))):
+        np.testing.assert_allclose(g1, g2, rtol=1e-5, atol=1e-7)
+    pc = categorical.init(key, 5, 3, (16,))
+    lp, h = categorical.log_prob_entropy(pc, o, 2)
+    np.testing.assert_allclose([lp, h], [categorical.log_prob(pc, o, 2), categorical.entropy(pc, o)], rtol=1e-6)
+
+    T, B = 4, 3
+    def loss_grad_dots(pol, action):
+        traj = Trajectory(obs=jnp.ones((T, B, 5)), action=action, reward=jnp.ones((T, B)),
+                          log_prob=jnp.zeros((T, B)), terminated=jnp.zeros((T, B)), truncated=jnp.zeros((T, B)),
+                          next_obs=jnp.ones((T, B, 5)), time=jnp.zeros((T, B), jnp.int32))
+        params = {"policy": pol.init(key)}
+        hp = HParams(ent_coef=0.01)
+        f = lambda q: objectives._weighted(pol, q, traj, jnp.ones((T, B)), hp)[0]
+        return _dots(jax.grad(f), params)
+    cont = jnp.zeros((T, B, 2))
+    clipped = loss_grad_dots(gaussian_mlp_policy(5, 2, (16, 16), bounded_mean=True), cont)
+    assert clipped > 0
+    assert loss_grad_dots(gaussian_mlp_policy(5, 2, (16, 16), tanh_squashed=True), cont) == clipped
+    assert loss_grad_dots(categorical_mlp_policy(5, 3, (16, 16)), jnp.zeros((T, B), jnp.int32)) == clipped
+
+
 @pytest.mark.long
 def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_actions():
     pytest.importorskip("brax")
@@ -133,7 +183,7 @@ def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_act
     s = cfg.recipe["settings"]
     assert (s["backend"], s["normalize_obs"], s["squash"]) == ("spring", True, "tanh")
     assert cfg.action_to_env is tanh_to_box                    # u recorded, tanh(u) sent, tanh(μ) in eval
-    assert cfg.policy.entropy_at is not None                   # the entropy bonus is the squashed policy's
+    assert cfg.policy.log_prob_entropy is not None             # the entropy bonus is the squashed policy's
     assert presets.resolve("hopper", "ppo")["squash"] == "tanh"   # the preset: BUILD_NOTES, "Locomotion"
     assert float(jnp.max(jnp.abs(presets.make_config("hopper", "ppo", squash="clip", **small).action_to_env(
         jnp.array([-3.0, 0.0, 2.0]))))) == 1.0

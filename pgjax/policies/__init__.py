@@ -28,16 +28,26 @@ class Policy(NamedTuple):
     mode: Callable[[Any, Any], jax.Array]
     dist: Callable[[Any, Any], Any]
     discrete: bool
-    entropy_at: Optional[Callable[[Any, Any, Any], jax.Array]] = None
-    """Where the entropy has no closed form: an estimate at a recorded action ``(params, obs, action)``
-    (the tanh-squashed Gaussian's); None: ``entropy``, which ignores the action."""
+    log_prob_entropy: Optional[Callable[[Any, Any, Any], tuple]] = None
+    """Where the entropy needs the network: ``(params, obs, action) -> (log π(a|s), entropy)`` from
+    one pass of it (the training loss needs both); the tanh-squashed Gaussian's entropy is an
+    estimate at the recorded action. None: ``log_prob`` and ``entropy``."""
+
+
+def log_prob_and_entropy(policy: Policy, params, obs, action) -> tuple:
+    """``(log π(action|obs), entropy at obs)``: ``log_prob_entropy`` where set (one network pass),
+    else ``log_prob`` and ``entropy``."""
+    if policy.log_prob_entropy is None:
+        return policy.log_prob(params, obs, action), policy.entropy(params, obs)
+    return policy.log_prob_entropy(params, obs, action)
 
 
 def entropy_estimate(policy: Policy, params, obs, action) -> jax.Array:
-    """The policy's entropy at ``obs``: ``entropy_at`` at the recorded ``action`` where set, else ``entropy``."""
-    if policy.entropy_at is None:
+    """The policy's entropy at ``obs``, estimated at the recorded ``action`` where it has no closed
+    form (``log_prob_and_entropy``'s second value; under jit the unused log-prob costs nothing)."""
+    if policy.log_prob_entropy is None:
         return policy.entropy(params, obs)
-    return policy.entropy_at(params, obs, action)
+    return policy.log_prob_entropy(params, obs, action)[1]
 
 
 def clip_to_box(action):
@@ -83,7 +93,8 @@ def categorical_mlp_policy(obs_size: int, num_actions: int, hidden: Sequence[int
     return Policy(
         init=lambda key: categorical.init(key, obs_size, num_actions, hidden),
         log_prob=categorical.log_prob, sample=categorical.sample, entropy=categorical.entropy,
-        mode=categorical.mode, dist=categorical.logits, discrete=True)
+        mode=categorical.mode, dist=categorical.logits, discrete=True,
+        log_prob_entropy=categorical.log_prob_entropy)
 
 
 def gaussian_mlp_policy(obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64),
@@ -101,7 +112,7 @@ def gaussian_mlp_policy(obs_size: int, action_size: int, hidden: Sequence[int] =
         sample=lambda p, o, k: gaussian.sample(p, o, k, b), entropy=gaussian.entropy,
         mode=lambda p, o: gaussian.mode(p, o, b), dist=lambda p, o: gaussian.dist(p, o, b),
         discrete=False,
-        entropy_at=(lambda p, o, a: gaussian.tanh_entropy(p, o, a, b)) if tanh_squashed else None)
+        log_prob_entropy=(lambda p, o, a: gaussian.log_prob_tanh_entropy(p, o, a, b)) if tanh_squashed else None)
 
 
 def linear_gaussian_policy(K0, sigma) -> Policy:
@@ -113,5 +124,5 @@ def linear_gaussian_policy(K0, sigma) -> Policy:
         discrete=False)
 
 
-__all__ = ["Policy", "entropy_estimate", "clip_to_box", "tanh_to_box", "gibbs", "categorical", "gaussian",
+__all__ = ["Policy", "log_prob_and_entropy", "entropy_estimate", "clip_to_box", "tanh_to_box", "gibbs", "categorical", "gaussian",
            "linear_gaussian", "gibbs_policy", "categorical_mlp_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]

@@ -49,6 +49,14 @@ def entropy(params, obs: jax.Array) -> jax.Array:
     return -jnp.sum(jnp.exp(logp) * logp)
 
 
+def log_prob_entropy(params, obs: jax.Array, action) -> tuple:
+    """``(log_prob, entropy)`` from one pass of the network (the training loss needs both); scalars."""
+    obs = ck.mlp_input("categorical.log_prob_entropy", params, obs)
+    logp = jax.nn.log_softmax(mlp_apply(params, obs))
+    action = ck.index("categorical.log_prob_entropy", "action", action, logp.shape[-1])
+    return logp[action], -jnp.sum(jnp.exp(logp) * logp)
+
+
 def mode(params, obs: jax.Array) -> jax.Array:
     """argmax_a π(a|s), the deterministic evaluation action."""
     obs = ck.mlp_input("categorical.mode", params, obs)

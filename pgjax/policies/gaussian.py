@@ -115,6 +115,12 @@ def _log1m_tanh_sq(x):
     return 2.0 * (math.log(2.0) - x - jax.nn.softplus(-2.0 * x))
 
 
+def _tanh_entropy_at(mean, log_std, u):
+    std = jnp.exp(log_std)
+    u = mean + std * jax.lax.stop_gradient((u - mean) / std)
+    return jnp.sum(log_std + 0.5 * (_LOG_2PI + 1.0) + _log1m_tanh_sq(u))
+
+
 def tanh_entropy(params, obs: jax.Array, action: jax.Array, bounded_mean: bool = False) -> jax.Array:
     """Entropy of a = tanh(u), u ~ N(μ(s), σ²), estimated at one recorded sample u = ``action [m]``.
 
@@ -124,10 +130,17 @@ def tanh_entropy(params, obs: jax.Array, action: jax.Array, bounded_mean: bool =
     with its gradient, when u was drawn from the policy at ``params``. Scalar.
     """
     mean, log_std = _dist("gaussian.tanh_entropy", params, obs, bounded_mean)
-    u = _action("gaussian.tanh_entropy", action, mean)
-    std = jnp.exp(log_std)
-    u = mean + std * jax.lax.stop_gradient((u - mean) / std)
-    return jnp.sum(log_std + 0.5 * (_LOG_2PI + 1.0) + _log1m_tanh_sq(u))
+    return _tanh_entropy_at(mean, log_std, _action("gaussian.tanh_entropy", action, mean))
+
+
+def log_prob_tanh_entropy(params, obs: jax.Array, action: jax.Array, bounded_mean: bool = False) -> tuple:
+    """``(log_prob, tanh_entropy)`` at one observation and recorded sample u ``[m]`` from one pass of
+    the mean network (the training loss needs both; two calls would run it, and its backward
+    pass, twice). Scalars."""
+    fn = "gaussian.log_prob_tanh_entropy"
+    mean, log_std = _dist(fn, params, obs, bounded_mean)
+    u = _action(fn, action, mean)
+    return _diag_log_prob(mean, log_std, u), _tanh_entropy_at(mean, log_std, u)
 
 
 def mode(params, obs: jax.Array, bounded_mean: bool = False) -> jax.Array:
