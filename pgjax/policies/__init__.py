@@ -124,5 +124,6 @@ def linear_gaussian_policy(K0, sigma) -> Policy:
         discrete=False)
 
 
-__all__ = ["Policy", "log_prob_and_entropy", "entropy_estimate", "clip_to_box", "tanh_to_box", "gibbs", "categorical", "gaussian",
-           "linear_gaussian", "gibbs_policy", "categorical_mlp_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]
+__all__ = ["Policy", "log_prob_and_entropy", "entropy_estimate", "clip_to_box", "tanh_to_box", "gibbs",
+           "categorical", "gaussian", "linear_gaussian", "gibbs_policy", "categorical_mlp_policy",
+           "gaussian_mlp_policy", "linear_gaussian_policy"]
