@@ -41,7 +41,8 @@ def _add_settings_flags(p: argparse.ArgumentParser) -> None:
     generic = defaults("", "gae")   # an env without a preset row: HParams defaults + GENERIC
     for key, (typ, raw) in SETTINGS.items():
         d = generic.get(key)
-        shown = ",".join(map(str, d)) if isinstance(d, tuple) else "brax envs: per preset" if key == "backend" else d
+        shown = (",".join(map(str, d)) if isinstance(d, tuple) else "brax envs: per preset" if key == "backend"
+                 else "= hidden" if key == "critic_hidden" else d)
         what = f"{raw} (default: preset; generic {shown})"
         flags = [f"--{key.replace('_', '-')}"] + ALIASES.get(key, [])
         if typ is bool:

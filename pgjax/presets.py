@@ -45,7 +45,8 @@ STRUCTURE: Dict[str, tuple] = {
     "num_minibatches": (int, "minibatches per pass (minibatched methods)"),
     "episode_length": (int, "time limit of an episode"),
     "backend": (str, "Brax physics backend"),
-    "hidden": (tuple, "hidden layer sizes of the MLP policy and critic"),
+    "hidden": (tuple, "hidden layer sizes of the MLP policy (and of the critic unless critic_hidden is set)"),
+    "critic_hidden": (tuple, "hidden layer sizes of the critic(s); unset: hidden's"),
     "squash": (str, "Gaussian policy in the [-1, 1] box: clip (tanh-bounded mean, sample clipped) "
                     "or tanh (tanh-squashed Gaussian)"),
     "init_log_std": (float, "initial log σ of the Gaussian policy in the box (σ before the tanh)"),
@@ -134,6 +135,8 @@ def applicable(env: str, method: str) -> tuple:
         keys.add("backend")
     if e.mlp_policy or m.uses_critic:
         keys.add("hidden")
+    if m.uses_critic:
+        keys.add("critic_hidden")
     if e.policy is envs.box_gaussian_for:
         keys |= {"squash", "init_log_std"}
     if _flat_obs(e) and m.update is gradient_update:  # apg re-simulates and never reads traj.obs
@@ -211,6 +214,7 @@ def resolve(env: str, method: str, total_steps: Optional[int] = None, **override
     base = defaults(env, method)
     if e.backends:
         base.setdefault("backend", e.backends[0])
+    base.setdefault("critic_hidden", overrides.get("hidden", base["hidden"]))   # the critic's: the policy's
     s = {k: _coerce(k, overrides[k] if k in overrides else base[k]) for k in keys}
     if "init_log_std" in s and not math.isfinite(s["init_log_std"]):
         raise ConfigError(f"init_log_std must be finite, got {s['init_log_std']}")
@@ -270,7 +274,7 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
         num_iterations=s["num_iterations"], eval_every=s["eval_every"], eval_envs=s["eval_envs"],
         eval_steps=s["episode_length"], episodic=m.episodic,
         num_epochs=s.get("num_epochs", 1), num_minibatches=s.get("num_minibatches", 1),
-        value_hidden=tuple(hidden), action_to_env=act, anneal_lr=s.get("anneal_lr", False),
+        value_hidden=tuple(s.get("critic_hidden", hidden)), action_to_env=act, anneal_lr=s.get("anneal_lr", False),
         normalize_obs=s.get("normalize_obs", False),
         optimizer=m.optimizer, optimizer_args=m.optimizer_args, update=m.update,
         hparams=HParams(**hp_fields),
@@ -300,13 +304,14 @@ def markdown_table() -> str:
     """The README's presets table (as ``ppo`` reads them), generated from ``PRESETS``."""
     cols = ["backend", "num_envs", "num_steps", "num_iterations", "eval_every", "num_epochs",
             "num_minibatches", "lr", "anneal_lr", "gamma", "lam", "max_grad_norm", "episode_length",
-            "hidden", "normalize_obs", "squash", "init_log_std", "ent_coef"]
+            "hidden", "critic_hidden", "normalize_obs", "squash", "init_log_std", "ent_coef"]
     rows = ["| env | " + " | ".join(cols) + " | policy |", "|---" * (len(cols) + 2) + "|"]
     for name in list(PRESETS) + ["(generic)"]:
         d = dict(GENERIC) if name == "(generic)" else defaults(name, "ppo")
         e = None if name == "(generic)" else envs.spec(name)
         d["backend"] = "mjx" if e is None else d.get("backend", e.backends[0] if e.backends else "—")
         d["max_grad_norm"] = d.get("max_grad_norm", HParams().max_grad_norm)
+        d.setdefault("critic_hidden", d["hidden"])
         if e is not None and e.policy is not envs.box_gaussian_for:
             d["squash"] = d["init_log_std"] = "—"
         policy = "—" if e is None else e.policy.__name__.replace("_for", "")

@@ -244,3 +244,28 @@ def test_init_log_std_reaches_the_box_policy_and_old_recipes_default_to_zero():
     np.testing.assert_array_equal(np.asarray(p_old["log_std"]), 0.0)
     with pytest.raises(presets.ConfigError, match="init_log_std must be finite"):
         presets.make_config("hopper", "ppo", init_log_std=float("inf"))
+
+
+def test_critic_hidden_sizes_the_critics_alone_and_defaults_to_hidden_also_for_old_recipes():
+    """``critic_hidden`` shapes V_φ (and Q_φ) and leaves the policy alone; unset, the critic takes
+    ``hidden`` — also the recorded ``hidden`` of a config.json written before the setting existed;
+    methods without a critic refuse it; bad sizes are refused."""
+    import jax
+    from pgjax.train import make_stages
+    shapes = lambda tree: [x.shape for x in jax.tree.leaves(tree)]
+    small = dict(TINY, num_minibatches=4)
+    cfg = presets.make_config("hopper", "ppo", hidden=[16], critic_hidden=[32, 8], **small)
+    assert cfg.value_hidden == (32, 8) and cfg.recipe["settings"]["critic_hidden"] == [32, 8]
+    init = make_stages(cfg)[0]
+    params = jax.eval_shape(init, jax.random.PRNGKey(0), cfg.hparams).params
+    assert (32,) in shapes(params["value"]) and (8,) in shapes(params["value"])
+    assert (16,) in shapes(params["policy"]) and (32,) not in shapes(params["policy"])
+    assert presets.make_config("hopper", "ppo", hidden=[16], **small).value_hidden == (16,)
+    old = dict(cfg.recipe, settings={k: v for k, v in cfg.recipe["settings"].items() if k != "critic_hidden"})
+    assert presets.config_from_recipe(old).value_hidden == (16,)
+    q = presets.make_config("tabular", "q_actor_critic", critic_hidden=[12])
+    assert (12,) in shapes(jax.eval_shape(make_stages(q)[0], jax.random.PRNGKey(0), q.hparams).params["q"])
+    with pytest.raises(presets.ConfigError, match="critic_hidden is not used by reinforce"):
+        presets.make_config("hopper", "reinforce", critic_hidden=[8])
+    with pytest.raises(presets.ConfigError, match="critic_hidden must be a non-empty list"):
+        presets.make_config("hopper", "ppo", critic_hidden=[0])
