@@ -56,15 +56,6 @@ def _add_settings_flags(p: argparse.ArgumentParser) -> None:
                    help="env steps per seed; sets num_iterations (rounded up to whole chunks)")
 
 
-def default_cache_dir() -> str:
-    """The persistent XLA compilation cache: $PGJAX_CACHE_DIR, else $XDG_CACHE_HOME/pgjax/xla, else
-    ~/.cache/pgjax/xla (never the directory a command runs from)."""
-    if os.environ.get("PGJAX_CACHE_DIR"):
-        return os.environ["PGJAX_CACHE_DIR"]
-    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return os.path.join(base, "pgjax", "xla")
-
-
 def _add_run_flags(p: argparse.ArgumentParser, demo: bool) -> None:
     p.add_argument("--seed", type=int, default=None, help="base seed; seed i uses fold_in(seed, i) (default 0)")
     p.add_argument("--seeds", type=int, default=None,
@@ -305,12 +296,9 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
-def _set_cache(path: Optional[str]) -> None:
-    import jax
-    path = default_cache_dir() if path is None else path
-    if path:
-        jax.config.update("jax_compilation_cache_dir", path)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+def _set_cache(path: Optional[str]) -> str:
+    from pgjax.programs import use_compilation_cache   # imports jax: not before a command needs it
+    return use_compilation_cache(path)
 
 
 def _distributed(a) -> tuple:
@@ -478,6 +466,7 @@ def _sweep_batches(plan, batch, devices: int, cache, say) -> dict:
             dev = jax.local_devices()[0]
             shape = {k: v for k, v in prog.structure.items() if k not in ("num_iterations", "eval_every")}
             key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
+            from pgjax.programs import default_cache_dir
             path = default_cache_dir() if cache is None else cache
             rule = os.path.join(os.path.dirname(path.rstrip("/")), "batch_rule.json") if path else None
             b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=sweep.probe_costs_isolated)

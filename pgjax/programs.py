@@ -33,6 +33,26 @@ SUFFIX = ".pgx"
 _PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "flax")
 
 
+def default_cache_dir() -> str:
+    """The persistent XLA compilation cache: $PGJAX_CACHE_DIR, else $XDG_CACHE_HOME/pgjax/xla, else
+    ~/.cache/pgjax/xla (never the directory a command runs from)."""
+    if os.environ.get("PGJAX_CACHE_DIR"):
+        return os.environ["PGJAX_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "pgjax", "xla")
+
+
+def use_compilation_cache(path: Optional[str]) -> str:
+    """Point JAX's persistent compilation cache at ``path`` (None: ``default_cache_dir()``; '': off),
+    keeping programs that took ≥ 1 s to compile; returns the directory ('' when off). Every pgjax
+    command and child process sets the cache through this one function."""
+    path = default_cache_dir() if path is None else path
+    if path:
+        jax.config.update("jax_compilation_cache_dir", path)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    return path
+
+
 def directory_for(compilation_cache: Optional[str]) -> Optional[str]:
     """Where the programs of a compilation cache directory live (``<it>/programs``); None: off (no
     compilation cache, or the environment variable ``PGJAX_PROGRAM_CACHE=0``)."""

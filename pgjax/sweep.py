@@ -309,9 +309,8 @@ from pgjax.xla_cpu import enable_sweep_hang_workaround
 enable_sweep_hang_workaround()
 import jax
 recipe, batches, cache = json.loads(sys.argv[1]), json.loads(sys.argv[2]), sys.argv[3]
-if cache:
-    jax.config.update("jax_compilation_cache_dir", cache)
-from pgjax import presets, sweep
+from pgjax import presets, programs, sweep
+programs.use_compilation_cache(cache)
 cfg = presets.config_from_recipe(recipe)
 for b in batches:
     print(json.dumps({str(b): sweep.probe_costs(cfg, [b])[b]}), flush=True)
