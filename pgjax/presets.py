@@ -92,7 +92,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
     "hopper": dict(_LOCOMOTION, backend="spring"),
     "walker2d": dict(_LOCOMOTION, backend="spring"),
     "halfcheetah": dict(_LOCOMOTION, backend="spring"),
-    "ant": dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0, ent_coef=0.01),
+    "ant": dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0, ent_coef=0.01, lr=3e-4),
     "humanoid": dict(_LOCOMOTION, backend="spring"),
     "reacher": dict(_LOCOMOTION, backend="spring"),
     "tabular": dict(num_envs=64, num_steps=10, num_iterations=200, eval_every=20, num_epochs=1,
