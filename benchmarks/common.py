@@ -156,19 +156,14 @@ def pyplot():
     return plt
 
 
-def use_compilation_cache(path, min_compile_secs: float = 1.0):
-    """Point JAX's persistent compilation cache at ``path`` (falsy: leave it off); returns the abs path.
-
-    Compiles that took ≥ ``min_compile_secs`` are stored, so a rerun skips them (its compile
-    figures are then not cold; timed runs are unaffected).
-    """
+def use_compilation_cache(path):
+    """Point JAX's persistent compilation cache at ``path`` (falsy: leave it off, so compile figures
+    are cold — unlike the CLI, whose default is the user cache); returns the abs path or None.
+    ``pgjax.programs.use_compilation_cache`` sets it (compiles that took ≥ 1 s are stored)."""
     if not path:
         return None
-    import jax
-    path = os.path.abspath(path)
-    jax.config.update("jax_compilation_cache_dir", path)
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", min_compile_secs)
-    return path
+    from pgjax.programs import use_compilation_cache as use
+    return use(os.path.abspath(path))
 
 
 def setting_value(text: str):
