@@ -415,9 +415,10 @@ def sweep_command(a) -> int:
             batch = {g.index: int(v) for g, v in zip(plan.programs, vec)}
         record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
                                    total_steps=spec["steps"], versions=io.package_versions(), argv=sys.argv[1:])
-        if old is not None and not sweep.same_sweep(old, record):
-            raise UsageError(f"--out {out} holds a different sweep (configs, seeds, batches or processes "
-                             "differ); pass --overwrite to replace it or choose another --out")
+        moved = None if old is None else sweep.sweep_difference(old, record)
+        if moved:   # e.g. a preset changed since the sweep began: its points now resolve differently
+            raise UsageError(f"--out {out} holds a different sweep ({moved}); pass --overwrite to replace "
+                             "it or choose another --out")
         if pid == 0 and old is None:
             io.write_json(record_path, record)
         say(f"sweep: {len(plan.configs)} configs × {plan.seeds} seeds = {n_runs} runs in {len(plan.programs)} "

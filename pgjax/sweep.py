@@ -419,10 +419,35 @@ def plan_record(p: Plan, swept: Sequence[str], batch: Mapping[int, int], **extra
                 batch={str(k): int(v) for k, v in batch.items()}, **extra)
 
 
+_SAME_SWEEP_KEYS = ("env", "methods", "seeds", "seed", "configs", "batch", "num_processes")
+
+
+def sweep_difference(a: Mapping, b: Mapping) -> Optional[str]:
+    """The first way two ``sweep.json`` records describe different runs, in a few words (e.g.
+    ``"config 0's lr: 0.001 -> 0.0003"``, after a preset changed); None: the same runs."""
+    txt = lambda v: json.dumps(v, sort_keys=True)
+    for k in _SAME_SWEEP_KEYS:
+        x, y = a.get(k), b.get(k)
+        if txt(x) == txt(y):
+            continue
+        if k == "configs" and isinstance(x, list) and isinstance(y, list) and len(x) == len(y):
+            for cx, cy in zip(x, y):
+                for part in ("method", "point", "program"):
+                    if txt(cx.get(part)) != txt(cy.get(part)):
+                        return f"config {cx.get('id')}'s {part}: {txt(cx.get(part))} -> {txt(cy.get(part))}"
+                sx, sy = cx.get("settings") or {}, cy.get("settings") or {}
+                for name in sorted(set(sx) | set(sy)):
+                    if txt(sx.get(name)) != txt(sy.get(name)):
+                        return f"config {cx.get('id')}'s {name}: {txt(sx.get(name))} -> {txt(sy.get(name))}"
+        if k == "configs":
+            return f"{len(x or [])} configs -> {len(y or [])}"
+        return f"{k}: {txt(x)} -> {txt(y)}"
+    return None
+
+
 def same_sweep(a: Mapping, b: Mapping) -> bool:
     """Whether two ``sweep.json`` records describe the same runs (configs, seeds, batches, processes)."""
-    keys = ("env", "methods", "seeds", "seed", "configs", "batch", "num_processes")
-    return all(json.dumps(a.get(k), sort_keys=True) == json.dumps(b.get(k), sort_keys=True) for k in keys)
+    return sweep_difference(a, b) is None
 
 
 @contextlib.contextmanager
@@ -479,6 +504,6 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
     return 0
 
 
-__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "same_sweep", "execute",
+__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "same_sweep", "sweep_difference", "execute",
            "read_sweep_file", "expand", "plan", "units", "share", "program_axis", "run_dir", "probe_costs",
            "probe_costs_isolated", "ProbeHung", "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]

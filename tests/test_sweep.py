@@ -125,7 +125,8 @@ def test_an_interrupted_sweep_resumes_to_the_same_bytes_and_a_rerun_skips_what_f
     other = [a if a != "lr=0.05,0.1" else "lr=0.05,0.2" for a in args]
     code = cli.main(["sweep", *other, "--out", out])
     assert code == 2
-    assert "holds a different sweep" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "holds a different sweep (config 1's point: " in err and '0.1' in err and '0.2' in err, err
 
 
 @pytest.mark.parametrize("argv, msg", [
@@ -287,3 +288,19 @@ def test_several_cpu_devices_with_brax_physics_are_refused_in_one_line(tmp_path)
                        env=_env(XLA_FLAGS="--xla_force_host_platform_device_count=2"))
     err = [ln for ln in r.stderr.splitlines() if ln.startswith("pgjax")]
     assert r.returncode == 2 and len(err) == 1 and "deadlocks on Brax physics" in err[0], r.stderr[-2000:]
+
+
+def test_sweep_difference_names_what_moved_between_two_records():
+    """A rerun into a sweep directory is refused with the first difference named: a resolved
+    setting (a preset changed), a point, the seeds, the config count; identical records: None."""
+    conf = lambda lr, point=None: dict(id=0, method="ppo", point=point or {}, settings={"lr": lr, "gamma": 0.99},
+                                       program=0)
+    rec = lambda **k: dict(dict(env="ant", methods=["ppo"], seeds=2, seed=0, configs=[conf(0.001)],
+                                batch={"0": 2}, num_processes=1), **k)
+    assert sweep.sweep_difference(rec(), rec()) is None and sweep.same_sweep(rec(), rec())
+    assert sweep.sweep_difference(rec(), rec(configs=[conf(0.0003)])) == "config 0's lr: 0.001 -> 0.0003"
+    assert sweep.sweep_difference(rec(), rec(configs=[conf(0.001, {"lr": 0.1})])) == \
+        'config 0\'s point: {} -> {"lr": 0.1}'
+    assert sweep.sweep_difference(rec(), rec(seeds=3)) == "seeds: 2 -> 3"
+    assert sweep.sweep_difference(rec(), rec(configs=[conf(0.001)] * 2)) == "1 configs -> 2"
+    assert not sweep.same_sweep(rec(), rec(batch={"0": 1}))
