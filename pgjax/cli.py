@@ -415,7 +415,7 @@ def sweep_command(a) -> int:
             batch = {g.index: int(v) for g, v in zip(plan.programs, vec)}
         record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
                                    total_steps=spec["steps"], versions=io.package_versions(), argv=sys.argv[1:])
-        moved = None if old is None else sweep.sweep_difference(old, record)
+        moved = None if old is None else sweep.sweep_difference(sweep.resolved_again(old), record)
         if moved:   # e.g. a preset changed since the sweep began: its points now resolve differently
             raise UsageError(f"--out {out} holds a different sweep ({moved}); pass --overwrite to replace "
                              "it or choose another --out")

@@ -445,6 +445,22 @@ def sweep_difference(a: Mapping, b: Mapping) -> Optional[str]:
     return None
 
 
+def resolved_again(record: Mapping) -> dict:
+    """``record`` (a ``sweep.json``) with each config's settings resolved again by the current
+    ``presets.resolve``: a setting added since the sweep began gets the value its recorded settings
+    imply (``critic_hidden``: the recorded ``hidden``), so a sweep from before it still continues.
+    A config that no longer resolves keeps its recorded settings (and so differs)."""
+    from pgjax.presets import ConfigError, _jsonable, resolve
+    configs = []
+    for c in record.get("configs") or []:
+        try:
+            settings = _jsonable(resolve(record.get("env"), c.get("method"), **(c.get("settings") or {})))
+        except (ConfigError, TypeError):
+            settings = c.get("settings")
+        configs.append(dict(c, settings=settings))
+    return dict(record, configs=configs)
+
+
 def same_sweep(a: Mapping, b: Mapping) -> bool:
     """Whether two ``sweep.json`` records describe the same runs (configs, seeds, batches, processes)."""
     return sweep_difference(a, b) is None
@@ -504,6 +520,7 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
     return 0
 
 
-__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "same_sweep", "sweep_difference", "execute",
+__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "same_sweep", "sweep_difference",
+           "resolved_again", "execute",
            "read_sweep_file", "expand", "plan", "units", "share", "program_axis", "run_dir", "probe_costs",
            "probe_costs_isolated", "ProbeHung", "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]

@@ -304,3 +304,18 @@ def test_sweep_difference_names_what_moved_between_two_records():
     assert sweep.sweep_difference(rec(), rec(seeds=3)) == "seeds: 2 -> 3"
     assert sweep.sweep_difference(rec(), rec(configs=[conf(0.001)] * 2)) == "1 configs -> 2"
     assert not sweep.same_sweep(rec(), rec(batch={"0": 1}))
+
+
+def test_a_sweep_recorded_before_a_setting_existed_still_continues():
+    """``resolved_again`` fills a setting added since the record (``critic_hidden``: the recorded
+    ``hidden``), so the record matches today's plan; a setting that really moved is still named."""
+    from pgjax import presets
+    from pgjax.presets import _jsonable
+    now = _jsonable(presets.resolve("hopper", "ppo", hidden=[32]))
+    before = {k: v for k, v in now.items() if k != "critic_hidden"}
+    rec = lambda settings: dict(env="hopper", methods=["ppo"], seeds=1, seed=0, batch={"0": 1}, num_processes=1,
+                                configs=[dict(id=0, method="ppo", point={}, settings=settings, program=0)])
+    assert sweep.sweep_difference(rec(before), rec(now)) == "config 0's critic_hidden: null -> [32]"
+    assert sweep.sweep_difference(sweep.resolved_again(rec(before)), rec(now)) is None
+    moved = dict(before, lr=before["lr"] * 2)
+    assert "config 0's lr: " in sweep.sweep_difference(sweep.resolved_again(rec(moved)), rec(now))
