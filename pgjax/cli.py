@@ -398,7 +398,7 @@ def sweep_command(a) -> int:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(coord, num_processes=nproc, process_id=pid)
     try:
-        _set_cache(a.cache)
+        cache_dir = _set_cache(a.cache)
         import jax
         from pgjax.xla_cpu import multi_device_refusal
         why = multi_device_refusal(plan.env)
@@ -408,7 +408,7 @@ def sweep_command(a) -> int:
         if old is not None and not a.overwrite:
             batch = {int(k): v for k, v in old["batch"].items()}
         else:
-            batch = _sweep_batches(plan, spec["batch"], devices, a.cache, say)
+            batch = _sweep_batches(plan, spec["batch"], devices, cache_dir, say)
         if nproc > 1:                        # every process must cut the same groups: process 0's batches
             from jax.experimental import multihost_utils
             vec = multihost_utils.broadcast_one_to_all(np.asarray([batch[g.index] for g in plan.programs]))
@@ -454,9 +454,10 @@ def _barrier(name: str, timeout_s: float = 7 * 24 * 3600.0) -> None:
         multihost_utils.sync_global_devices(name)
 
 
-def _sweep_batches(plan, batch, devices: int, cache, say) -> dict:
+def _sweep_batches(plan, batch, devices: int, cache_dir: str, say) -> dict:
     """Runs vmapped per group, per program: ``--batch`` as given, or the measured rule (rounded up
-    to a multiple of the local devices so that a group splits evenly over them)."""
+    to a multiple of the local devices so that a group splits evenly over them), remembered beside
+    the compilation cache ``cache_dir`` ('' off: measured every time)."""
     from pgjax import presets, sweep
     out = {}
     for prog in plan.programs:
@@ -467,9 +468,7 @@ def _sweep_batches(plan, batch, devices: int, cache, say) -> dict:
             dev = jax.local_devices()[0]
             shape = {k: v for k, v in prog.structure.items() if k not in ("num_iterations", "eval_every")}
             key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
-            from pgjax.programs import default_cache_dir
-            path = default_cache_dir() if cache is None else cache
-            rule = os.path.join(os.path.dirname(path.rstrip("/")), "batch_rule.json") if path else None
+            rule = os.path.join(os.path.dirname(cache_dir.rstrip("/")), "batch_rule.json") if cache_dir else None
             b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=sweep.probe_costs_isolated)
             say(f"batching rule for program {prog.index} ({key}): seconds per run "
                 + ", ".join(f"{k}: {v:.3g}" for k, v in rec["seconds_per_run"].items()) + f" -> {b}")

@@ -307,7 +307,6 @@ _PROBE_CHILD = r"""
 import json, sys
 from pgjax.xla_cpu import enable_sweep_hang_workaround
 enable_sweep_hang_workaround()
-import jax
 recipe, batches, cache = json.loads(sys.argv[1]), json.loads(sys.argv[2]), sys.argv[3]
 from pgjax import presets, programs, sweep
 programs.use_compilation_cache(cache)
@@ -430,18 +429,16 @@ def sweep_difference(a: Mapping, b: Mapping) -> Optional[str]:
         x, y = a.get(k), b.get(k)
         if txt(x) == txt(y):
             continue
-        if k == "configs" and isinstance(x, list) and isinstance(y, list) and len(x) == len(y):
-            for cx, cy in zip(x, y):
-                for part in ("method", "point", "program"):
-                    if txt(cx.get(part)) != txt(cy.get(part)):
-                        return f"config {cx.get('id')}'s {part}: {txt(cx.get(part))} -> {txt(cy.get(part))}"
-                sx, sy = cx.get("settings") or {}, cy.get("settings") or {}
-                for name in sorted(set(sx) | set(sy)):
-                    if txt(sx.get(name)) != txt(sy.get(name)):
-                        return f"config {cx.get('id')}'s {name}: {txt(sx.get(name))} -> {txt(sy.get(name))}"
-        if k == "configs":
+        if k != "configs":
+            return f"{k}: {txt(x)} -> {txt(y)}"
+        if len(x or []) != len(y or []):
             return f"{len(x or [])} configs -> {len(y or [])}"
-        return f"{k}: {txt(x)} -> {txt(y)}"
+        for cx, cy in zip(x, y):   # the config's own fields (method, point, program), then its settings
+            sx, sy = cx.get("settings") or {}, cy.get("settings") or {}
+            pairs = [(n, cx.get(n), cy.get(n)) for n in sorted((set(cx) | set(cy)) - {"settings"})]
+            for name, u, v in pairs + [(n, sx.get(n), sy.get(n)) for n in sorted(set(sx) | set(sy))]:
+                if txt(u) != txt(v):
+                    return f"config {cx.get('id')}'s {name}: {txt(u)} -> {txt(v)}"
     return None
 
 
@@ -455,15 +452,10 @@ def resolved_again(record: Mapping) -> dict:
     for c in record.get("configs") or []:
         try:
             settings = _jsonable(resolve(record.get("env"), c.get("method"), **(c.get("settings") or {})))
-        except (ConfigError, TypeError):
+        except ConfigError:
             settings = c.get("settings")
         configs.append(dict(c, settings=settings))
     return dict(record, configs=configs)
-
-
-def same_sweep(a: Mapping, b: Mapping) -> bool:
-    """Whether two ``sweep.json`` records describe the same runs (configs, seeds, batches, processes)."""
-    return sweep_difference(a, b) is None
 
 
 @contextlib.contextmanager
@@ -520,7 +512,7 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
     return 0
 
 
-__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "same_sweep", "sweep_difference",
+__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "sweep_difference",
            "resolved_again", "execute",
            "read_sweep_file", "expand", "plan", "units", "share", "program_axis", "run_dir", "probe_costs",
            "probe_costs_isolated", "ProbeHung", "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]

@@ -297,13 +297,13 @@ def test_sweep_difference_names_what_moved_between_two_records():
                                        program=0)
     rec = lambda **k: dict(dict(env="ant", methods=["ppo"], seeds=2, seed=0, configs=[conf(0.001)],
                                 batch={"0": 2}, num_processes=1), **k)
-    assert sweep.sweep_difference(rec(), rec()) is None and sweep.same_sweep(rec(), rec())
+    assert sweep.sweep_difference(rec(), rec()) is None
     assert sweep.sweep_difference(rec(), rec(configs=[conf(0.0003)])) == "config 0's lr: 0.001 -> 0.0003"
     assert sweep.sweep_difference(rec(), rec(configs=[conf(0.001, {"lr": 0.1})])) == \
         'config 0\'s point: {} -> {"lr": 0.1}'
     assert sweep.sweep_difference(rec(), rec(seeds=3)) == "seeds: 2 -> 3"
     assert sweep.sweep_difference(rec(), rec(configs=[conf(0.001)] * 2)) == "1 configs -> 2"
-    assert not sweep.same_sweep(rec(), rec(batch={"0": 1}))
+    assert sweep.sweep_difference(rec(), rec(batch={"0": 1})) == 'batch: {"0": 2} -> {"0": 1}'
 
 
 def test_a_sweep_recorded_before_a_setting_existed_still_continues():
