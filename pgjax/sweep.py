@@ -339,7 +339,8 @@ def probe_costs_isolated(cfg: TrainConfig, batches: Sequence[int], timeout_s: fl
     lines: "queue.Queue[Optional[str]]" = queue.Queue()
     threading.Thread(target=lambda: [lines.put(x) for x in child.stdout] + [lines.put(None)], daemon=True).start()
     err: List[str] = []
-    threading.Thread(target=lambda: err.extend(child.stderr), daemon=True).start()
+    reader = threading.Thread(target=lambda: err.extend(child.stderr), daemon=True)
+    reader.start()
     out: Dict[int, float] = {}
     try:
         while len(out) < len(batches):
@@ -350,6 +351,7 @@ def probe_costs_isolated(cfg: TrainConfig, batches: Sequence[int], timeout_s: fl
                                 f"within {timeout_s:g} s") from None
             if line is None:
                 child.wait()
+                reader.join(timeout=10)           # stdout can close before stderr is read through
                 raise RuntimeError(f"the batching-rule probe failed (exit {child.returncode}): "
                                    + "".join(err[-5:]).strip()[-500:])
             if line.startswith("{"):

@@ -193,6 +193,10 @@ def test_the_probe_runs_in_a_child_that_is_killed_when_it_hangs_and_the_sweep_th
         sweep.probe_costs_isolated(cfg, [1], timeout_s=60,
                                    command=[sys.executable, "-c", "import sys; sys.exit('boom') if 0 else "
                                             "(sys.stderr.write('boom'), sys.exit(3))"])
+    late = ("import os, sys, time\nos.close(1)\nif os.fork() == 0:\n    time.sleep(0.5); "
+            "sys.stderr.write('late boom'); os._exit(0)\nos._exit(3)")   # stderr ends after the exit
+    with pytest.raises(RuntimeError, match="exit 3.*late boom"):
+        sweep.probe_costs_isolated(cfg, [1], timeout_s=60, command=[sys.executable, "-c", late])
     path = str(tmp_path / "rule.json")
     said = []
 
