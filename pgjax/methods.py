@@ -31,6 +31,8 @@ class Method(NamedTuple):
     optimizer_args  ``(policy, params, traj, extras, hp) -> dict`` of extra args of its update
                     (natural-gradient transforms: the batch's Fisher products, KL, surrogate)
     minibatched     reads ``num_epochs`` and ``num_minibatches`` (else one step per rollout)
+    critic_fit      reads ``critic_epochs`` and ``critic_minibatches``: the critic's Adam steps
+                    after the policy's one step per rollout (``natural_train.natural_update``)
     needs           env capabilities it requires (``CONTINUOUS_ACTIONS``, ``DIFFERENTIABLE``)
     knobs           the ``HParams`` fields it reads
     help, lecture   one line for ``pgjax list``; the lecture equation / paper
@@ -45,6 +47,7 @@ class Method(NamedTuple):
     optimizer: Callable = default_optimizer
     optimizer_args: Optional[Callable] = None
     minibatched: bool = False
+    critic_fit: bool = False
     needs: FrozenSet[str] = frozenset()
 
     @property
@@ -107,12 +110,14 @@ METHODS: Dict[str, Method] = {
         "Eqs. 11.10.7–11.10.12", "`natural_train.natural_policy_gradient`, "
         "`natural.gauss_newton_kl_fvp`, `natural_gradient`, `trust_region_step`",
         _SGD + _CRITIC + ("lam", "max_kl", "damping") + _W, optimizer=natural_train.npg_optimizer,
-        optimizer_args=natural_train.natural_optimizer_args),
+        optimizer_args=natural_train.natural_optimizer_args, update=natural_train.natural_update,
+        critic_fit=True),
     "trpo": Method(
         OBJECTIVES["gae"], "TRPO: natural step + backtracking line search on surrogate and KL",
         "§11.10 + Schulman et al. 2015", "`natural_train.trust_region_policy_gradient`, "
         "`natural.trpo_step`, `mean_kl`", _SGD + _CRITIC + ("lam", "max_kl", "damping") + _W,
-        optimizer=natural_train.trpo_optimizer, optimizer_args=natural_train.natural_optimizer_args),
+        optimizer=natural_train.trpo_optimizer, optimizer_args=natural_train.natural_optimizer_args,
+        update=natural_train.natural_update, critic_fit=True),
     "npg_empirical": Method(
         OBJECTIVES["time_baseline"], "the lecture's NPG: running-average empirical Fisher, "
         "KL-normalised step, on baselined reward-to-go", "Eqs. 11.10.11–11.10.12",

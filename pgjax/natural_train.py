@@ -1,9 +1,11 @@
 """Natural-gradient optimisers for ``pgjax.train`` (§11.10; NPG, Eq. 11.10.12; TRPO, Schulman et al. 2015).
 
 The natural steps are optax transformations with their own state, so the training loop sees one
-optimiser and runs its ordinary ``gradient_update``: the policy subtree gets a natural-gradient
-transform, the critic keeps ``default_optimizer`` (clip + Adam at ``hp.lr``), combined by
-``optax.partition``. What a transform needs from the batch comes as *extra args* of
+optimiser: the policy subtree gets a natural-gradient transform, the critic keeps
+``default_optimizer`` (clip + Adam at ``hp.lr``), combined by ``optax.partition`` (``with_critic``).
+The loop's ordinary ``gradient_update`` can step both at once; the ``npg`` and ``trpo`` methods use
+``natural_update`` instead — one policy step per rollout, then the critic's own minibatch steps.
+What a transform needs from the batch comes as *extra args* of
 ``update(grads, state, params, **extra_args)``, built once per step by an ``optimizer_args``
 function ``(policy, params, traj, extras, hp) -> dict`` (``TrainConfig.optimizer_args``):
 
@@ -49,7 +51,7 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax import natural
 from pgjax.objectives import log_probs
-from pgjax.train import HParams, default_optimizer
+from pgjax.train import HParams, default_optimizer, minibatch_epochs, optimizer_metrics
 
 StepRule = Callable[[jax.Array, jax.Array], jax.Array]
 """``(g, x) -> Δθ`` on flat vectors: g = ∇̃J, x = (G̃ + δI)⁻¹ g."""
@@ -223,15 +225,70 @@ def on_subtree(key, inner: optax.GradientTransformation) -> optax.GradientTransf
     return optax.GradientTransformationExtraArgs(init, update)
 
 
+def held_when(flag: str, inner: optax.GradientTransformation) -> optax.GradientTransformationExtraArgs:
+    """``inner``, except that an update called with the extra arg ``flag=True`` is a zero update that
+    leaves the state as it was (the other extra args are not needed then). ``with_critic`` holds the
+    policy's transform in the critic's own steps and the critic's Adam in the policy's step."""
+    inner = optax.with_extra_args_support(inner)
+
+    def update(updates, state, params=None, **extra_args):
+        if extra_args.get(flag, False):
+            return jax.tree.map(jnp.zeros_like, updates), state
+        return inner.update(updates, state, params, **extra_args)
+
+    return optax.GradientTransformationExtraArgs(inner.init, update)
+
+
 def with_critic(policy_transform, hp: HParams, total_updates: int,
                 anneal_lr: bool = False) -> optax.GradientTransformationExtraArgs:
     """One optimiser for ``{"policy": ..., "value": ...}``: ``policy_transform`` on the policy subtree,
     ``pgjax.train.default_optimizer`` (clip + Adam at ``hp.lr``) on the critic, by ``optax.partition``.
-    Extra args reach both (Adam ignores them)."""
+    Extra args reach both (Adam ignores them); ``policy_only=True`` holds the critic and
+    ``critic_only=True`` the policy (``natural_update``'s two kinds of step)."""
     return optax.partition(
-        {"policy": on_subtree("policy", policy_transform),
-         "value": default_optimizer(hp, total_updates, anneal_lr)},
+        {"policy": held_when("critic_only", on_subtree("policy", policy_transform)),
+         "value": held_when("policy_only", default_optimizer(hp, total_updates, anneal_lr))},
         {"policy": "policy", "value": "value"})
+
+
+def natural_update(config):
+    """npg / trpo's update rule: one natural step of the policy on the whole rollout, then
+    ``num_epochs`` × ``num_minibatches`` Adam steps of the critic's regression on minibatches.
+
+    The policy's step reads the Fisher, KL and surrogate of all ``[T, B]`` samples, at the critic's
+    advantages from before the fit (``objective.prepare``); the critic then regresses on the same
+    targets, shuffled over envs each epoch, as TRPO fits its value function apart from the policy
+    step (Schulman et al. 2015, §8; Schulman et al. 2016, §6.1). With 1 × 1 it is the single
+    combined step of ``pgjax.train.gradient_update``. Needs an optimiser built by ``with_critic``
+    and ``config.optimizer_args``."""
+    obj, policy = config.objective, config.policy
+    E, M = config.num_epochs, config.num_minibatches
+    make_args = config.optimizer_args
+
+    def update(params, opt_state, traj, hp, key, optimizer):
+        extras = obj.prepare(policy, params, traj, hp)
+        (loss, aux), grads = jax.value_and_grad(obj.loss, argnums=1, has_aux=True)(
+            policy, params, traj, extras, hp)
+        updates, opt_state = optimizer.update(grads, opt_state, params, policy_only=True,
+                                              **make_args(policy, params, traj, extras, hp))
+        params = optax.apply_updates(params, updates)
+
+        def critic_step(carry, batch):
+            params, opt_state = carry
+            tr, ex = batch
+            g = jax.grad(lambda p: obj.loss(policy, p, tr, ex, hp)[0])(params)   # policy part: zeros
+            updates, opt_state = optimizer.update(g, opt_state, params, critic_only=True)
+            return (optax.apply_updates(params, updates), opt_state), None
+
+        if E == 1 and M == 1:
+            params, opt_state = critic_step((params, opt_state), (traj, extras))[0]
+        else:
+            (params, opt_state), _ = minibatch_epochs(critic_step, (params, opt_state), (traj, extras),
+                                                      key, E, M)
+        return params, opt_state, dict(aux, loss=loss, grad_norm=optax.global_norm(grads),
+                                       **optimizer_metrics(opt_state))
+
+    return update
 
 
 def npg_optimizer(hp: HParams, total_updates: int, anneal_lr: bool = False):

@@ -24,7 +24,8 @@ MAX_ENV_STEPS = 10 ** 11
 """Upper bound on env steps per seed (num_envs × num_steps × num_iterations): a typo guard."""
 
 MAX_INT = {"num_envs": 2 ** 20, "num_steps": 10 ** 5, "eval_envs": 2 ** 16, "episode_length": 10 ** 6,
-           "num_epochs": 10 ** 3, "num_minibatches": 2 ** 20, "eval_every": 10 ** 7,
+           "num_epochs": 10 ** 3, "num_minibatches": 2 ** 20, "critic_epochs": 10 ** 3,
+           "critic_minibatches": 2 ** 20, "eval_every": 10 ** 7,
            "num_iterations": 10 ** 9}
 """Upper bounds of the integer settings (typo guards: a value past them is refused, not run)."""
 MAX_LAYER = 2 ** 16
@@ -43,6 +44,8 @@ STRUCTURE: Dict[str, tuple] = {
     "eval_envs": (int, "separate eval envs per seed (deterministic policy)"),
     "num_epochs": (int, "passes over each rollout (minibatched methods)"),
     "num_minibatches": (int, "minibatches per pass (minibatched methods)"),
+    "critic_epochs": (int, "npg/trpo: the critic's passes over each rollout, after the policy's one step"),
+    "critic_minibatches": (int, "npg/trpo: the critic's minibatches per pass"),
     "episode_length": (int, "time limit of an episode"),
     "backend": (str, "Brax physics backend"),
     "hidden": (tuple, "hidden layer sizes of the MLP policy (and of the critic unless critic_hidden is set)"),
@@ -71,7 +74,8 @@ SETTINGS: Dict[str, tuple] = dict(STRUCTURE, **{
 
 GENERIC: Dict[str, Any] = dict(
     num_envs=64, num_steps=32, num_iterations=500, eval_every=50, eval_envs=8, num_epochs=4,
-    num_minibatches=4, lr=3e-4, gamma=0.99, lam=0.95, ent_coef=0.0, episode_length=1000,
+    num_minibatches=4, critic_epochs=1, critic_minibatches=1, lr=3e-4, gamma=0.99, lam=0.95,
+    ent_coef=0.0, episode_length=1000,
     hidden=(64, 64), anneal_lr=True, normalize_obs=False, squash="clip", init_log_std=0.0)
 
 _LOCOMOTION: Dict[str, Any] = dict(
@@ -129,6 +133,8 @@ def applicable(env: str, method: str) -> tuple:
         keys.add("num_steps")
     if m.minibatched:
         keys |= {"num_epochs", "num_minibatches"}
+    if m.critic_fit:
+        keys |= {"critic_epochs", "critic_minibatches"}
     if "lr" in m.knobs:
         keys.add("anneal_lr")
     if e.backends:
@@ -241,9 +247,9 @@ def resolve(env: str, method: str, total_steps: Optional[int] = None, **override
     if s["num_envs"] * num_steps * s["num_iterations"] > MAX_ENV_STEPS:
         raise ConfigError(f"a run of more than {MAX_ENV_STEPS:.0e} env steps per seed was asked for "
                           f"(num_envs × num_steps × num_iterations)")
-    if m.minibatched and s["num_envs"] % s["num_minibatches"]:
-        raise ConfigError(f"num_minibatches ({s['num_minibatches']}) must divide num_envs "
-                          f"({s['num_envs']})")
+    for k in ("num_minibatches", "critic_minibatches"):
+        if k in s and s["num_envs"] % s[k]:
+            raise ConfigError(f"{k} ({s[k]}) must divide num_envs ({s['num_envs']})")
     return s
 
 
@@ -273,7 +279,8 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
         objective=m.objective, num_envs=s["num_envs"], num_steps=num_steps,
         num_iterations=s["num_iterations"], eval_every=s["eval_every"], eval_envs=s["eval_envs"],
         eval_steps=s["episode_length"], episodic=m.episodic,
-        num_epochs=s.get("num_epochs", 1), num_minibatches=s.get("num_minibatches", 1),
+        num_epochs=s.get("num_epochs", s.get("critic_epochs", 1)),     # the update's minibatch steps
+        num_minibatches=s.get("num_minibatches", s.get("critic_minibatches", 1)),
         value_hidden=tuple(s.get("critic_hidden", hidden)), action_to_env=act, anneal_lr=s.get("anneal_lr", False),
         normalize_obs=s.get("normalize_obs", False),
         optimizer=m.optimizer, optimizer_args=m.optimizer_args, update=m.update,

@@ -87,7 +87,9 @@ class TrainConfig:
     num_envs          parallel envs per seed (B); num_steps: rollout length per iteration (T)
     num_iterations    updates in the run; eval_every: iterations per chunk (one eval per chunk)
     episodic          reset all envs at the start of every rollout (Monte Carlo estimators)
-    num_epochs, num_minibatches: passes and minibatches (split over envs) per rollout
+    num_epochs, num_minibatches: passes and minibatches (split over envs) per rollout of the update's
+                      steps (``gradient_update``: of the whole loss; ``natural_train.natural_update``:
+                      of the critic, after the policy's one step)
     optimizer         ``(hp, total_updates, anneal_lr) -> optax.GradientTransformation`` (one
                       optimiser for all params; ``pgjax.natural_train`` builds natural-gradient ones)
     optimizer_args    ``(policy, params, traj, extras, hp) -> dict`` of keyword args for
@@ -213,7 +215,7 @@ def gradient_update(config: TrainConfig):
     joins the step's metrics.
     """
     obj, policy = config.objective, config.policy
-    E, M, B = config.num_epochs, config.num_minibatches, config.num_envs
+    E, M = config.num_epochs, config.num_minibatches
     make_args = config.optimizer_args or (lambda *_: {})
 
     def update(params, opt_state, traj, hp, key, optimizer):
@@ -233,17 +235,25 @@ def gradient_update(config: TrainConfig):
         if E == 1 and M == 1:
             (params, opt_state), aux = step((params, opt_state), (traj, extras))
             return params, opt_state, aux
-
-        def epoch(carry, k):
-            perm = jax.random.permutation(k, B)
-            split = lambda x: jnp.swapaxes(
-                x[:, perm].reshape((x.shape[0], M, B // M) + x.shape[2:]), 0, 1)
-            return jax.lax.scan(step, carry, jax.tree.map(split, (traj, extras)))
-
-        (params, opt_state), aux = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, E))
+        (params, opt_state), aux = minibatch_epochs(step, (params, opt_state), (traj, extras), key, E, M)
         return params, opt_state, jax.tree.map(jnp.mean, aux)
 
     return update
+
+
+def minibatch_epochs(step, carry, data, key, num_epochs: int, num_minibatches: int):
+    """``num_epochs`` passes of ``step(carry, minibatch) -> (carry, aux)`` over ``data`` (leaves
+    ``[T, B, ...]``), each pass over ``num_minibatches`` minibatches ``[T, B / M, ...]`` of envs drawn
+    without replacement (a fresh permutation per pass, from ``key``); ``aux`` stacked ``[E, M]``."""
+    B = jax.tree.leaves(data)[0].shape[1]
+
+    def epoch(carry, k):
+        perm = jax.random.permutation(k, B)
+        split = lambda x: jnp.swapaxes(
+            x[:, perm].reshape((x.shape[0], num_minibatches, B // num_minibatches) + x.shape[2:]), 0, 1)
+        return jax.lax.scan(step, carry, jax.tree.map(split, data))
+
+    return jax.lax.scan(epoch, carry, jax.random.split(key, num_epochs))
 
 
 def _completed_returns(episode_return, reward, done):

@@ -269,3 +269,26 @@ def test_critic_hidden_sizes_the_critics_alone_and_defaults_to_hidden_also_for_o
         presets.make_config("hopper", "reinforce", critic_hidden=[8])
     with pytest.raises(presets.ConfigError, match="critic_hidden must be a non-empty list"):
         presets.make_config("hopper", "ppo", critic_hidden=[0])
+
+
+def test_critic_epochs_and_minibatches_shape_the_natural_methods_critic_fit_alone():
+    """npg / trpo read ``critic_epochs`` × ``critic_minibatches`` (the critic's minibatch steps after
+    the policy's one step, ``natural_train.natural_update``), 1 × 1 by default — also for a recipe
+    recorded before the settings existed, which rebuilds to the single combined step it ran; other
+    methods refuse them; the minibatches must divide the envs."""
+    from pgjax import natural_train
+    for method in ("npg", "trpo"):
+        cfg = presets.make_config("hopper", method, critic_epochs=3, critic_minibatches=4, **TINY)
+        assert (cfg.num_epochs, cfg.num_minibatches) == (3, 4) and cfg.update is natural_train.natural_update
+        assert {"critic_epochs", "critic_minibatches"} <= set(presets.applicable("hopper", method))
+        assert "num_epochs" not in presets.applicable("hopper", method)
+    old = presets.make_config("tabular", "trpo")
+    assert (old.num_epochs, old.num_minibatches) == (1, 1)
+    recipe = dict(old.recipe, settings={k: v for k, v in old.recipe["settings"].items() if "critic_" not in k})
+    assert (presets.config_from_recipe(recipe).num_epochs, presets.config_from_recipe(recipe).num_minibatches) == (1, 1)
+    with pytest.raises(presets.ConfigError, match="critic_epochs is not used by ppo"):
+        presets.make_config("hopper", "ppo", critic_epochs=2, **TINY)
+    with pytest.raises(presets.ConfigError, match=r"critic_minibatches \(3\) must divide num_envs \(8\)"):
+        presets.make_config("hopper", "trpo", critic_minibatches=3, **dict(TINY, num_envs=8))
+    with pytest.raises(presets.ConfigError, match="critic_epochs must be"):
+        presets.make_config("hopper", "trpo", critic_epochs=0, **TINY)

@@ -308,6 +308,49 @@ def test_transforms_reproduce_legacy_rules_and_critic_takes_one_adam_step(setup)
         assert not np.allclose(jax.tree.leaves(new["value"])[0], jax.tree.leaves(params["value"])[0])
 
 
+@pytest.mark.parametrize("method", ["npg", "trpo"])
+def test_natural_update_takes_one_policy_step_then_the_critics_own_minibatch_steps(method):
+    """``natural_update`` (the npg / trpo methods' rule). At 1 × 1 it equals ``gradient_update``'s one
+    combined step. At E × M = 3 × 2 the policy is that same natural step on the whole batch (the
+    critic's fit never moves it), and the critic equals E·M clip+Adam steps on its own loss, built
+    here in a Python loop over the minibatches of each epoch's permutation (the keys
+    ``minibatch_epochs`` draws), at the advantages and targets of the critic before the fit."""
+    policy, params, traj = _setups()["gaussian"]                 # T = 6, B = 8
+    hp = HParams(**HP, max_kl=0.02, damping=0.1)
+    E, M, B, key = 3, 2, 8, jax.random.PRNGKey(5)
+
+    def run(cfg):
+        opt = cfg.optimizer(hp, cfg.num_epochs * cfg.num_minibatches, False)
+        return nt.natural_update(cfg)(params, opt.init(params), traj, hp, key, opt)
+
+    one = jax.jit(lambda: run(_cfg(method, policy=policy, num_envs=B)))()
+    fit = jax.jit(lambda: run(_cfg(method, policy=policy, num_envs=B, num_epochs=E, num_minibatches=M)))()
+    combined = jax.jit(lambda: _one_step(_cfg(method, policy=policy, num_envs=B), params, traj, hp))()
+    for a, b in zip(jax.tree.leaves(one[0]), jax.tree.leaves(combined[0])):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
+    for k in ("kl", "step_norm"):
+        np.testing.assert_allclose(one[2][k], combined[2][k], rtol=1e-5, atol=1e-8, err_msg=k)
+    for a, b in zip(jax.tree.leaves(fit[0]["policy"]), jax.tree.leaves(one[0]["policy"])):
+        np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, err_msg="the critic's fit moved the policy")
+    assert float(optax.tree.norm(jax.tree.map(jnp.subtract, fit[0]["policy"], params["policy"]))) > 1e-3
+
+    obj = OBJECTIVES["gae"]
+    extras = obj.prepare(policy, params, traj, hp)
+    value_loss = jax.jit(lambda v, tr, ex: obj.loss(policy, dict(params, value=v), tr, ex, hp)[0])
+    adam = default_optimizer(hp, E * M)
+    v, state = params["value"], adam.init(params["value"])
+    for k in jax.random.split(key, E):
+        perm = np.asarray(jax.random.permutation(k, B))
+        for m in range(M):
+            take = lambda x: x[:, perm[m * B // M:(m + 1) * B // M]]
+            g = jax.grad(value_loss)(v, jax.tree.map(take, traj), jax.tree.map(take, extras))
+            upd, state = adam.update(g, state, v)
+            v = optax.apply_updates(v, upd)
+    for a, b in zip(jax.tree.leaves(fit[0]["value"]), jax.tree.leaves(v)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg="critic ≠ E·M Adam steps")
+    assert value_loss(fit[0]["value"], traj, extras) < value_loss(one[0]["value"], traj, extras)
+
+
 # ----------------------------------------------------------------------------- (d) empirical Fisher
 
 def test_empirical_fisher_state_is_running_average_and_step_solves_it():
@@ -395,15 +438,18 @@ def _best_exact_return():
     return float(tabular.finite_horizon_return(mdp, th, H))
 
 
-@pytest.mark.parametrize("method, objective", [("npg", "gae"), ("trpo", "gae"), ("empirical", "reward_to_go")])
-def test_make_train_with_natural_optimisers_improves_exact_return(method, objective):
+@pytest.mark.parametrize("method, objective, fit", [("npg", "gae", False), ("trpo", "gae", False),
+                                                   ("trpo", "gae", True), ("empirical", "reward_to_go", False)])
+def test_make_train_with_natural_optimisers_improves_exact_return(method, objective, fit):
     """40 iterations × 32 envs × 10 steps, 2 vmapped seeds: each trained policy closes ≥ 75 % of the
     gap J* − J(0) of the exact J (J* by exact gradient ascent); the per-iteration metrics carry the
-    transforms' kl (and TRPO's accepted / step_fraction), and TRPO's accepted steps respect max_kl."""
+    transforms' kl (and TRPO's accepted / step_fraction), and TRPO's accepted steps respect max_kl.
+    ``fit``: through ``natural_update`` with a 2 × 4 critic fit (the trpo method's rule)."""
     hp = HParams(**HP, max_kl=0.01, damping=0.1, fisher_beta=0.2)
+    more = dict(update=nt.natural_update, num_epochs=2, num_minibatches=4) if fit else {}
     cfg = _cfg(method, env=_env(), objective=OBJECTIVES[objective], episodic=objective != "gae",
                num_envs=32, num_steps=10 if objective == "gae" else H, num_iterations=40, eval_every=20,
-               hparams=hp)
+               hparams=hp, **more)
     params, metrics = jax.jit(jax.vmap(make_train(cfg)))(jax.random.split(jax.random.PRNGKey(0), 2))
     mdp = _env().unwrapped.mdp
     j0 = float(tabular.finite_horizon_return(mdp, jnp.zeros(D), H))
