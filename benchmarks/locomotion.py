@@ -13,7 +13,8 @@ Per env, on this machine, one process after the other:
 Every run writes one JSON file under ``--out`` (default ``docs/results/locomotion/``, committed:
 ``<env>-<side>-seed<s>.json``; a rerun skips what
 exists unless ``--redo``); the summary (``summary.json``, a markdown table, one figure per env in
-``docs/figures/locomotion_<env>.png``: return vs env steps and vs wall time, seed min–max bands)
+``docs/figures/locomotion_<env>.png`` — in ``--out`` when that is not the default: return vs env
+steps and vs wall time, seed min–max bands)
 is computed from whatever files exist, so the benchmark can run env by env, session by session.
 
     .venv/bin/python benchmarks/locomotion.py --envs hopper              # both sides, 3 seeds, 3M steps
@@ -229,7 +230,7 @@ def summarise(a):
                           f(row["steps_to_brax_final"]), f(row["wall_to_brax_final"]),
                           f(row["wall_ratio_to_brax"], 2),
                           "—" if env not in GOAL else f"{f(row['steps_to_goal'])} / {f(row['wall_to_goal'])}"])
-        _figure(env, sides, a.out if a.fast else FIGURES)
+        _figure(env, sides, FIGURES if a.out == DEFAULT_OUT else a.out)   # a trial run keeps docs/ as they are
     header = ["env", "side", "seeds", "final", "best", "env steps", "wall s", "train steps/s",
               "compile s", "steps to Brax final", "wall to Brax final", "wall / Brax wall",
               "steps / wall to goal level (mean curve)"]

@@ -221,8 +221,8 @@ def test_the_locomotion_summary_scores_seeds_and_times_the_targets(tmp_path, mon
             _run("pgjax_ppo", 2, [500, None, None])]   # a diverged seed: NaN, never a score
     for r in runs:
         (tmp_path / f"hopper-{r['side']}-seed{r['seed']}.json").write_text(json.dumps(r))
-    monkeypatch.setattr(loco, "FIGURES", str(tmp_path))
-    out = loco.summarise(loco.parse_args(["--out", str(tmp_path), "--summary", "--fast"]))["hopper"]
+    monkeypatch.setattr(loco, "FIGURES", str(tmp_path / "docs-figures"))   # a trial --out leaves docs/ alone
+    out = loco.summarise(loco.parse_args(["--out", str(tmp_path), "--summary"]))["hopper"]
     b, p = out["brax_ppo"], out["pgjax_ppo"]
     assert b["final_mean"] == 500 and b["best_mean"] == 500 and b["finite_seeds"] == 2
     assert p["finite_seeds"] == 2 and p["final_mean"] == 1000 and p["best_mean"] == 1100  # finite seeds only
@@ -230,6 +230,7 @@ def test_the_locomotion_summary_scores_seeds_and_times_the_targets(tmp_path, mon
     # at step 0 (mean 500), the goal level 1000 never
     assert p["steps_to_brax_final"] == 0 and p["steps_to_goal"] is None
     assert b["wall_s"] == 35.0 and p["wall_s"] == 25.0 and (tmp_path / "locomotion_hopper.png").exists()
+    assert not (tmp_path / "docs-figures").exists()
 
 
 def test_init_log_std_reaches_the_box_policy_and_old_recipes_default_to_zero():
