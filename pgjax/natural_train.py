@@ -276,7 +276,8 @@ def natural_update(config):
         def critic_step(carry, batch):
             params, opt_state = carry
             tr, ex = batch
-            g = jax.grad(lambda p: obj.loss(policy, p, tr, ex, hp)[0])(params)   # policy part: zeros
+            value_grad = jax.grad(lambda v: obj.loss(policy, dict(params, value=v), tr, ex, hp)[0])
+            g = dict(jax.tree.map(jnp.zeros_like, params), value=value_grad(params["value"]))
             updates, opt_state = optimizer.update(g, opt_state, params, critic_only=True)
             return (optax.apply_updates(params, updates), opt_state), None
 
