@@ -63,6 +63,8 @@ def _config(env: str, method: str, n: int, horizon: int, gamma: float, weighting
         s["discount_weighting"] = weighting
     if "num_epochs" in keys:
         s.update(num_epochs=1, num_minibatches=1)
+    if "critic_epochs" in keys:
+        s.update(critic_epochs=1, critic_minibatches=1)
     return presets.make_config(env, method, **{k: v for k, v in s.items() if k in keys})
 
 

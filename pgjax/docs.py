@@ -21,7 +21,7 @@ def envs_table() -> str:
 def blocks() -> dict:
     from pgjax import methods, presets
     return {"methods-table": methods.markdown_table(), "envs-table": envs_table(),
-            "presets-table": presets.markdown_table()}
+            "presets-table": presets.markdown_table(), "presets-by-method": presets.by_method_table()}
 
 
 def render(text: str) -> str:

@@ -108,14 +108,15 @@ METHODS: Dict[str, Method] = {
     "npg": Method(
         OBJECTIVES["gae"], "natural policy gradient on GAE advantages, KL-normalised step",
         "Eqs. 11.10.7–11.10.12", "`natural_train.natural_policy_gradient`, "
-        "`natural.gauss_newton_kl_fvp`, `natural_gradient`, `trust_region_step`",
+        "`natural.gauss_newton_kl_fvp`, `natural_gradient`, `trust_region_step`, `natural_update`",
         _SGD + _CRITIC + ("lam", "max_kl", "damping") + _W, optimizer=natural_train.npg_optimizer,
         optimizer_args=natural_train.natural_optimizer_args, update=natural_train.natural_update,
         critic_fit=True),
     "trpo": Method(
         OBJECTIVES["gae"], "TRPO: natural step + backtracking line search on surrogate and KL",
         "§11.10 + Schulman et al. 2015", "`natural_train.trust_region_policy_gradient`, "
-        "`natural.trpo_step`, `mean_kl`", _SGD + _CRITIC + ("lam", "max_kl", "damping") + _W,
+        "`natural.trpo_step`, `mean_kl`, `natural_train.natural_update`",
+        _SGD + _CRITIC + ("lam", "max_kl", "damping") + _W,
         optimizer=natural_train.trpo_optimizer, optimizer_args=natural_train.natural_optimizer_args,
         update=natural_train.natural_update, critic_fit=True),
     "npg_empirical": Method(

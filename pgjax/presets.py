@@ -82,7 +82,8 @@ _LOCOMOTION: Dict[str, Any] = dict(
     normalize_obs=True, squash="tanh", num_envs=64, num_steps=64, num_epochs=10, num_minibatches=16,
     num_iterations=760, eval_every=20, lr=1e-3, gamma=0.995, lam=0.95, max_grad_norm=1.0, hidden=(64, 64),
     by_method={"gae": dict(num_epochs=1, num_minibatches=4),
-               "trpo": dict(num_steps=256, num_iterations=190, eval_every=5, max_kl=0.02, lr=1e-3)})
+               "trpo": dict(num_steps=256, num_iterations=190, eval_every=5, max_kl=0.02, lr=1e-3,
+                            critic_epochs=10, critic_minibatches=16)})
 """The locomotion presets' shared settings (tuned on hopper, BUILD_NOTES "Locomotion presets");
 each env row adds the backend that is fastest for it on a CPU (README "Envs" table)."""
 
@@ -95,7 +96,7 @@ PRESETS: Dict[str, Dict[str, Any]] = {
                                      lam=0.95, hidden=(64, 64)),
     "hopper": dict(_LOCOMOTION, backend="spring"),
     "walker2d": dict(_LOCOMOTION, backend="spring"),
-    "halfcheetah": dict(_LOCOMOTION, backend="spring"),
+    "halfcheetah": dict(_LOCOMOTION, backend="spring", num_epochs=4),
     "ant": dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0, ent_coef=0.01, lr=3e-4),
     "humanoid": dict(_LOCOMOTION, backend="spring"),
     "reacher": dict(_LOCOMOTION, backend="spring"),
@@ -328,5 +329,18 @@ def markdown_table() -> str:
     return "\n".join(rows)
 
 
-__all__ = ["make_config", "resolve", "build", "config_from_recipe", "defaults", "applicable",
+def by_method_table() -> str:
+    """The README's table of each preset's per-method refinements (its ``by_method`` entries, which
+    ``markdown_table``'s ``ppo`` columns do not show), generated from ``PRESETS``."""
+    groups: Dict[tuple, list] = {}
+    for name, row in PRESETS.items():
+        for method, extra in row.get("by_method", {}).items():
+            vals = ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in extra.items())
+            groups.setdefault((method, vals), []).append(f"`{name}`")
+    rows = ["| envs | method | settings that replace the env's row |", "|---|---|---|"]
+    rows += [f"| {', '.join(names)} | `{method}` | {vals} |" for (method, vals), names in groups.items()]
+    return "\n".join(rows)
+
+
+__all__ = ["make_config", "resolve", "build", "config_from_recipe", "defaults", "applicable", "by_method_table",
            "ConfigError", "PRESETS", "GENERIC", "SETTINGS", "MAX_ENV_STEPS"]

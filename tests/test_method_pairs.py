@@ -20,6 +20,8 @@ def _tiny(env, method):
         s["num_steps"] = 4
     if "num_minibatches" in keys:
         s.update(num_epochs=1, num_minibatches=1)
+    if "critic_minibatches" in keys:
+        s.update(critic_epochs=1, critic_minibatches=1)
     if env not in ("two_action",):
         s["episode_length"] = 8 if env != "tetris" else 4
     if "hidden" in keys:

@@ -72,3 +72,4 @@ def test_readme_tables_are_the_generated_ones():
     assert _readme_block("methods-table") == methods.markdown_table()
     assert _readme_block("envs-table") == docs.envs_table()
     assert _readme_block("presets-table") == presets.markdown_table()
+    assert _readme_block("presets-by-method") == presets.by_method_table()
