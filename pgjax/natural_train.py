@@ -51,7 +51,7 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax import natural
 from pgjax.objectives import log_probs
-from pgjax.train import HParams, default_optimizer, minibatch_epochs, optimizer_metrics
+from pgjax.train import HParams, default_optimizer, minibatch_epochs, objective_step
 
 StepRule = Callable[[jax.Array, jax.Array], jax.Array]
 """``(g, x) -> Δθ`` on flat vectors: g = ∇̃J, x = (G̃ + δI)⁻¹ g."""
@@ -263,20 +263,18 @@ def natural_update(config):
     and ``config.optimizer_args``."""
     obj, policy = config.objective, config.policy
     E, M = config.num_epochs, config.num_minibatches
-    make_args = config.optimizer_args
+    policy_step = objective_step(obj, policy, config.optimizer_args)
 
     def update(params, opt_state, traj, hp, key, optimizer):
         extras = obj.prepare(policy, params, traj, hp)
-        (loss, aux), grads = jax.value_and_grad(obj.loss, argnums=1, has_aux=True)(
-            policy, params, traj, extras, hp)
-        updates, opt_state = optimizer.update(grads, opt_state, params, policy_only=True,
-                                              **make_args(policy, params, traj, extras, hp))
-        params = optax.apply_updates(params, updates)
+        params, opt_state, metrics = policy_step(params, opt_state, traj, extras, hp, optimizer,
+                                                 policy_only=True)
 
         def critic_step(carry, batch):
             params, opt_state = carry
             tr, ex = batch
             value_grad = jax.grad(lambda v: obj.loss(policy, dict(params, value=v), tr, ex, hp)[0])
+            # zeros for the policy: held_when("critic_only") ignores them, and another optimiser would not move it
             g = dict(jax.tree.map(jnp.zeros_like, params), value=value_grad(params["value"]))
             updates, opt_state = optimizer.update(g, opt_state, params, critic_only=True)
             return (optax.apply_updates(params, updates), opt_state), None
@@ -286,8 +284,7 @@ def natural_update(config):
         else:
             (params, opt_state), _ = minibatch_epochs(critic_step, (params, opt_state), (traj, extras),
                                                       key, E, M)
-        return params, opt_state, dict(aux, loss=loss, grad_norm=optax.global_norm(grads),
-                                       **optimizer_metrics(opt_state))
+        return params, opt_state, metrics
 
     return update
 

@@ -207,6 +207,26 @@ def optimizer_metrics(opt_state) -> dict:
     return out
 
 
+def objective_step(objective, policy, optimizer_args=None):
+    """One optimiser step on ``objective.loss``: ``step(params, opt_state, traj, extras, hp, optimizer,
+    **flags) -> (params, opt_state, metrics)``. The optimiser gets ``flags`` and
+    ``optimizer_args(policy, params, traj, extras, hp)`` as extra args; ``metrics`` are the loss's
+    aux, ``loss``, ``grad_norm`` and ``optimizer_metrics`` after the step. Shared by
+    ``gradient_update`` and ``pgjax.natural_train.natural_update``."""
+    make_args = optimizer_args or (lambda *_: {})
+
+    def step(params, opt_state, traj, extras, hp, optimizer, **flags):
+        (loss, aux), grads = jax.value_and_grad(objective.loss, argnums=1, has_aux=True)(
+            policy, params, traj, extras, hp)
+        updates, opt_state = optimizer.update(grads, opt_state, params, **flags,
+                                              **make_args(policy, params, traj, extras, hp))
+        params = optax.apply_updates(params, updates)
+        return params, opt_state, dict(aux, loss=loss, grad_norm=optax.tree.norm(grads),
+                                       **optimizer_metrics(opt_state))
+
+    return step
+
+
 def gradient_update(config: TrainConfig):
     """The default update rule: ``num_epochs`` × ``num_minibatches`` optimiser steps on the objective.
 
@@ -216,21 +236,14 @@ def gradient_update(config: TrainConfig):
     """
     obj, policy = config.objective, config.policy
     E, M = config.num_epochs, config.num_minibatches
-    make_args = config.optimizer_args or (lambda *_: {})
+    one_step = objective_step(obj, policy, config.optimizer_args)
 
     def update(params, opt_state, traj, hp, key, optimizer):
         extras = obj.prepare(policy, params, traj, hp)
 
         def step(carry, batch):
-            params, opt_state = carry
-            tr, ex = batch
-            (loss, aux), grads = jax.value_and_grad(obj.loss, argnums=1, has_aux=True)(
-                policy, params, tr, ex, hp)
-            extra_args = make_args(policy, params, tr, ex, hp)
-            updates, opt_state = optimizer.update(grads, opt_state, params, **extra_args)
-            params = optax.apply_updates(params, updates)
-            return (params, opt_state), dict(aux, loss=loss, grad_norm=optax.global_norm(grads),
-                                             **optimizer_metrics(opt_state))
+            params, opt_state, metrics = one_step(*carry, *batch, hp, optimizer)
+            return (params, opt_state), metrics
 
         if E == 1 and M == 1:
             (params, opt_state), aux = step((params, opt_state), (traj, extras))
