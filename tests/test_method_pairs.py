@@ -61,10 +61,11 @@ def _trace(env, method, **extra):
     assert metrics["eval_return"].shape == (1,)
 
 
-# One per code path through the CLI: Monte Carlo, minibatched optax, a natural-gradient optimiser
-# with extra args, the empirical-Fisher one. The others train on the tabular MDP in test_train.py /
-# test_natural_train.py, and every method is traced below.
-TRAINED = ("reinforce", "ppo", "trpo", "npg_empirical")
+# The natural-gradient code paths through the CLI: an optimiser with extra args and its own update
+# rule, and the empirical-Fisher one. Monte Carlo (reinforce) and minibatched optax (ppo) train
+# through the CLI in test_sweep.py / test_runs.py; the others on the tabular MDP in test_train.py /
+# test_natural_train.py; every method is traced below.
+TRAINED = ("trpo", "npg_empirical")
 
 
 def test_methods_of_each_code_path_train_one_iteration_on_the_tabular_mdp(tmp_path):
