@@ -2,7 +2,9 @@
 bare env-step scan at the same batch and backend, in one process.
 
 Timed (best of ``--reps`` after a warm-up, each jitted and blocked on): the bare scan of
-``jax.vmap(env.step)`` with random actions (``benchmarks/backends.py``'s), pgjax's rollout
+``jax.vmap(env.step)`` with random actions (``benchmarks/backends.py``'s) over as many steps as one
+chunk takes (``eval_every × num_steps``, so both sides of the ratio are timed over the same span:
+a 64-step scan lasts ≈ 0.06 s on hopper and its best of 3 caught the host's fast moments), pgjax's rollout
 (``num_steps`` steps under the preset's policy, observation normalisation included), one training
 chunk (``eval_every`` iterations: rollout + update), and one evaluation. The update's share is
 the chunk's time minus its rollouts'. The ratio the locomotion issue asks for is the chunk's
@@ -43,7 +45,7 @@ def main(argv=None):
     p.add_argument("--env", default="hopper")
     p.add_argument("--method", default="ppo")
     p.add_argument("--set", nargs="*", default=[], help="overrides NAME=VALUE (numbers, true/false)")
-    p.add_argument("--reps", type=int, default=3)
+    p.add_argument("--reps", type=int, default=5)
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     over = {}
@@ -55,7 +57,7 @@ def main(argv=None):
     hw = common.hardware_record()
     print(common.hardware_line(hw), file=sys.stderr)
     B, T, K = cfg.num_envs, cfg.num_steps, cfg.eval_every
-    bare_sps, _ = backends.steps_per_s(a.env, s.get("backend"), B, T, a.reps)
+    bare_sps, _ = backends.steps_per_s(a.env, s.get("backend"), B, T * K, a.reps)
     init, train_chunk, evaluate_runner = make_stages(cfg)
     runner = jax.jit(init)(jax.random.PRNGKey(0), cfg.hparams)
     pol = normalize.normalized_policy(cfg.policy, runner.obs_stats)
@@ -74,7 +76,7 @@ def main(argv=None):
     common.print_table(f"{a.env}/{a.method}: B={B}, T={T}, {s.get('num_epochs', 1)} epochs × "
                        f"{s.get('num_minibatches', 1)} minibatches, backend {s.get('backend')}",
                        ["part", "seconds", "env steps/s", "÷ bare scan"],
-                       [["bare scan (T steps)", f"{B * T / bare_sps:.4f}", f"{bare_sps:,.0f}", "1.00"],
+                       [["bare scan (T steps, timed over K·T)", f"{B * T / bare_sps:.4f}", f"{bare_sps:,.0f}", "1.00"],
                         ["rollout", f"{t_roll:.4f}", f"{B * T / t_roll:,.0f}", f"{B * T / t_roll / bare_sps:.2f}"],
                         ["update (iteration − rollout)", f"{t_iter - t_roll:.4f}", "", ""],
                         ["iteration", f"{t_iter:.4f}", f"{train_sps:,.0f}", f"{train_sps / bare_sps:.2f}"],
