@@ -48,11 +48,18 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
+    if a.reps < 1:
+        p.error("--reps must be positive")
     over = {}
     for item in a.set:
+        if "=" not in item:
+            p.error(f"--set takes NAME=VALUE, got {item!r}")
         k, v = item.split("=", 1)
         over[k] = common.setting_value(v)
-    cfg = presets.make_config(a.env, a.method, **over)
+    try:
+        cfg = presets.make_config(a.env, a.method, **over)
+    except presets.ConfigError as e:
+        p.error(str(e))
     s = cfg.recipe["settings"]
     hw = common.hardware_record()
     print(common.hardware_line(hw), file=sys.stderr)

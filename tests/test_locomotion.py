@@ -293,3 +293,17 @@ def test_critic_epochs_and_minibatches_shape_the_natural_methods_critic_fit_alon
         presets.make_config("hopper", "trpo", critic_minibatches=3, **dict(TINY, num_envs=8))
     with pytest.raises(presets.ConfigError, match="critic_epochs must be"):
         presets.make_config("hopper", "trpo", critic_epochs=0, **TINY)
+
+
+@pytest.mark.parametrize("argv", [["--env", "nosuch"], ["--set", "num_epochs"], ["--set", "num_epochs=0"],
+                                  ["--reps", "0"]])
+def test_profile_iteration_refuses_bad_input_in_one_line_before_compiling(argv, capsys, monkeypatch):
+    import os
+    from experiment_scripts import EXPERIMENTS, load_benchmark
+    monkeypatch.syspath_prepend(os.path.join(os.path.dirname(EXPERIMENTS), "benchmarks"))  # its `import backends`
+    prof = load_benchmark("profile_iteration")
+    with pytest.raises(SystemExit) as e:
+        prof.main(argv)
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "error: " in err[-1] and not any("Traceback" in line for line in err)
