@@ -95,4 +95,9 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except KeyboardInterrupt:   # nothing is written before the end: a rerun starts over
+        print("profile_iteration: interrupted; nothing written", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(130)   # no interpreter teardown: with an XLA compile under way it crashed (SIGSEGV)
