@@ -87,6 +87,16 @@ _LOCOMOTION: Dict[str, Any] = dict(
 """The locomotion presets' shared settings (tuned on hopper, BUILD_NOTES "Locomotion presets");
 each env row adds the backend that is fastest for it on a CPU (README "Envs" table)."""
 
+
+def _refined(row: Dict[str, Any], **by_method: Dict[str, Any]) -> Dict[str, Any]:
+    """``row`` with each ``method=settings`` merged into its ``by_method[method]`` (an env's own
+    per-method tuning on top of the shared row's)."""
+    merged = dict(row.get("by_method", {}))
+    for method, settings in by_method.items():
+        merged[method] = dict(merged.get(method, {}), **settings)
+    return dict(row, by_method=merged)
+
+
 PRESETS: Dict[str, Dict[str, Any]] = {
     "inverted_pendulum": dict(num_envs=64, num_steps=32, num_iterations=240, eval_every=24,
                               num_epochs=4, num_minibatches=4, lr=1e-3, gamma=0.97, lam=0.95,
@@ -96,8 +106,10 @@ PRESETS: Dict[str, Dict[str, Any]] = {
                                      lam=0.95, hidden=(64, 64)),
     "hopper": dict(_LOCOMOTION, backend="spring"),
     "walker2d": dict(_LOCOMOTION, backend="spring"),
-    "halfcheetah": dict(_LOCOMOTION, backend="spring", num_epochs=4),
-    "ant": dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0, ent_coef=0.01, lr=3e-4),
+    "halfcheetah": _refined(dict(_LOCOMOTION, backend="spring", num_epochs=4),
+                            gae=dict(num_minibatches=16), trpo=dict(max_kl=0.1)),
+    "ant": _refined(dict(_LOCOMOTION, backend="mjx", init_log_std=-1.0, ent_coef=0.01, lr=3e-4),
+                    trpo=dict(max_kl=0.01)),
     "humanoid": dict(_LOCOMOTION, backend="spring"),
     "reacher": dict(_LOCOMOTION, backend="spring"),
     "tabular": dict(num_envs=64, num_steps=10, num_iterations=200, eval_every=20, num_epochs=1,

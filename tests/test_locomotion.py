@@ -307,3 +307,16 @@ def test_profile_iteration_refuses_bad_input_in_one_line_before_compiling(argv, 
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert "error: " in err[-1] and not any("Traceback" in line for line in err)
+
+
+def test_an_env_s_own_method_tuning_adds_to_the_shared_row_instead_of_replacing_it():
+    shared, gae_shared = presets.defaults("hopper", "trpo"), presets.defaults("hopper", "gae")
+    cheetah, cheetah_gae = presets.defaults("halfcheetah", "trpo"), presets.defaults("halfcheetah", "gae")
+    assert cheetah["max_kl"] == 0.1 and shared["max_kl"] == 0.02
+    for k in ("num_steps", "num_iterations", "eval_every", "critic_epochs", "critic_minibatches", "lr"):
+        assert cheetah[k] == shared[k], k                   # the rest of the shared trpo row stays
+    assert cheetah_gae["num_minibatches"] == 16 and cheetah_gae["num_epochs"] == gae_shared["num_epochs"] == 1
+    assert presets.defaults("halfcheetah", "ppo")["num_epochs"] == 4    # the env row, untouched for ppo
+    ant = presets.defaults("ant", "trpo")
+    assert ant["max_kl"] == 0.01 and ant["num_steps"] == shared["num_steps"] and ant["init_log_std"] == -1.0
+    assert presets.defaults("walker2d", "trpo") == shared          # no own tuning: the shared row
