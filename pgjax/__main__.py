@@ -1,5 +1,3 @@
-import sys
+from pgjax.cli import console
 
-from pgjax.cli import main
-
-sys.exit(main())
+console()

@@ -628,5 +628,18 @@ def main(argv=None) -> int:
         return runs.EXIT_SIGINT
 
 
+def console() -> None:
+    """The ``pgjax`` command: ``main()``'s exit code; after a signal, exit without interpreter teardown
+    (a Ctrl-C during an XLA compile had the teardown crash with SIGSEGV, rc −11, after the run's
+    one-line message)."""
+    from pgjax import runs
+    code = main()
+    if code in (runs.EXIT_SIGINT, runs.EXIT_SIGTERM):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

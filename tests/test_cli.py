@@ -111,3 +111,14 @@ def test_shortened_demo_learns_inverted_pendulum(tmp_path):
                  "--cache", ""]) == 0
     s = json.loads((out / "summary.json").read_text())
     assert s["eval_return_mean"] >= 150, s
+
+
+@pytest.mark.parametrize("code, teardown", [(130, False), (143, False), (0, True), (2, True)])
+def test_the_command_skips_interpreter_teardown_only_after_a_signal(code, teardown):
+    """After SIGINT / SIGTERM the ``pgjax`` command leaves with ``os._exit`` (no atexit, no teardown,
+    which had crashed with SIGSEGV after a Ctrl-C during an XLA compile); other codes exit normally."""
+    prog = ("import atexit, pgjax.cli as c; atexit.register(lambda: print('teardown ran', flush=True)); "
+            f"print('said', flush=True); c.main = lambda: {code}; c.console()")
+    r = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=120)
+    assert r.returncode == code and "said" in r.stdout
+    assert ("teardown ran" in r.stdout) is teardown
