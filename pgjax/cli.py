@@ -42,7 +42,7 @@ def _add_settings_flags(p: argparse.ArgumentParser) -> None:
     for key, (typ, raw) in SETTINGS.items():
         d = generic.get(key)
         shown = (",".join(map(str, d)) if isinstance(d, tuple) else "brax envs: per preset" if key == "backend"
-                 else "= hidden" if key == "critic_hidden" else d)
+                 else "unset" if d is None else d)
         what = f"{raw} (default: preset; generic {shown})"
         flags = [f"--{key.replace('_', '-')}"] + ALIASES.get(key, [])
         if typ is bool:

@@ -138,6 +138,14 @@ def defaults(env: str, method: str) -> Dict[str, Any]:
     return out
 
 
+def with_critic_hidden(settings: Mapping[str, Any]) -> Dict[str, Any]:
+    """``settings`` with an unset ``critic_hidden`` filled by its one default rule: the policy's ``hidden``."""
+    out = dict(settings)
+    if "hidden" in out:
+        out.setdefault("critic_hidden", out["hidden"])
+    return out
+
+
 def applicable(env: str, method: str) -> tuple:
     """The settings that ``method`` on ``env`` reads, in ``SETTINGS`` order."""
     e, m = envs.spec(env), method_row(method)
@@ -233,7 +241,7 @@ def resolve(env: str, method: str, total_steps: Optional[int] = None, **override
     base = defaults(env, method)
     if e.backends:
         base.setdefault("backend", e.backends[0])
-    base.setdefault("critic_hidden", overrides.get("hidden", base["hidden"]))   # the critic's: the policy's
+    base = with_critic_hidden(dict(base, **{k: overrides[k] for k in ("hidden",) if k in overrides}))
     s = {k: _coerce(k, overrides[k] if k in overrides else base[k]) for k in keys}
     if "init_log_std" in s and not math.isfinite(s["init_log_std"]):
         raise ConfigError(f"init_log_std must be finite, got {s['init_log_std']}")
@@ -294,7 +302,8 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
         eval_steps=s["episode_length"], episodic=m.episodic,
         num_epochs=s.get("num_epochs", s.get("critic_epochs", 1)),     # the update's minibatch steps
         num_minibatches=s.get("num_minibatches", s.get("critic_minibatches", 1)),
-        value_hidden=tuple(s.get("critic_hidden", hidden)), action_to_env=act, anneal_lr=s.get("anneal_lr", False),
+        value_hidden=tuple(with_critic_hidden(dict({"hidden": hidden}, **s))["critic_hidden"]),
+        action_to_env=act, anneal_lr=s.get("anneal_lr", False),
         normalize_obs=s.get("normalize_obs", False),
         optimizer=m.optimizer, optimizer_args=m.optimizer_args, update=m.update,
         hparams=HParams(**hp_fields),
@@ -331,7 +340,7 @@ def markdown_table() -> str:
         e = None if name == "(generic)" else envs.spec(name)
         d["backend"] = "mjx" if e is None else d.get("backend", e.backends[0] if e.backends else "—")
         d["max_grad_norm"] = d.get("max_grad_norm", HParams().max_grad_norm)
-        d.setdefault("critic_hidden", d["hidden"])
+        d = with_critic_hidden(d)
         if e is not None and e.policy is not envs.box_gaussian_for:
             d["squash"] = d["init_log_std"] = "—"
         policy = "—" if e is None else e.policy.__name__.replace("_for", "")
