@@ -140,9 +140,11 @@ def build(a: argparse.Namespace):
     except (presets.ConfigError, runs.RunError) as e:
         raise UsageError(str(e)) from None
     if resume:
-        recorded = _load_record(resume)
-        if recorded["settings"] != cfg.recipe["settings"]:
-            raise UsageError(f"--resume {resume}: its config.json does not rebuild the same settings")
+        recorded, now = _load_record(resume)["settings"], cfg.recipe["settings"]
+        moved = [k for k, v in recorded.items() if now.get(k) != v]   # a setting added since may be filled
+        if moved:
+            raise UsageError(f"--resume {resume}: its config.json does not rebuild the same settings "
+                             f"({moved[0]}: {recorded[moved[0]]!r} -> {now.get(moved[0])!r})")
     return cfg, opts
 
 

@@ -68,6 +68,28 @@ def test_resume_after_a_crash_is_identical_to_the_uninterrupted_run(reference, t
     assert json.loads((out / "summary.json").read_text())["status"] == "finished"
 
 
+def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, tmp_path, monkeypatch):
+    """A run begun under older presets resumes as its config.json recorded it: a preset changed since
+    (tabular's lr and hidden) does not reach it, and a record from before a setting existed (no
+    ``critic_hidden``) still resumes, the new setting taking the value the record implies (its
+    ``hidden``, not the moved preset's). The result is the uninterrupted run's, byte for byte."""
+    from pgjax import presets
+    out = tmp_path / "run"
+    real_run = runs.run
+    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 2)))
+    with pytest.raises(Crash):
+        main(_tab(out))
+    monkeypatch.setattr(runs, "run", real_run)
+    rec = json.loads((out / "config.json").read_text())
+    assert rec["settings"].pop("critic_hidden") == rec["settings"]["hidden"]
+    (out / "config.json").write_text(json.dumps(rec))
+    monkeypatch.setitem(presets.PRESETS, "tabular", dict(presets.PRESETS["tabular"], lr=0.5, hidden=(4,)))
+    assert main(["train", "--resume", str(out), "--quiet"]) == 0
+    assert (out / "metrics.csv").read_bytes() == (reference / "metrics.csv").read_bytes()
+    (pa, _), (pb, _) = _final_params(out), _final_params(reference)
+    assert jax.tree.all(jax.tree.map(np.array_equal, pa, pb))
+
+
 def _check_files_complete(out):
     """Every artefact is complete or absent: JSON parses, every CSV row is whole, the newest
     checkpoint restores."""
