@@ -418,7 +418,16 @@ def sweep_command(a) -> int:
         record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
                                    total_steps=spec["steps"], versions=io.package_versions(), argv=sys.argv[1:])
         moved = None if old is None else sweep.sweep_difference(sweep.resolved_again(old), record)
-        if moved:   # e.g. a preset changed since the sweep began: its points now resolve differently
+        if moved and sweep.only_unstated_moved(sweep.resolved_again(old), record,
+                                               list(spec["fixed"]) + list(spec["swept"])):
+            say(f"sweep: a preset moved since this sweep began ({moved}); it continues with the "
+                "settings sweep.json recorded")
+            plan = sweep.plan_from_record(old)
+            record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
+                                       total_steps=spec["steps"], versions=io.package_versions(),
+                                       argv=sys.argv[1:])
+            moved = sweep.sweep_difference(sweep.resolved_again(old), record)
+        if moved:   # what the command states differs from the recorded sweep
             raise UsageError(f"--out {out} holds a different sweep ({moved}); pass --overwrite to replace "
                              "it or choose another --out")
         if pid == 0 and old is None:

@@ -460,6 +460,31 @@ def resolved_again(record: Mapping) -> dict:
     return dict(record, configs=configs)
 
 
+def only_unstated_moved(old: Mapping, new: Mapping, stated: Sequence[str]) -> bool:
+    """Whether two ``sweep.json`` records differ only in settings the command did not state
+    (``stated``: its fixed and swept settings), i.e. a preset moved since the sweep began."""
+    keep = set(stated)
+
+    def stated_only(record):
+        return dict(record, configs=[dict(c, settings={k: v for k, v in (c.get("settings") or {}).items()
+                                                       if k in keep}) for c in record.get("configs") or []])
+    return (old.get("total_steps") == new.get("total_steps")
+            and sweep_difference(stated_only(old), stated_only(new)) is None)
+
+
+def plan_from_record(record: Mapping) -> Plan:
+    """The ``Plan`` a ``sweep.json`` recorded, each config's settings as recorded (resolved again only
+    to fill a setting added since), so a sweep begun before a preset moved finishes as it began."""
+    from pgjax import presets
+    configs = tuple(SweepConfig(int(c["id"]), c["method"], dict(c["point"]),
+                                presets.resolve(record["env"], c["method"], **c["settings"]), int(c["program"]))
+                    for c in record["configs"])
+    programs = tuple(Program(int(g["index"]), g["method"], dict(g["structure"]), tuple(g["configs"]))
+                     for g in record["programs"])
+    return Plan(record["env"], tuple(record["methods"]), configs, programs, int(record["seeds"]),
+                int(record["seed"]))
+
+
 @contextlib.contextmanager
 def _local_devices_only(on: bool):
     """While building an env under ``jax.distributed``: ``jax.devices()`` answers this process's
@@ -515,6 +540,6 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
 
 
 __all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "sweep_difference",
-           "resolved_again", "execute",
+           "resolved_again", "only_unstated_moved", "plan_from_record", "execute",
            "read_sweep_file", "expand", "plan", "units", "share", "program_axis", "run_dir", "probe_costs",
            "probe_costs_isolated", "ProbeHung", "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]

@@ -129,6 +129,35 @@ def test_an_interrupted_sweep_resumes_to_the_same_bytes_and_a_rerun_skips_what_f
     assert "holds a different sweep (config 1's point: " in err and '0.1' in err and '0.2' in err, err
 
 
+def test_a_sweep_begun_before_a_preset_moved_finishes_with_the_settings_it_recorded(tmp_path, capsys,
+                                                                                      monkeypatch):
+    """Interrupted, then tabular's preset γ moves: rerunning the command continues the sweep with the
+    γ its sweep.json recorded (the same bytes as never interrupted) and says so; a setting the
+    command itself states differently is still refused. Refused in one line before session 13."""
+    from pgjax import presets, runs
+    args = ["--env", "tabular", "--method", "gae", "--num-envs", "8", "--num-iterations", "6", "--eval-every", "2",
+            "--eval-envs", "2", "--grid", "lr=0.05,0.1", "--seeds", "2", "--batch", "2", "--quiet", "--cache", ""]
+    ref, out = str(tmp_path / "ref"), str(tmp_path / "cut")
+    assert cli.main(["sweep", *args, "--out", ref]) == 0
+    real_run = runs.run
+    monkeypatch.setattr(runs, "run", lambda cfg, opts, say, on_chunk=None, axis=None: real_run(
+        cfg, opts, say, on_chunk=lambda c: c == 1 and os.kill(os.getpid(), signal.SIGINT), axis=axis))
+    assert cli.main(["sweep", *args, "--out", out]) == 130
+    monkeypatch.setattr(runs, "run", real_run)
+    gamma = presets.PRESETS["tabular"]["gamma"]
+    monkeypatch.setitem(presets.PRESETS, "tabular", dict(presets.PRESETS["tabular"], gamma=0.5))
+    capsys.readouterr()
+    assert cli.main(["sweep", *args, "--out", out]) == 0
+    err = capsys.readouterr().err
+    assert f"a preset moved since this sweep began (config 0's gamma: {gamma} -> 0.5)" in err, err
+    for name in ("metrics.csv", "config.json"):
+        assert open(os.path.join(out, "runs", "gae-p0", name), "rb").read() == \
+            open(os.path.join(ref, "runs", "gae-p0", name), "rb").read(), name
+    assert json.load(open(os.path.join(out, "sweep.json")))["configs"][0]["settings"]["gamma"] == gamma
+    assert cli.main(["sweep", *args, "--gamma", "0.5", "--out", out]) == 2
+    assert "holds a different sweep (config 0's gamma: " in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv, msg", [
     (["--grid", "lr=abc"], "'abc' is not a float"),
     (["--grid", "bogus=1"], "unknown setting 'bogus'"),
