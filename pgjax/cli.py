@@ -140,11 +140,14 @@ def build(a: argparse.Namespace):
     except (presets.ConfigError, runs.RunError) as e:
         raise UsageError(str(e)) from None
     if resume:
-        recorded, now = _load_record(resume)["settings"], cfg.recipe["settings"]
-        moved = [k for k, v in recorded.items() if now.get(k) != v]   # a setting added since may be filled
+        recorded = presets.with_critic_hidden(_load_record(resume)["settings"])   # a rule for an older record
+        now = cfg.recipe["settings"]
+        moved = sorted(k for k in set(recorded) | set(now) if k not in recorded or recorded[k] != now.get(k))
         if moved:
-            raise UsageError(f"--resume {resume}: its config.json does not rebuild the same settings "
-                             f"({moved[0]}: {recorded[moved[0]]!r} -> {now.get(moved[0])!r})")
+            k = moved[0]
+            raise UsageError(f"--resume {resume}: its config.json does not rebuild the same settings ("
+                             + (f"{k}: {recorded[k]!r} -> {now.get(k)!r})" if k in recorded else
+                                f"it predates the setting {k}, which it would now take from the preset)"))
     return cfg, opts
 
 

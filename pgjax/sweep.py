@@ -445,19 +445,13 @@ def sweep_difference(a: Mapping, b: Mapping) -> Optional[str]:
 
 
 def resolved_again(record: Mapping) -> dict:
-    """``record`` (a ``sweep.json``) with each config's settings resolved again by the current
-    ``presets.resolve``: a setting added since the sweep began gets the value its recorded settings
-    imply (``critic_hidden``: the recorded ``hidden``), so a sweep from before it still continues.
-    A config that no longer resolves keeps its recorded settings (and so differs)."""
-    from pgjax.presets import ConfigError, _jsonable, resolve
-    configs = []
-    for c in record.get("configs") or []:
-        try:
-            settings = _jsonable(resolve(record.get("env"), c.get("method"), **(c.get("settings") or {})))
-        except ConfigError:
-            settings = c.get("settings")
-        configs.append(dict(c, settings=settings))
-    return dict(record, configs=configs)
+    """``record`` (a ``sweep.json``) with each config's settings completed by the rules that derive a
+    setting added since from the recorded ones (``presets.with_critic_hidden``: the recorded
+    ``hidden``), so a sweep from before it still continues. Any other setting the record lacks stays
+    missing, and so differs: a preset's value today need not be what the sweep ran with."""
+    from pgjax.presets import with_critic_hidden
+    return dict(record, configs=[dict(c, settings=with_critic_hidden(c.get("settings") or {}))
+                                 for c in record.get("configs") or []])
 
 
 def only_unstated_moved(old: Mapping, new: Mapping, stated: Sequence[str]) -> bool:

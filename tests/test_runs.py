@@ -68,11 +68,12 @@ def test_resume_after_a_crash_is_identical_to_the_uninterrupted_run(reference, t
     assert json.loads((out / "summary.json").read_text())["status"] == "finished"
 
 
-def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, tmp_path, monkeypatch):
+def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, tmp_path, monkeypatch, capsys):
     """A run begun under older presets resumes as its config.json recorded it: a preset changed since
     (tabular's lr and hidden) does not reach it, and a record from before a setting existed (no
     ``critic_hidden``) still resumes, the new setting taking the value the record implies (its
-    ``hidden``, not the moved preset's). The result is the uninterrupted run's, byte for byte."""
+    ``hidden``, not the moved preset's). The result is the uninterrupted run's, byte for byte. A record
+    lacking a setting no rule derives is refused: today's preset need not be what the run used."""
     from pgjax import presets
     out = tmp_path / "run"
     real_run = runs.run
@@ -88,6 +89,13 @@ def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, t
     assert (out / "metrics.csv").read_bytes() == (reference / "metrics.csv").read_bytes()
     (pa, _), (pb, _) = _final_params(out), _final_params(reference)
     assert jax.tree.all(jax.tree.map(np.array_equal, pa, pb))
+    older = dict(rec, settings={k: v for k, v in rec["settings"].items() if k != "anneal_lr"})
+    (out / "config.json").write_text(json.dumps(older))   # no rule derives anneal_lr: refused, not guessed
+    (out / "summary.json").write_text(json.dumps(dict(json.loads((out / "summary.json").read_text()),
+                                                      status="interrupted")))
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--quiet"]) == 2
+    assert "predates the setting anneal_lr" in capsys.readouterr().err
 
 
 def _check_files_complete(out):

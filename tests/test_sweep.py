@@ -352,3 +352,6 @@ def test_a_sweep_recorded_before_a_setting_existed_still_continues():
     assert sweep.sweep_difference(sweep.resolved_again(rec(before)), rec(now)) is None
     moved = dict(before, lr=before["lr"] * 2)
     assert "config 0's lr: " in sweep.sweep_difference(sweep.resolved_again(rec(moved)), rec(now))
+    unruled = {k: v for k, v in now.items() if k != "anneal_lr"}     # no rule derives it: not guessed
+    assert sweep.sweep_difference(sweep.resolved_again(rec(unruled)), rec(now)) == \
+        "config 0's anneal_lr: null -> " + json.dumps(now["anneal_lr"])
