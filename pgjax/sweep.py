@@ -455,9 +455,13 @@ def resolved_again(record: Mapping) -> dict:
 
 
 def only_unstated_moved(old: Mapping, new: Mapping, stated: Sequence[str]) -> bool:
-    """Whether two ``sweep.json`` records differ only in settings the command did not state
-    (``stated``: its fixed and swept settings), i.e. a preset moved since the sweep began."""
+    """Whether two ``sweep.json`` records differ only in the values of settings the command did not
+    state (``stated``: its fixed and swept settings), i.e. a preset moved since the sweep began. A
+    setting ``old`` lacks (pass ``resolved_again(old)``) is not a moved value: its run is unknown."""
     keep = set(stated)
+    pairs = list(zip(old.get("configs") or [], new.get("configs") or []))
+    if any(set(n.get("settings") or {}) - set(o.get("settings") or {}) for o, n in pairs):
+        return False
 
     def stated_only(record):
         return dict(record, configs=[dict(c, settings={k: v for k, v in (c.get("settings") or {}).items()
@@ -467,11 +471,13 @@ def only_unstated_moved(old: Mapping, new: Mapping, stated: Sequence[str]) -> bo
 
 
 def plan_from_record(record: Mapping) -> Plan:
-    """The ``Plan`` a ``sweep.json`` recorded, each config's settings as recorded (resolved again only
-    to fill a setting added since), so a sweep begun before a preset moved finishes as it began."""
+    """The ``Plan`` a ``sweep.json`` recorded, each config's settings as recorded (``presets.resolve``
+    only checks and types them: every setting is given), so a sweep begun before a preset moved
+    finishes as it began."""
     from pgjax import presets
     configs = tuple(SweepConfig(int(c["id"]), c["method"], dict(c["point"]),
-                                presets.resolve(record["env"], c["method"], **c["settings"]), int(c["program"]))
+                                presets.resolve(record["env"], c["method"], **presets.with_critic_hidden(
+                                    c["settings"])), int(c["program"]))
                     for c in record["configs"])
     programs = tuple(Program(int(g["index"]), g["method"], dict(g["structure"]), tuple(g["configs"]))
                      for g in record["programs"])

@@ -355,3 +355,6 @@ def test_a_sweep_recorded_before_a_setting_existed_still_continues():
     unruled = {k: v for k, v in now.items() if k != "anneal_lr"}     # no rule derives it: not guessed
     assert sweep.sweep_difference(sweep.resolved_again(rec(unruled)), rec(now)) == \
         "config 0's anneal_lr: null -> " + json.dumps(now["anneal_lr"])
+    assert not sweep.only_unstated_moved(sweep.resolved_again(rec(unruled)), rec(now), stated=["hidden"])
+    assert sweep.only_unstated_moved(sweep.resolved_again(rec(moved)), rec(now), stated=["hidden"])
+    assert not sweep.only_unstated_moved(sweep.resolved_again(rec(moved)), rec(now), stated=["hidden", "lr"])
