@@ -140,7 +140,7 @@ def build(a: argparse.Namespace):
     except (presets.ConfigError, runs.RunError) as e:
         raise UsageError(str(e)) from None
     if resume:
-        recorded = presets.with_critic_hidden(_load_record(resume)["settings"])   # a rule for an older record
+        recorded = presets.completed(env, method, _load_record(resume)["settings"])   # an older record
         now = cfg.recipe["settings"]
         moved = sorted(k for k in set(recorded) | set(now) if k not in recorded or recorded[k] != now.get(k))
         if moved:
@@ -369,7 +369,7 @@ def sweep_spec(a) -> dict:
 def sweep_command(a) -> int:
     """``pgjax sweep``: validate, (join the processes), choose batches, train this process's share,
     and on process 0 merge everything into ``sweep.csv`` and figures."""
-    from pgjax import io, runs, sweep
+    from pgjax import io, presets, runs, sweep
     from pgjax.xla_cpu import enable_sweep_hang_workaround
     enable_sweep_hang_workaround()          # before JAX's first computation
     coord, nproc, pid = _distributed(a)
@@ -425,7 +425,11 @@ def sweep_command(a) -> int:
                                                list(spec["fixed"]) + list(spec["swept"])):
             say(f"sweep: a preset moved since this sweep began ({moved}); it continues with the "
                 "settings sweep.json recorded")
-            plan = sweep.plan_from_record(old)
+            try:
+                plan = sweep.plan_from_record(old)
+            except presets.ConfigError as e:   # a recorded setting no longer applies or validates
+                raise UsageError(f"--out {out} holds a sweep that no longer rebuilds ({e}); pass --overwrite "
+                                 "to replace it or choose another --out") from None
             record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
                                        total_steps=spec["steps"], versions=io.package_versions(),
                                        argv=sys.argv[1:])

@@ -146,6 +146,17 @@ def with_critic_hidden(settings: Mapping[str, Any]) -> Dict[str, Any]:
     return out
 
 
+def completed(env: str, method: str, recorded: Mapping[str, Any]) -> Dict[str, Any]:
+    """Recorded settings (``config.json``, ``sweep.json``) with each setting added to pgjax since
+    filled where a rule derives it from the record (``with_critic_hidden``, for a method that reads
+    ``critic_hidden``); any other missing setting stays missing: today's preset need not be what ran."""
+    try:
+        reads = applicable(env, method)
+    except ValueError:              # an env or method no longer known: the record stays as it is
+        return dict(recorded)
+    return with_critic_hidden(recorded) if "critic_hidden" in reads else dict(recorded)
+
+
 def applicable(env: str, method: str) -> tuple:
     """The settings that ``method`` on ``env`` reads, in ``SETTINGS`` order."""
     e, m = envs.spec(env), method_row(method)
@@ -363,5 +374,5 @@ def by_method_table() -> str:
     return "\n".join(rows)
 
 
-__all__ = ["make_config", "resolve", "build", "config_from_recipe", "defaults", "applicable", "by_method_table",
-           "ConfigError", "PRESETS", "GENERIC", "SETTINGS", "MAX_ENV_STEPS"]
+__all__ = ["make_config", "resolve", "build", "config_from_recipe", "defaults", "applicable", "completed",
+           "by_method_table", "ConfigError", "PRESETS", "GENERIC", "SETTINGS", "MAX_ENV_STEPS"]

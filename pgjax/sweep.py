@@ -446,11 +446,12 @@ def sweep_difference(a: Mapping, b: Mapping) -> Optional[str]:
 
 def resolved_again(record: Mapping) -> dict:
     """``record`` (a ``sweep.json``) with each config's settings completed by the rules that derive a
-    setting added since from the recorded ones (``presets.with_critic_hidden``: the recorded
-    ``hidden``), so a sweep from before it still continues. Any other setting the record lacks stays
+    setting added since from the recorded ones (``presets.completed``: ``critic_hidden`` = the
+    recorded ``hidden``), so a sweep from before it still continues. Any other setting the record lacks stays
     missing, and so differs: a preset's value today need not be what the sweep ran with."""
-    from pgjax.presets import with_critic_hidden
-    return dict(record, configs=[dict(c, settings=with_critic_hidden(c.get("settings") or {}))
+    from pgjax.presets import completed
+    return dict(record, configs=[dict(c, settings=completed(record.get("env"), c.get("method"),
+                                                             c.get("settings") or {}))
                                  for c in record.get("configs") or []])
 
 
@@ -460,8 +461,8 @@ def only_unstated_moved(old: Mapping, new: Mapping, stated: Sequence[str]) -> bo
     setting ``old`` lacks (pass ``resolved_again(old)``) is not a moved value: its run is unknown."""
     keep = set(stated)
     pairs = list(zip(old.get("configs") or [], new.get("configs") or []))
-    if any(set(n.get("settings") or {}) - set(o.get("settings") or {}) for o, n in pairs):
-        return False
+    if any(set(n.get("settings") or {}) != set(o.get("settings") or {}) for o, n in pairs):
+        return False            # a setting one side lacks: not a moved value
 
     def stated_only(record):
         return dict(record, configs=[dict(c, settings={k: v for k, v in (c.get("settings") or {}).items()
@@ -476,8 +477,8 @@ def plan_from_record(record: Mapping) -> Plan:
     finishes as it began."""
     from pgjax import presets
     configs = tuple(SweepConfig(int(c["id"]), c["method"], dict(c["point"]),
-                                presets.resolve(record["env"], c["method"], **presets.with_critic_hidden(
-                                    c["settings"])), int(c["program"]))
+                                presets.resolve(record["env"], c["method"], **presets.completed(
+                                    record["env"], c["method"], c["settings"])), int(c["program"]))
                     for c in record["configs"])
     programs = tuple(Program(int(g["index"]), g["method"], dict(g["structure"]), tuple(g["configs"]))
                      for g in record["programs"])

@@ -98,6 +98,17 @@ def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, t
     assert "predates the setting anneal_lr" in capsys.readouterr().err
 
 
+def test_a_method_without_a_critic_is_not_refused_on_resume(tmp_path):
+    """reinforce on a Brax env reads ``hidden`` but no ``critic_hidden``: its record has none, and the
+    resume check must not invent one (it did, and refused every such run, in a first version)."""
+    from pgjax import cli, presets
+    cfg = presets.make_config("inverted_pendulum", "reinforce")
+    assert "hidden" in cfg.recipe["settings"] and "critic_hidden" not in cfg.recipe["settings"]
+    (tmp_path / "config.json").write_text(json.dumps(dict(cfg.recipe, run={"seed": 0, "seeds": 1})))
+    again, _ = cli.build(cli.parser().parse_args(["train", "--resume", str(tmp_path)]))
+    assert again.recipe["settings"] == cfg.recipe["settings"]
+
+
 def _check_files_complete(out):
     """Every artefact is complete or absent: JSON parses, every CSV row is whole, the newest
     checkpoint restores."""

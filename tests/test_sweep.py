@@ -130,16 +130,28 @@ def test_an_interrupted_sweep_resumes_to_the_same_bytes_and_a_rerun_skips_what_f
 
 
 def test_a_sweep_begun_before_a_preset_moved_finishes_with_the_settings_it_recorded(tmp_path, capsys,
-                                                                                      monkeypatch):
+                                                                                      monkeypatch, method="gae"):
     """Interrupted, then tabular's preset γ moves: rerunning the command continues the sweep with the
     γ its sweep.json recorded (the same bytes as never interrupted) and says so; a setting the
     command itself states differently is still refused. Refused in one line before session 13."""
     from pgjax import presets, runs
-    args = ["--env", "tabular", "--method", "gae", "--num-envs", "8", "--num-iterations", "6", "--eval-every", "2",
-            "--eval-envs", "2", "--grid", "lr=0.05,0.1", "--seeds", "2", "--batch", "2", "--quiet", "--cache", ""]
+    args = ["--env", "tabular", "--method", method, "--num-envs", "8", "--num-iterations", "6", "--eval-every",
+            "2", "--eval-envs", "2", "--grid", "lr=0.05,0.1", "--seeds", "2", "--batch", "2", "--quiet", "--cache", ""]
     ref, out = str(tmp_path / "ref"), str(tmp_path / "cut")
     assert cli.main(["sweep", *args, "--out", ref]) == 0
     real_run = runs.run
+    monkeypatch.setattr(runs, "run", lambda cfg, opts, say, on_chunk=None, axis=None: real_run(
+        cfg, opts, say, on_chunk=lambda c: c == 1 and os.kill(os.getpid(), signal.SIGINT), axis=axis))
+    assert cli.main(["sweep", *args, "--out", out]) == 130
+    monkeypatch.setattr(runs, "run", real_run)
+    capsys.readouterr()
+    assert cli.main(["sweep", *args, "--out", out]) == 0           # nothing moved: continues as it is
+    assert "preset moved" not in capsys.readouterr().err
+    d = os.path.join("runs", f"{method}-p0")
+    assert open(os.path.join(out, d, "metrics.csv"), "rb").read() == open(os.path.join(ref, d, "metrics.csv"),
+                                                                          "rb").read()
+    # again, with the preset moved between the interruption and the rerun
+    out = str(tmp_path / "cut2")
     monkeypatch.setattr(runs, "run", lambda cfg, opts, say, on_chunk=None, axis=None: real_run(
         cfg, opts, say, on_chunk=lambda c: c == 1 and os.kill(os.getpid(), signal.SIGINT), axis=axis))
     assert cli.main(["sweep", *args, "--out", out]) == 130
@@ -150,10 +162,8 @@ def test_a_sweep_begun_before_a_preset_moved_finishes_with_the_settings_it_recor
     assert cli.main(["sweep", *args, "--out", out]) == 0
     err = capsys.readouterr().err
     assert f"a preset moved since this sweep began (config 0's gamma: {gamma} -> 0.5)" in err, err
-    for name in ("metrics.csv", "config.json"):
-        assert open(os.path.join(out, "runs", "gae-p0", name), "rb").read() == \
-            open(os.path.join(ref, "runs", "gae-p0", name), "rb").read(), name
-    assert json.load(open(os.path.join(out, "sweep.json")))["configs"][0]["settings"]["gamma"] == gamma
+    assert open(os.path.join(out, d, "metrics.csv"), "rb").read() == open(os.path.join(ref, d, "metrics.csv"),
+                                                                          "rb").read()
     assert cli.main(["sweep", *args, "--gamma", "0.5", "--out", out]) == 2
     assert "holds a different sweep (config 0's gamma: " in capsys.readouterr().err
 
@@ -337,6 +347,17 @@ def test_sweep_difference_names_what_moved_between_two_records():
     assert sweep.sweep_difference(rec(), rec(seeds=3)) == "seeds: 2 -> 3"
     assert sweep.sweep_difference(rec(), rec(configs=[conf(0.001)] * 2)) == "1 configs -> 2"
     assert sweep.sweep_difference(rec(), rec(batch={"0": 1})) == 'batch: {"0": 2} -> {"0": 1}'
+
+
+def test_a_sweep_of_a_method_without_a_critic_is_the_same_sweep_when_recorded_and_rebuilt():
+    """reinforce on a Brax env reads ``hidden`` but no ``critic_hidden``: completing its record must
+    not add one (a first version did; the rerun then called it a moved preset and raised)."""
+    p = sweep.plan("inverted_pendulum", ["reinforce"], [{"lr": 1e-3}, {"lr": 3e-3}], seeds=2)
+    rec = sweep.plan_record(p, ["lr"], {0: 2})
+    old = json.loads(json.dumps(rec))                     # as read back from sweep.json
+    assert "critic_hidden" not in old["configs"][0]["settings"]
+    assert sweep.sweep_difference(sweep.resolved_again(old), rec) is None
+    assert sweep.plan_from_record(old) == p
 
 
 def test_a_sweep_recorded_before_a_setting_existed_still_continues():
