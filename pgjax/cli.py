@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import math
 import os
 import sys
 from typing import Optional
@@ -104,6 +105,8 @@ def build(a: argparse.Namespace):
     config built — all before anything compiles."""
     from pgjax import presets, runs
     overrides = _overrides(a)
+    if a.total_steps is not None and "num_iterations" in overrides:
+        raise UsageError("give --steps or --iterations (num_iterations), not both: --steps sets the iterations")
     resume = getattr(a, "resume", None)
     if resume:
         given = [k for k in ("env", "method", "config", "total_steps", "seed", "seeds", "seed_index",
@@ -207,9 +210,16 @@ class _VersionAction(argparse.Action):
         parser.exit()
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one line (not the whole usage block), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def parser() -> argparse.ArgumentParser:
     from pgjax import envs, methods
-    p = argparse.ArgumentParser(prog="pgjax", description="Policy-gradient training with pgjax.")
+    p = _Parser(prog="pgjax", description="Policy-gradient training with pgjax.")
     p.add_argument("--version", action=_VersionAction,
                    help="print the versions of pgjax and of the libraries it uses, and exit")
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -301,8 +311,26 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _writable_dir(flag: str, path: str) -> None:
+    """Create ``path`` and probe a write, else ``UsageError`` naming ``flag`` (before any work)."""
+    try:
+        os.makedirs(path, exist_ok=True)
+        probe = os.path.join(path, f".pgjax-write-test-{os.getpid()}")
+        with open(probe, "w") as f:
+            f.write("ok")
+        os.remove(probe)
+    except OSError as e:
+        raise UsageError(f"{flag} {path} is not a writable directory: {e.strerror or e}") from None
+
+
 def _set_cache(path: Optional[str]) -> str:
-    from pgjax.programs import use_compilation_cache   # imports jax: not before a command needs it
+    from pgjax.programs import default_cache_dir, use_compilation_cache   # imports jax: not before needed
+    where = default_cache_dir() if path is None else path
+    if where:
+        try:
+            _writable_dir("--cache", where)
+        except UsageError as e:
+            raise UsageError(f"{e}; pass --cache '' to run without the compilation cache") from None
     return use_compilation_cache(path)
 
 
@@ -350,6 +378,8 @@ def sweep_spec(a) -> dict:
         seeds = a.seeds if a.seeds is not None else spec.get("seeds", 4)
         seed = a.seed if a.seed is not None else spec.get("seed", 0)
         steps = a.total_steps if a.total_steps is not None else spec.get("steps")
+        if steps is not None and ("num_iterations" in fixed or "num_iterations" in swept):
+            raise UsageError("give steps (--steps) or num_iterations, not both: steps sets the iterations")
         plan = sweep.plan(env, methods, points, seeds, seed, steps, **fixed)
     except presets.ConfigError as e:
         raise UsageError(str(e)) from None
@@ -486,7 +516,7 @@ def _sweep_batches(plan, batch, devices: int, cache_dir: str, say) -> dict:
             dev = jax.local_devices()[0]
             shape = {k: v for k, v in prog.structure.items() if k not in ("num_iterations", "eval_every")}
             key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
-            rule = os.path.join(os.path.dirname(cache_dir.rstrip("/")), "batch_rule.json") if cache_dir else None
+            rule = os.path.join(cache_dir, "batch_rule.json") if cache_dir else None
             b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=sweep.probe_costs_isolated)
             say(f"batching rule for program {prog.index} ({key}): seconds per run "
                 + ", ".join(f"{k}: {v:.3g}" for k, v in rec["seconds_per_run"].items()) + f" -> {b}")
@@ -527,7 +557,7 @@ def diagnose_command(a) -> int:
         diagnostics.check_request(a.env, names, ns, a.batches, a.horizon, a.gamma)
     except (diagnostics.DiagnosticsError, ValueError) as e:
         raise UsageError(str(e)) from None
-    os.makedirs(a.out, exist_ok=True)
+    _writable_dir("--out", a.out)
     _set_cache(a.cache)
     done = []
     print(f"{'method':24s} {'N':>5s} {'max|z|':>7s} {'tr Cov':>10s} {'N·trCov':>10s} {'cos':>6s}", flush=True)
@@ -550,7 +580,8 @@ def diagnose_command(a) -> int:
     diagnostics.plot(rows, os.path.join(a.out, "diagnostics.png"),
                      f"{a.env}: estimators against the exact ∇J (γ = {a.gamma}, {a.batches} estimates per N)")
     print(f"N for mean cosine ≥ {a.cosine}: " + ", ".join(
-        f"{diagnostics.label(r)} {r['n_for_cosine']:.3g}" for r in rows if r["N"] == ns[-1]))
+        f"{diagnostics.label(r)} " + (f"{r['n_for_cosine']:.3g}" if math.isfinite(r["n_for_cosine"])
+                                      else f"> {ns[-1]}") for r in rows if r["N"] == ns[-1]))
     flagged = [f"{diagnostics.label(r)} at N={r['N']}" for r in rows if not r["unbiased"]]
     print("bias beyond the Bonferroni bound: " + (", ".join(flagged) or "none"))
     print(f"artefacts: {a.out}/{{diagnostics.csv, diagnostics.json, diagnostics.png}}")
@@ -564,8 +595,8 @@ def reproduce_command(a) -> int:
         names = reproduce.check_only([n.strip() for n in a.only.split(",") if n.strip()])
     except ValueError as e:
         raise UsageError(str(e)) from None
+    _writable_dir("--out", a.out)
     _set_cache(a.cache)
-    os.makedirs(a.out, exist_ok=True)
     v = io.package_versions()
     header = (f"Written by `pgjax reproduce{' --fast' if a.fast else ''}` "
               f"(pgjax {v.get('pgjax')}, jax {v.get('jax')}). "
@@ -605,6 +636,10 @@ def main(argv=None) -> int:
                                  "different settings); pgjax eval takes a pgjax train run")
             if io.latest_step(a.run_dir) is None:
                 raise UsageError(f"{a.run_dir} has no checkpoint to evaluate")
+            if a.html:
+                if os.path.isdir(a.html):
+                    raise UsageError(f"--html {a.html} is a directory; give the file to write")
+                _writable_dir("--html's folder", os.path.dirname(os.path.abspath(a.html)))
             _set_cache(a.cache)
             r = runs.evaluate_run(a.run_dir, a.episodes, a.seed, a.html)
             print(f"return over {a.episodes} fresh episodes per seed: {r['return_mean']:.1f} "
@@ -628,6 +663,11 @@ def main(argv=None) -> int:
             from pgjax.xla_cpu import enable_sweep_hang_workaround
             enable_sweep_hang_workaround()
         cfg, opts = build(a)
+        per_seed = cfg.num_iterations * cfg.num_envs * cfg.num_steps
+        if a.total_steps is not None and per_seed != a.total_steps and not a.quiet:
+            print(f"pgjax: --steps {a.total_steps:,} runs {per_seed:,} env steps per seed (whole chunks of "
+                  f"eval_every × num_envs × num_steps = {cfg.eval_every * cfg.num_envs * cfg.num_steps:,})",
+                  file=sys.stderr)
         from pgjax.xla_cpu import multi_device_refusal
         why = multi_device_refusal(cfg.recipe["env"])
         if why:

@@ -1,6 +1,7 @@
 """End-to-end tests of the `pgjax` command line: help, bad input, artefacts, determinism, demo."""
 import csv
 import json
+import time
 import os
 import subprocess
 import sys
@@ -30,11 +31,50 @@ def test_help_works_for_every_subcommand(argv, capsys):
     (["train", "--env", "tabular", "--lr", "-1"], "lr must be > 0"),
     (["train", "--env", "tabular", "--seeds", "0"], "--seeds"),
     (["train", "--env", "tabular", "--eval-every", "7", "--iterations", "10"], "eval_every"),
+    (["train", "--env", "tabular", "--steps", "1000", "--iterations", "4"], "--steps or --iterations"),
 ])
 def test_bad_input_fails_with_a_useful_message(argv, expect, capsys, tmp_path):
     assert main(argv + ["--out", str(tmp_path / "x"), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert expect in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("argv, expect", [
+    (["train", "--env", "tabular", "--lr", "abc"], "argument --lr: invalid float value: 'abc'"),
+    (["train", "--env", "tabular", "--hidden", "abc"], "expected comma-separated layer sizes"),
+    (["sweep", "--env", "tabular", "--batch"], "argument --batch: expected one argument"),
+])
+def test_a_malformed_flag_value_is_one_line_not_the_usage_block(argv, expect, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    err = capsys.readouterr().err.strip().splitlines()
+    assert e.value.code == 2 and len(err) == 1 and expect in err[0], err
+
+
+@pytest.mark.parametrize("argv", [
+    ["train", "--env", "tabular", "--iterations", "2", "--eval-every", "2", "--quiet", "--cache", "{bad}"],
+    ["diagnose", "--methods", "gae", "--ns", "2", "--out", "{bad}"],
+    ["reproduce", "--only", "riccati", "--out", "{bad}"],
+])
+def test_an_unwritable_out_or_cache_is_one_line_before_any_work(argv, capsys, tmp_path):
+    (tmp_path / "file").write_text("x")
+    bad = str(tmp_path / "file" / "sub")                 # under a file: cannot be created
+    argv = [a.replace("{bad}", bad) for a in argv]
+    if argv[0] == "train":
+        argv += ["--out", str(tmp_path / "run")]
+    t = time.perf_counter()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is not a writable directory" in err[0] and bad in err[0], err
+    assert time.perf_counter() - t < 30
+
+
+def test_steps_that_round_up_say_so(capsys, tmp_path):
+    assert main(["train", "--env", "tabular", "--method", "reinforce", "--num-envs", "8", "--eval-every", "2",
+                 "--steps", "100", "--out", str(tmp_path / "r"), "--cache", ""]) == 0
+    err = capsys.readouterr().err
+    assert "pgjax: --steps 100 runs 160 env steps per seed (whole chunks of eval_every × num_envs × " \
+           "num_steps = 160)" in err, err
 
 
 def test_bad_input_in_a_subprocess_has_no_traceback():

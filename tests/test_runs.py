@@ -306,6 +306,11 @@ def test_seed_index_runs_exactly_that_seed(reference, tmp_path):
 
 
 def test_eval_and_tensorboard(reference, tmp_path, capsys):
+    (tmp_path / "file").write_text("x")
+    t = time.perf_counter()
+    assert main(["eval", str(reference), "--html", str(tmp_path / "file" / "e.html")]) == 2   # before evaluating
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "not a writable directory" in err[0] and time.perf_counter() - t < 10, err
     assert main(["eval", str(reference), "--episodes", "4"]) == 0
     r = json.loads((reference / "eval.json").read_text())
     assert r["seeds"] == [0, 1] and r["finite"] and len(r["return_per_seed"]) == 2
