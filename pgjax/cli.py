@@ -658,8 +658,13 @@ def main(argv=None) -> int:
             a.env, a.method, a.config, a.resume = DEMO["env"], DEMO["method"], None, None
             a.seeds = DEMO["seeds"] if a.seeds is None else a.seeds
             a.out = a.out or DEMO["out"]
-        seeds = 1 if a.seed_index is not None else (a.seeds or 1)
-        if (a.seed_batch or seeds) > 1 or a.resume or a.config:  # before JAX's first computation
+        run = {}        # a recorded run: its seeds decide, as they did when it first ran
+        path = a.resume or a.config
+        if path and os.path.exists(os.path.join(path, "config.json") if os.path.isdir(path) else path):
+            run = _load_record(path).get("run") or {}
+        pick = lambda k: getattr(a, k) if getattr(a, k, None) is not None else run.get(k)
+        seeds = 1 if pick("seed_index") is not None else (pick("seeds") or 1)
+        if (pick("seed_batch") or seeds) > 1:  # before JAX's first computation
             from pgjax.xla_cpu import enable_sweep_hang_workaround
             enable_sweep_hang_workaround()
         cfg, opts = build(a)

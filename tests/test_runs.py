@@ -109,6 +109,22 @@ def test_a_method_without_a_critic_is_not_refused_on_resume(tmp_path):
     assert again.recipe["settings"] == cfg.recipe["settings"]
 
 
+def test_a_recorded_run_reruns_and_resumes_under_the_xla_flags_its_seeds_chose(reference, tmp_path, monkeypatch):
+    """The scheduler flag for seed-vmapped programs follows the recorded seeds: a one-seed run's
+    ``--config`` rerun and ``--resume`` stay without it (they had it, so XLA's persistent cache
+    missed and the rerun compiled again; a resume also ran under other flags than its first part)."""
+    from pgjax import xla_cpu
+    calls = []
+    monkeypatch.setattr(xla_cpu, "enable_sweep_hang_workaround", lambda: calls.append(1) or True)
+    one = _tab(tmp_path / "one", iterations=2)
+    one[one.index("--seeds") + 1] = "1"
+    assert main(one) == 0 and calls == []
+    assert main(["train", "--config", str(tmp_path / "one"), "--out", str(tmp_path / "again"), "--quiet"]) == 0
+    assert calls == []
+    assert main(["train", "--config", str(reference), "--out", str(tmp_path / "two"), "--quiet"]) == 0
+    assert calls == [1]
+
+
 def _check_files_complete(out):
     """Every artefact is complete or absent: JSON parses, every CSV row is whole, the newest
     checkpoint restores."""
