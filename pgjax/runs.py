@@ -296,6 +296,13 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
             groups = [place(inits[b - a](place(keys[a:b], sh), h), sh) for (a, b), sh, h in zip(spans, shardings, hps)]
             diverged = np.zeros(len(ids), bool)
             start, evals, initial, csv_bytes, run_s_before = 0, [], None, 0, 0.0
+            # Compiled before a checkpoint is restored: after orbax's restore, XLA's persistent cache
+            # missed the chunk and the evaluation of a first resume (BUILD_NOTES "Known limits").
+            compiled = {}   # group size -> (chunk, eval) executables: one pair per distinct size
+            for g, h, (a, b) in zip(groups, hps, spans):
+                if b - a not in compiled:
+                    compiled[b - a] = (aot(v_chunk, (g, h), "train_chunk", donate=(0,)),
+                                       aot(v_eval, (g, eval_keys(g)), "evaluate"))
             if opts.resume and io.latest_step(out) is not None:
                 like = {"groups": jax.eval_shape(lambda: groups)}
                 restored, meta = io.restore_state(out, like)
@@ -308,11 +315,6 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
                 say(f"resuming {out} after chunk {start} of {num_chunks}")
             elif os.path.exists(csv_path):  # resume of a run killed before its first checkpoint
                 os.remove(csv_path)
-            compiled = {}   # group size -> (chunk, eval) executables: one pair per distinct size
-            for g, h, (a, b) in zip(groups, hps, spans):
-                if b - a not in compiled:
-                    compiled[b - a] = (aot(v_chunk, (g, h), "train_chunk", donate=(0,)),
-                                       aot(v_eval, (g, eval_keys(g)), "evaluate"))
             jax.block_until_ready(groups)
             t_initial = time.perf_counter()
             if initial is None:
