@@ -420,14 +420,7 @@ def sweep_command(a) -> int:
         old = None
     n_runs = len(plan.configs) * plan.seeds
     say = lambda m: print(m, file=sys.stderr, flush=True)
-    try:
-        os.makedirs(out, exist_ok=True)
-        probe = os.path.join(out, f".pgjax-write-test-{pid}")
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.remove(probe)
-    except OSError as e:
-        raise UsageError(f"--out {out} is not writable: {e.strerror or e}") from None
+    _writable_dir("--out", out)
     if nproc > 1:
         import jax
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
