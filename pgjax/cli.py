@@ -313,12 +313,9 @@ def parser() -> argparse.ArgumentParser:
 
 def _writable_dir(flag: str, path: str) -> None:
     """Create ``path`` and probe a write, else ``UsageError`` naming ``flag`` (before any work)."""
+    from pgjax import io
     try:
-        os.makedirs(path, exist_ok=True)
-        probe = os.path.join(path, f".pgjax-write-test-{os.getpid()}")
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.remove(probe)
+        io.make_writable_dir(path)
     except OSError as e:
         raise UsageError(f"{flag} {path} is not a writable directory: {e.strerror or e}") from None
 
@@ -443,9 +440,9 @@ def sweep_command(a) -> int:
             batch = {g.index: int(v) for g, v in zip(plan.programs, vec)}
         record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
                                    total_steps=spec["steps"], versions=io.package_versions(), argv=sys.argv[1:])
-        moved = None if old is None else sweep.sweep_difference(sweep.resolved_again(old), record)
-        if moved and sweep.only_unstated_moved(sweep.resolved_again(old), record,
-                                               list(spec["fixed"]) + list(spec["swept"])):
+        old_now = None if old is None else sweep.resolved_again(old)
+        moved = None if old is None else sweep.sweep_difference(old_now, record)
+        if moved and sweep.only_unstated_moved(old_now, record, list(spec["fixed"]) + list(spec["swept"])):
             say(f"sweep: a preset moved since this sweep began ({moved}); it continues with the "
                 "settings sweep.json recorded")
             try:
@@ -456,7 +453,7 @@ def sweep_command(a) -> int:
             record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
                                        total_steps=spec["steps"], versions=io.package_versions(),
                                        argv=sys.argv[1:])
-            moved = sweep.sweep_difference(sweep.resolved_again(old), record)
+            moved = sweep.sweep_difference(old_now, record)
         if moved:   # what the command states differs from the recorded sweep
             raise UsageError(f"--out {out} holds a different sweep ({moved}); pass --overwrite to replace "
                              "it or choose another --out")

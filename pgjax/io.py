@@ -56,6 +56,15 @@ def write_json(path: str, obj) -> None:
     os.replace(tmp, path)
 
 
+def make_writable_dir(path: str) -> None:
+    """Create ``path`` and probe a write into it; raises ``OSError`` when either fails."""
+    os.makedirs(path, exist_ok=True)
+    probe = os.path.join(path, f".pgjax-write-test-{os.getpid()}")
+    with open(probe, "w") as f:
+        f.write("ok")
+    os.remove(probe)
+
+
 def read_json(path: str):
     with open(path) as f:
         return json.load(f)

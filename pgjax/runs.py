@@ -110,11 +110,7 @@ def prepare_out_dir(opts: RunOptions) -> None:
     if opts.resume and os.path.exists(summary) and io.read_json(summary).get("status") in ("finished", "diverged"):
         raise RunError(f"--resume {out}: the run has {io.read_json(summary)['status']}; nothing to continue")
     try:
-        os.makedirs(out, exist_ok=True)
-        probe = os.path.join(out, ".pgjax-write-test")
-        with open(probe, "w") as f:
-            f.write("ok")
-        os.remove(probe)
+        io.make_writable_dir(out)
     except OSError as e:
         raise RunError(f"--out {out} is not writable: {e.strerror or e}") from None
     if opts.overwrite:
