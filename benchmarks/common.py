@@ -41,9 +41,9 @@ def loadavg():
 
 
 def package_versions() -> dict:
-    """``pgjax.io.package_versions()`` where pgjax is installed; else the versions of ``PACKAGES``."""
+    """``pgjax.runner.io.package_versions()`` where pgjax is installed; else the versions of ``PACKAGES``."""
     try:
-        from pgjax.io import package_versions as pgjax_versions
+        from pgjax.runner.io import package_versions as pgjax_versions
         return pgjax_versions()
     except ImportError:  # a venv without pgjax (the Brax-PPO and Jumanji workers)
         from importlib import metadata
@@ -159,10 +159,10 @@ def pyplot():
 def use_compilation_cache(path):
     """Point JAX's persistent compilation cache at ``path`` (falsy: leave it off, so compile figures
     are cold — unlike the CLI, whose default is the user cache); returns the abs path or None.
-    ``pgjax.programs.use_compilation_cache`` sets it (compiles that took ≥ 1 s are stored)."""
+    ``pgjax.runner.programs.use_compilation_cache`` sets it (compiles that took ≥ 1 s are stored)."""
     if not path:
         return None
-    from pgjax.programs import use_compilation_cache as use
+    from pgjax.runner.programs import use_compilation_cache as use
     return use(os.path.abspath(path))
 
 

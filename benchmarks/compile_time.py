@@ -10,7 +10,7 @@ again with a fresh cache directory twice (the second = warm: every program loade
     .venv/bin/python benchmarks/compile_time.py --cli                 # whole `pgjax train` processes
 
 ``--cli`` times whole ``pgjax train`` processes of the preset (``--steps`` shortens them; process wall and the run's own
-``compile_s``): cold (fresh cache), warm with the program cache (``pgjax.programs``: no tracing),
+``compile_s``): cold (fresh cache), warm with the program cache (``pgjax.runner.programs``: no tracing),
 and warm with XLA's cache alone (``PGJAX_PROGRAM_CACHE=0``: traced again, compiled from disk).
 """
 from __future__ import annotations
@@ -32,8 +32,8 @@ cache = sys.argv[2]
 if cache:
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-from pgjax import presets
-from pgjax.train import make_stages
+from pgjax.registry import presets
+from pgjax.agents.train import make_stages
 kw = json.loads(sys.argv[1])
 env, method = kw.pop("env"), kw.pop("method")
 t_import = time.perf_counter() - t0

@@ -1,4 +1,4 @@
-"""Cost of matrix-free Fisher-vector products (pgjax.natural) relative to one policy gradient.
+"""Cost of matrix-free Fisher-vector products (pgjax.core.natural) relative to one policy gradient.
 
 For MLP policies from ~10³ to ~10⁶ parameters on a fixed batch of N observations, times side by side
 in one run (interleaved repetitions, AOT-compiled with jit, block_until_ready):
@@ -30,8 +30,8 @@ import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
 
-from pgjax import natural
-from pgjax.policies import categorical_mlp_policy, gaussian_mlp_policy
+from pgjax.core import natural
+from pgjax.core.policies import categorical_mlp_policy, gaussian_mlp_policy
 
 OBS_SIZE, NUM_ACTIONS = 32, 8
 # two hidden layers of width h: P = h² + 42h + 8 -> 1.2e3, 4.3e3, 1.0e5, 1.0e6

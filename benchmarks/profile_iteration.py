@@ -25,9 +25,10 @@ import backends
 import common
 import jax
 
-from pgjax import normalize, presets
-from pgjax.rollout import rollout
-from pgjax.train import make_stages
+from pgjax.core import normalize
+from pgjax.registry import presets
+from pgjax.agents.rollout import rollout
+from pgjax.agents.train import make_stages
 
 
 def best_time(f, *args, reps=3):

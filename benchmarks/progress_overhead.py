@@ -14,9 +14,9 @@ import jax
 import numpy as np
 from tqdm import tqdm
 
-from pgjax.presets import make_config  # noqa: E402
-from pgjax.train import make_parts, make_train, seed_keys
-from pgjax.xla_cpu import enable_sweep_hang_workaround
+from pgjax.registry.presets import make_config  # noqa: E402
+from pgjax.agents.train import make_parts, make_train, seed_keys
+from pgjax.runner.xla_cpu import enable_sweep_hang_workaround
 
 
 def main(argv=None):

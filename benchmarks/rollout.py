@@ -1,7 +1,7 @@
 """Rollout overhead: pgjax's recorded rollout vs a bare ``lax.scan`` of ``env.step``, same batch.
 
 Both scan ``num_steps`` of ``jax.vmap(env.step)`` over B envs with Gaussian random actions; the
-pgjax side goes through ``pgjax.rollout.rollout`` with a random-action ``Policy`` and records the
+pgjax side goes through ``pgjax.agents.rollout.rollout`` with a random-action ``Policy`` and records the
 full ``Trajectory`` (obs, action, reward, log-prob, flags, true next obs, time). A third column
 adds a 2×32 MLP Gaussian policy (what training uses) for reference. Ratios are measured side by
 side in one process; outputs depend on the final physics state and are blocked on.
@@ -18,9 +18,9 @@ import jax
 import jax.numpy as jnp
 
 from pgjax import envs
-from pgjax.policies import Policy, gaussian_mlp_policy
-from pgjax.policies.gaussian import diag_gaussian_log_prob
-from pgjax.rollout import clip_to_box, reset, rollout
+from pgjax.core.policies import Policy, gaussian_mlp_policy
+from pgjax.core.policies.gaussian import diag_gaussian_log_prob
+from pgjax.agents.rollout import clip_to_box, reset, rollout
 
 
 def random_policy(action_size: int) -> Policy:

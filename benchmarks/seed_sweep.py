@@ -1,17 +1,17 @@
 """Seeds vmapped in one program vs the same seeds run one after another: wall time and equality.
 
 For a per-seed batch of ``--small`` (16) and ``--large`` (256) envs, on inverted_pendulum (mjx)
-with the ``gae`` estimator and the other settings of its preset (``pgjax.presets.make_config``), a
+with the ``gae`` estimator and the other settings of its preset (``pgjax.registry.presets.make_config``), a
 fixed ``--iterations`` and one eval at the end:
-  vmapped     ``jax.jit(jax.vmap(train))(keys)`` — the program ``pgjax.train.sweep_seeds`` runs;
+  vmapped     ``jax.jit(jax.vmap(train))(keys)`` — the program ``pgjax.runner.sweep.sweep_seeds`` runs;
   sequential  one ``jax.jit(train)``, called once per key, blocking on each result.
 Both are compiled ahead of time (``.lower().compile()``), compile reported separately and not
 timed; the run is timed ``--repeats`` times, interleaved, best kept. Keys are
-``pgjax.train.seed_keys(seed, n)``, so seed i is the same run on both sides, and the vmapped
+``pgjax.agents.train.seed_keys(seed, n)``, so seed i is the same run on both sides, and the vmapped
 final params are compared with the sequential ones (max abs difference; they differ only by
 float32 rounding of batched vs unbatched kernels). Goal: ≥ 2× at the small batch, ≥ 1× at the
 large one. XLA's CPU threading is left at its defaults (the affinity is printed); to try one core,
-run under ``taskset -c 0``. Both sides run with ``pgjax.xla_cpu.SWEEP_HANG_FLAG`` (as
+run under ``taskset -c 0``. Both sides run with ``pgjax.runner.xla_cpu.SWEEP_HANG_FLAG`` (as
 ``pgjax train --seeds N`` does): without it the vmapped program deadlocked XLA:CPU here.
 
 The speed-up's ceiling is printed too: a bare ``lax.scan`` of MJX's ``env.step`` (random
@@ -36,9 +36,9 @@ import numpy as np
 from rollout import bare_scan, interleaved_best
 
 from pgjax import envs
-from pgjax.presets import make_config
-from pgjax.train import make_train, seed_keys
-from pgjax.xla_cpu import enable_sweep_hang_workaround
+from pgjax.registry.presets import make_config
+from pgjax.agents.train import make_train, seed_keys
+from pgjax.runner.xla_cpu import enable_sweep_hang_workaround
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 

@@ -6,7 +6,7 @@ short budget: ``--iterations`` updates, evaluated at the start and the end), eac
 ``python -m pgjax sweep`` process without a compilation cache, in this order:
 
   * ``sequential``: ``--batch 1`` — the 64 runs one after another through one compiled program;
-  * ``vmapped``: ``--batch auto`` — the measured batching rule (``pgjax.sweep.choose_batch``);
+  * ``vmapped``: ``--batch auto`` — the measured batching rule (``pgjax.runner.sweep.choose_batch``);
   * ``vmapped-all``: ``--batch 64`` — every run in one group;
   * ``2 devices``: the rule's batch on ``--xla_force_host_platform_device_count=2`` (each group's
     run axis split over the two devices);
@@ -140,9 +140,10 @@ def main(argv=None):
         raise SystemExit(f"error: bad arguments (env {a.env!r} must be one of pgjax list's envs; sides from "
                          f"{', '.join(sorted(known))}{'; unknown ' + ', '.join(bad) if bad else ''}; "
                          "--num-envs, --seeds, --iterations positive)")
-    from pgjax.xla_cpu import enable_sweep_hang_workaround
+    from pgjax.runner.xla_cpu import enable_sweep_hang_workaround
     enable_sweep_hang_workaround()   # the probe below vmaps 16 MJX runs in this process (it hung without)
-    from pgjax import presets, sweep
+    from pgjax.registry import presets
+    from pgjax.runner import sweep
     if a.fast:
         a.num_envs, a.seeds, a.iterations = "8", 2, 2
         grid = ["lr=1e-3,3e-3", "lam=0.9,0.95"]

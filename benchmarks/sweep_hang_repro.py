@@ -1,10 +1,10 @@
 """Reproducer for the XLA:CPU deadlock of a seed-vmapped MJX training run (jaxlib 0.10.2).
 
 Compiles ``jax.jit(jax.vmap(train))`` for ``--seeds`` seeds × ``--num-envs`` inverted_pendulum
-(MJX) envs — what ``pgjax.train.sweep_seeds`` runs — and calls it ``--runs`` times. A watchdog
+(MJX) envs — what ``pgjax.runner.sweep.sweep_seeds`` runs — and calls it ``--runs`` times. A watchdog
 (``faulthandler.dump_traceback_later``) prints the Python stacks and exits with status 1 if one
 call takes longer than ``--timeout`` seconds; a hang shows as a process at 0 % CPU. By default
-``pgjax.xla_cpu.SWEEP_HANG_FLAG`` is set first; ``--no-workaround`` leaves XLA_FLAGS alone.
+``pgjax.runner.xla_cpu.SWEEP_HANG_FLAG`` is set first; ``--no-workaround`` leaves XLA_FLAGS alone.
 
     .venv/bin/python benchmarks/sweep_hang_repro.py --no-workaround   # hung 3 of 3 times here
     .venv/bin/python benchmarks/sweep_hang_repro.py                   # 0 of 3 (11 calls)
@@ -35,7 +35,7 @@ def main(argv=None):
     if a.devices > 1:
         os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
                                    + f" --xla_force_host_platform_device_count={a.devices}").strip()
-    from pgjax.xla_cpu import enable_sweep_hang_workaround
+    from pgjax.runner.xla_cpu import enable_sweep_hang_workaround
     if not a.no_workaround:
         enable_sweep_hang_workaround()
     import common
@@ -44,7 +44,7 @@ def main(argv=None):
     import numpy as np
     from seed_sweep import build
 
-    from pgjax.train import make_train, seed_keys
+    from pgjax.agents.train import make_train, seed_keys
 
     print(common.hardware_line(common.hardware_record(measure_speed=False)), flush=True)
     train = make_train(build("inverted_pendulum", "mjx", a.num_envs, 32, a.iterations, 4, 1000))

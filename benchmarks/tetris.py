@@ -77,7 +77,7 @@ def bench_pgjax_env(batch, height, width, feature_set, steps, repeats, auto_rese
     import jax.numpy as jnp
     from brax.envs.wrappers.training import AutoResetWrapper
     from pgjax.envs import tetris
-    from pgjax.policies import gibbs_policy
+    from pgjax.core.policies import gibbs_policy
     env = tetris.Tetris(width, height, feature_set)
     if auto_reset:
         env = AutoResetWrapper(env)

@@ -5,9 +5,9 @@ For each env, one after the other on this machine and at the same CPU affinity:
      (``benchmarks/setup_brax_venv.sh``; Brax's trainers crash under pgjax's jax 0.10), started as a
      subprocess running ``benchmarks/brax_ppo_worker.py``: 256 envs, unroll 5, 8 minibatches × 4
      updates, batch 1024, lr 3e-4, γ 0.97, entropy 1e-2, reward scaling 10, normalised observations;
-  2. pgjax with its env's preset (``pgjax.presets.make_config``, i.e. what ``pgjax train``
+  2. pgjax with its env's preset (``pgjax.registry.presets.make_config``, i.e. what ``pgjax train``
      runs) for each estimator in ``--estimators`` (default ``ppo`` and ``gae``), 1 seed, run chunk
-     by chunk (``pgjax.train.make_parts``: ``init`` and ``run_chunk`` jitted, compiled ahead of time
+     by chunk (``pgjax.agents.train.make_parts``: ``init`` and ``run_chunk`` jitted, compiled ahead of time
      and timed separately), one eval per chunk.
 Both sides use the same backend (mjx), episode length (1000), eval envs (16, deterministic policy)
 and eval interval in env steps (40,960: Brax's env steps per training step), and stop after the
@@ -124,7 +124,7 @@ def run_brax(env_name, a, threshold):
 def pgjax_config(env_name, estimator, a):
     """(TrainConfig, its settings) from the env's preset (what ``pgjax train`` runs), eval interval
     matched to Brax."""
-    from pgjax import presets
+    from pgjax.registry import presets
     d = presets.defaults(env_name, estimator)
     if a.fast:
         d.update(FAST_PGJAX)
@@ -141,8 +141,8 @@ def pgjax_config(env_name, estimator, a):
 def run_pgjax(env_name, estimator, a, threshold):
     import jax
     import numpy as np
-    from pgjax.rollout import evaluate
-    from pgjax.train import make_parts, seed_keys
+    from pgjax.agents.rollout import evaluate
+    from pgjax.agents.train import make_parts, seed_keys
 
     cfg, d = pgjax_config(env_name, estimator, a)
     hp = cfg.hparams

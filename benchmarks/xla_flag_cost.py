@@ -1,4 +1,4 @@
-"""Cost of ``pgjax.xla_cpu.SWEEP_HANG_FLAG`` on single-seed training programs, A/B by process.
+"""Cost of ``pgjax.runner.xla_cpu.SWEEP_HANG_FLAG`` on single-seed training programs, A/B by process.
 
 XLA reads ``XLA_FLAGS`` once per process, so each side runs in its own subprocess, alternated
 (without, with, without, with, ...) to spread the machine's drift over both. Each subprocess
@@ -24,7 +24,7 @@ def child(batches):
     import numpy as np
     from seed_sweep import build
 
-    from pgjax.train import make_train, seed_keys
+    from pgjax.agents.train import make_train, seed_keys
 
     keys = [np.asarray(k) for k in np.asarray(seed_keys(0, 8))]
     out = {}
@@ -50,7 +50,7 @@ def main(argv=None):
     a = p.parse_args(argv)
     if a.child:
         return child(a.batches)
-    from pgjax.xla_cpu import SWEEP_HANG_FLAG
+    from pgjax.runner.xla_cpu import SWEEP_HANG_FLAG
     base = " ".join(f for f in os.environ.get("XLA_FLAGS", "").split() if f != SWEEP_HANG_FLAG)
     hw = common.hardware_record()  # this process runs without the flag; the timed runs are children
     print(common.hardware_line(hw), flush=True)

@@ -4,19 +4,19 @@ At fixed initial parameters θ0 of a Gaussian MLP policy (a = μθ(s) + σθ ε,
 [−1, 1]) it draws R independent batches (fresh resets) of B envs × T steps and records each
 method's gradient estimate of its per-step loss:
 
-* APG (``pgjax.apg``): ``jax.grad`` through the differentiable simulator with the policy noise
+* APG (``pgjax.agents.apg``): ``jax.grad`` through the differentiable simulator with the policy noise
   reparameterised, of a smooth reward r̃ = 1 − (θ_pole/0.2)² (the env's own reward is 1 while
   alive, so its pathwise gradient is exactly 0); also per horizon h ≤ T (the gradient of the
   first h steps: exploding or NaN gradients show up here; MJX is made differentiable with
-  ``pgjax.apg.make_env``, one Newton solver iteration);
+  ``pgjax.agents.apg.make_env``, one Newton solver iteration);
 * likelihood ratio: reward-to-go (Eq. 11.5.1) and GAE(γ, λ) with the (untrained) critic, through
-  ``pgjax.objectives`` on a ``pgjax.rollout`` batch, with the env reward and with r̃.
+  ``pgjax.agents.objectives`` on a ``pgjax.agents.rollout`` batch, with the env reward and with r̃.
 
 For each: ‖E ĝ‖, tr Cov ĝ / ‖E ĝ‖² (per-parameter variance summed, normalised by the squared norm
 of the mean, with ‖E ĝ‖² estimated without its 1/R noise bias) and the cosine of E ĝ with the
 reward-to-go mean on r̃ (likelihood ratio is unbiased for the objective including terminations;
 APG does not see how θ moves the termination time). Then short learning curves with
-``pgjax.train.make_train``: APG (``update=apg_update``, r̃, ``--truncation``), reward-to-go (episodic)
+``pgjax.agents.train.make_train``: APG (``update=apg_update``, r̃, ``--truncation``), reward-to-go (episodic)
 and GAE, all one gradient step per iteration, evaluated on the env's own return.
 
     python experiments/apg_vs_likelihood_ratio.py [--fast] [--backend mjx|spring] [--out experiments/out]
@@ -37,12 +37,12 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from pgjax.apg import apg_rewards, apg_update, make_env
-from pgjax.networks import value_init
-from pgjax.objectives import OBJECTIVES
-from pgjax.policies import gaussian_mlp_policy
-from pgjax.rollout import clip_to_box, reset, rollout
-from pgjax.train import HParams, TrainConfig, make_train
+from pgjax.agents.apg import apg_rewards, apg_update, make_env
+from pgjax.core.networks import value_init
+from pgjax.agents.objectives import OBJECTIVES
+from pgjax.core.policies import gaussian_mlp_policy
+from pgjax.agents.rollout import clip_to_box, reset, rollout
+from pgjax.agents.train import HParams, TrainConfig, make_train
 
 POLE_LIMIT = 0.2  # |angle| at which inverted_pendulum terminates
 

@@ -34,8 +34,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax import natural
-from pgjax.policies import gibbs_policy
+from pgjax.core import natural
+from pgjax.core.policies import gibbs_policy
 
 NUM_COPIES = 100
 

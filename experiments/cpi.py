@@ -1,7 +1,7 @@
 """§11.11: conservative policy iteration vs approximate policy iteration with noisy Q estimates.
 
-On random tabular MDPs (``pgjax.exact.random_mdp``), runs ``pgjax.cpi.run_cpi`` with
-Q̂ = Q_π + q_noise·N(0, I) (``pgjax.cpi.noisy_q``) for several α (lecture convention: weight on the
+On random tabular MDPs (``pgjax.lecture.exact.random_mdp``), runs ``pgjax.lecture.cpi.run_cpi`` with
+Q̂ = Q_π + q_noise·N(0, I) (``pgjax.lecture.cpi.noisy_q``) for several α (lecture convention: weight on the
 old policy; α = 0 is approximate policy iteration) and prints, per α, J(π_k)/J* at a few iterations (mean over seeds),
 the fraction of iterations where J decreased, and the fraction of steps whose measured improvement
 was ≥ the Kakade–Langford Theorem 4.1 bound (which must be 1.0). Also one row with Monte-Carlo Q̂ (not in --fast).
@@ -20,8 +20,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax import cpi
-from pgjax.exact import random_mdp
+from pgjax.lecture import cpi
+from pgjax.lecture.exact import random_mdp
 
 
 def _optimal_return(mdp, gamma, iters=2000):

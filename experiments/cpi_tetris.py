@@ -1,6 +1,6 @@
 """Conservative policy iteration vs approximate policy iteration on 10×10 Tetris (§11.11).
 
-Policy: ``pgjax.cpi.greedy_mixture_policy`` — the per-state mixture π_k = c₀·π₀ + Σ_j c_j·greedy(w_j)
+Policy: ``pgjax.lecture.cpi.greedy_mixture_policy`` — the per-state mixture π_k = c₀·π₀ + Σ_j c_j·greedy(w_j)
 over placements, with π₀ the Gibbs policy over scaled Bertsekas features at θ0 (−1 per hole and per
 row of max height, in raw units) and greedy(w) = argmax_a wᵀ D f(s, a) (D: ``tetris.bertsekas_scale``).
 
@@ -9,13 +9,13 @@ Each iteration k, for every α in ``--alphas`` (vmapped: one program runs all of
   2. Monte-Carlo targets G_t = Σ_{t'≥t} γ^{t'−t} r_t' cut at game over; samples with fewer than
      ``--margin`` placements left in the segment are dropped (their missing tail is ≤ γ^margin of
      the value), the rest regressed by ridge least squares: Q̂(s, a) = wᵀ D f(s, a)
-     (``pgjax.cpi.fit_linear_q``; the Bertsekas features are afterstate features, so this is a
+     (``pgjax.lecture.cpi.fit_linear_q``; the Bertsekas features are afterstate features, so this is a
      linear afterstate value fit);
-  3. π_{k+1} = α·π_k + (1−α)·greedy(w) (``pgjax.cpi.add_greedy_component``). α = 0 is approximate
+  3. π_{k+1} = α·π_k + (1−α)·greedy(w) (``pgjax.lecture.cpi.add_greedy_component``). α = 0 is approximate
      policy iteration (API).
 J(π_k) = E[Σ_t γᵗ r_t] from an empty board is estimated from the same games (G at every game
 start); lines per game are measured on ``--eval-games`` separate games of the stochastic mixture
-(``pgjax.rollout.evaluate_episodes``), cut at ``--max-pieces`` placements (reported).
+(``pgjax.agents.rollout.evaluate_episodes``), cut at ``--max-pieces`` placements (reported).
 
 Kakade & Langford's bound needs the exact advantage and ε = max_s |A(s)|, which Tetris does not
 give, so here the comparison is empirical: does J (the objective CPI provably improves for small
@@ -36,11 +36,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax import cpi, envs
-from pgjax import estimators as est
+from pgjax import envs
+from pgjax.lecture import cpi
+from pgjax.core import estimators as est
 from pgjax.envs import tetris
-from pgjax.policies import gibbs_policy
-from pgjax.rollout import evaluate_episodes, reset, rollout
+from pgjax.core.policies import gibbs_policy
+from pgjax.agents.rollout import evaluate_episodes, reset, rollout
 
 UNCAPPED = 10_000_000
 

@@ -1,7 +1,7 @@
 """Likelihood-ratio policy gradients on LQR against the exact finite-horizon gradient (§11.4–11.5).
 
-The env is ``pgjax.envs.make("lqr")`` (the double integrator of ``pgjax.lqr``, with small process
-noise W) and the policy the linear Gaussian u = Kx + σε (``pgjax.policies.linear_gaussian_policy``),
+The env is ``pgjax.envs.make("lqr")`` (the double integrator of ``pgjax.lecture.lqr``, with small process
+noise W) and the policy the linear Gaussian u = Kx + σε (``pgjax.core.policies.linear_gaussian_policy``),
 params θ = {K [1, 2], log σ [1]}. The objective is the expected (γ-discounted) sum of the T rewards
 of one episode from x0 ~ N(0, Σ0):
 
@@ -9,13 +9,13 @@ of one episode from x0 ~ N(0, Σ0):
     Σ_0 = Σ0,  Σ_{t+1} = (A + BK) Σ_t (A + BK)ᵀ + B diag σ² Bᵀ + W,
 
 (the policy noise acts as extra process noise B diag σ² Bᵀ and adds a constant tr(R diag σ²)
-per step): ``pgjax.lqr.gaussian_policy_return``, and ``pgjax.lqr.gaussian_policy_gradient``
+per step): ``pgjax.lecture.lqr.gaussian_policy_return``, and ``pgjax.lecture.lqr.gaussian_policy_gradient``
 (``jax.grad`` of it, float64) is the exact ∇J. The reference is checked
-against ``pgjax.lqr.finite_horizon_policy_cost`` / ``finite_horizon_policy_gradient`` (a backward
+against ``pgjax.lecture.lqr.finite_horizon_policy_cost`` / ``finite_horizon_policy_gradient`` (a backward
 Riccati-type recursion with the noise folded into W), central finite differences, a large Monte
 Carlo of env returns and a large-sample pathwise (reparameterised) gradient.
 
-Estimators (``pgjax.estimators`` surrogate losses, ĝ = −∇θ loss): REINFORCE with the total return
+Estimators (``pgjax.core.estimators`` surrogate losses, ĝ = −∇θ loss): REINFORCE with the total return
 (Eq. 11.4.3), reward-to-go (Eq. 11.5.1), reward-to-go minus a time-dependent leave-one-out batch
 baseline (Eq. 11.5.4, ``batch_mean_baseline``); for γ < 1 each term is weighted by γᵗ (unbiased for
 J_γ, Nota & Thomas 2020) and the common unweighted variant is shown to stay biased. For each batch
@@ -38,10 +38,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from pgjax import envs, lqr
-from pgjax import estimators as est
-from pgjax.policies import linear_gaussian_policy
-from pgjax.rollout import reset, rollout
+from pgjax import envs
+from pgjax.lecture import lqr
+from pgjax.core import estimators as est
+from pgjax.core.policies import linear_gaussian_policy
+from pgjax.agents.rollout import reset, rollout
 
 SIGMA = 0.5               # policy noise σ
 NOISE = 0.01              # process noise W = NOISE · I
@@ -49,7 +50,7 @@ PARAM_NAMES = ("K[0,0]", "K[0,1]", "log_std")
 
 
 # --------------------------------------------------------------------------------------------
-# The exact objective and its gradient: pgjax.lqr.gaussian_policy_return / _gradient (float64)
+# The exact objective and its gradient: pgjax.lecture.lqr.gaussian_policy_return / _gradient (float64)
 # --------------------------------------------------------------------------------------------
 
 def system():
@@ -75,7 +76,7 @@ def exact_reference(horizon: int, gamma: float = 1.0):
 
 
 def reference_checks(horizon: int, mc_samples: int, key):
-    """Checks of the exact reference: pgjax.lqr closed form, finite differences, Monte Carlo.
+    """Checks of the exact reference: pgjax.lecture.lqr closed form, finite differences, Monte Carlo.
 
     Returns a dict of errors and z-scores (see ``main``'s printed table).
     """

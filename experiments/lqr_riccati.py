@@ -1,6 +1,6 @@
 """§11.3 on LQR: Riccati from autodiff, open-loop policy search, exact policy gradients.
 
-Prints, for the two documented systems of ``pgjax.lqr`` (double integrator, random stable 3×2):
+Prints, for the two documented systems of ``pgjax.lecture.lqr`` (double integrator, random stable 3×2):
   1. max errors of ``riccati_via_grad`` vs the closed-form recursion vs scipy's DARE;
   2. gradient descent on open-loop controls (adjoint gradients): iterations to a 1e-6 relative
      gap to the Riccati cost, plain GD and Nesterov momentum, with the Hessian's condition number;
@@ -25,7 +25,7 @@ import numpy as np
 import optax
 import scipy.linalg as sla
 
-from pgjax import lqr
+from pgjax.lecture import lqr
 
 
 def _first_below(values, tol):

@@ -3,17 +3,17 @@
 Three update rules on the same GAE(γ, λ) advantages, the same Gaussian MLP policy and critic, and the
 same budget (num_envs × num_steps per iteration, the same iterations: equal env steps):
 
-* vanilla  ``pgjax.train.gradient_update``, one Adam step per rollout (num_epochs = num_minibatches = 1);
-* NPG      ``pgjax.natural_train.npg_update``: the trust-region natural step, ½ΔθᵀFΔθ = max_kl
+* vanilla  ``pgjax.agents.train.gradient_update``, one Adam step per rollout (num_epochs = num_minibatches = 1);
+* NPG      ``pgjax.agents.natural_updates.npg_update``: the trust-region natural step, ½ΔθᵀFΔθ = max_kl
            (Eq. 11.10.12; Kakade 2001);
-* TRPO     ``pgjax.natural_train.trpo_update``: that step plus a backtracking line search on the
+* TRPO     ``pgjax.agents.natural_updates.trpo_update``: that step plus a backtracking line search on the
            surrogate and the measured KL (Schulman et al. 2015).
 
 The critic takes one Adam step per rollout in all three (vanilla: at the arm's lr, shared with the
 actor; NPG/TRPO: at ``--critic-lr``). Each "arm" is a method with one setting (the vanilla lr, or
 max_kl): by default two vanilla lrs and one max_kl. Every arm × seed runs in ONE jitted program per
 env: the update rule is chosen inside ``lax.switch`` by an integer carried with the hyperparameters
-and the whole grid is ``jax.vmap``-ed (arms outside, ``pgjax.train.sweep_seeds`` inside), because an
+and the whole grid is ``jax.vmap``-ed (arms outside, ``pgjax.runner.sweep.sweep_seeds`` inside), because an
 MJX training program costs 0.5–2 minutes of tracing and XLA compilation on 2 CPU cores and six
 separate programs would not fit the time budget. Under vmap the switch evaluates all three rules for
 every arm, so per-method cost is timed separately: one update on a synthetic batch of the run's shape
@@ -39,21 +39,22 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pgjax import envs, natural
-from pgjax.natural_train import npg_update, trpo_update
-from pgjax.networks import value_init
-from pgjax.objectives import OBJECTIVES
-from pgjax.policies import gaussian_mlp_policy
-from pgjax.rollout import Trajectory, clip_to_box
-from pgjax.train import (
+from pgjax import envs
+from pgjax.core import natural
+from pgjax.agents.natural_updates import npg_update, trpo_update
+from pgjax.core.networks import value_init
+from pgjax.agents.objectives import OBJECTIVES
+from pgjax.core.policies import gaussian_mlp_policy
+from pgjax.agents.rollout import Trajectory, clip_to_box
+from pgjax.agents.train import (
     HParams,
     TrainConfig,
     default_optimizer,
     gradient_update,
     make_train,
-    sweep_seeds,
 )
-from pgjax.xla_cpu import enable_sweep_hang_workaround
+from pgjax.runner.sweep import sweep_seeds
+from pgjax.runner.xla_cpu import enable_sweep_hang_workaround
 
 METHODS = ("vanilla", "npg", "trpo")        # index = the switch branch
 RULES = (gradient_update, npg_update, trpo_update)

@@ -19,13 +19,14 @@ import time
 
 import common
 
-from pgjax.xla_cpu import enable_sweep_hang_workaround
+from pgjax.runner.xla_cpu import enable_sweep_hang_workaround
 
 enable_sweep_hang_workaround()  # before JAX's first computation: vmapped runs on XLA:CPU
 
 import numpy as np  # noqa: E402
 
-from pgjax import presets, sweep  # noqa: E402
+from pgjax.registry import presets  # noqa: E402
+from pgjax.runner import sweep  # noqa: E402
 
 
 def _pairs(items, numeric=False):

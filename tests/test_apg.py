@@ -1,10 +1,10 @@
-"""Analytic policy gradients (pgjax.apg) against exact LQR gradients, its NaN guard, and Brax.
+"""Analytic policy gradients (pgjax.agents.apg) against exact LQR gradients, its NaN guard, and Brax.
 
 References: on the LQR env with u = Kx + σε (ε reparameterised), E[APG] equals the exact gradient
-of the expected T-step return, computed in float64 by ``jax.grad`` of ``pgjax.lqr``'s closed-form
+of the expected T-step return, computed in float64 by ``jax.grad`` of ``pgjax.lecture.lqr``'s closed-form
 finite-horizon cost with the policy noise folded in as process noise B σ² Bᵀ (γ = 1), or of the
-forward-moment closed form ``pgjax.lqr.gaussian_policy_gradient`` (γ < 1; that one is checked
-against pgjax.lqr and finite differences in ``tests/test_lqr_pg.py``). With truncation length 1
+forward-moment closed form ``pgjax.lecture.lqr.gaussian_policy_gradient`` (γ < 1; that one is checked
+against pgjax.lecture.lqr and finite differences in ``tests/test_lqr_pg.py``). With truncation length 1
 the expectation is the myopic gradient Σ_t [−2RKΣ_t, −2Rσ²] with Σ_t the state covariance, from a
 numpy recursion written here. Statistical tolerance: |z| < 4 per parameter (3 parameters).
 """
@@ -17,13 +17,14 @@ import pytest
 from brax.envs.base import Env, State
 from jax.flatten_util import ravel_pytree
 
-from pgjax import envs, lqr
-from pgjax.apg import apg_loss, apg_update, differentiable, guarded_apply
-from pgjax.networks import value_init
-from pgjax.objectives import OBJECTIVES
-from pgjax.policies import gaussian_mlp_policy, linear_gaussian_policy
-from pgjax.rollout import clip_to_box
-from pgjax.train import HParams, TrainConfig, default_optimizer, make_train
+from pgjax import envs
+from pgjax.lecture import lqr
+from pgjax.agents.apg import apg_loss, apg_update, differentiable, guarded_apply
+from pgjax.core.networks import value_init
+from pgjax.agents.objectives import OBJECTIVES
+from pgjax.core.policies import gaussian_mlp_policy, linear_gaussian_policy
+from pgjax.agents.rollout import clip_to_box
+from pgjax.agents.train import HParams, TrainConfig, default_optimizer, make_train
 
 T, SIGMA, M = 10, 0.5, 4000
 SYS = lqr.double_integrator()
@@ -40,7 +41,7 @@ def _policy():
 
 
 def _exact_grad_gamma1():
-    """∇θ E Σ_{t<T} r_t, θ = (K, log σ), via pgjax.lqr's closed form (float64, flat [3])."""
+    """∇θ E Σ_{t<T} r_t, θ = (K, log σ), via pgjax.lecture.lqr's closed form (float64, flat [3])."""
     with jax.enable_x64(True):
         A, B, Q, R, S0 = (jnp.asarray(x) for x in (SYS.A, SYS.B, SYS.Q, SYS.R, SYS.sigma0))
 
@@ -190,7 +191,7 @@ def test_invalid_apg_options_are_rejected():
                       num_envs=4, num_steps=T, episodic=True)
     with pytest.raises(ValueError, match="truncation_length"):
         apg_update(cfg, truncation_length=0)
-    from pgjax.policies import categorical_mlp_policy
+    from pgjax.core.policies import categorical_mlp_policy
     with pytest.raises(ValueError, match="continuous"):
         apg_update(TrainConfig(env=_lqr_env(), policy=categorical_mlp_policy(2, 3),
                                objective=OBJECTIVES["reward_to_go"], episodic=True))

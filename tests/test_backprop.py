@@ -1,11 +1,11 @@
-"""Tests for pgjax.backprop: hand-written VJPs vs jax.vjp, the sweep vs jax.grad, §11.2 training."""
+"""Tests for pgjax.lecture.backprop: hand-written VJPs vs jax.vjp, the sweep vs jax.grad, §11.2 training."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax import backprop as bp
-from pgjax.networks import mlp_apply, mlp_init
+from pgjax.lecture import backprop as bp
+from pgjax.core.networks import mlp_apply, mlp_init
 
 
 def _normal(key, shape):

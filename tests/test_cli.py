@@ -157,7 +157,7 @@ def test_shortened_demo_learns_inverted_pendulum(tmp_path):
 def test_the_command_skips_interpreter_teardown_only_after_a_signal(code, teardown):
     """After SIGINT / SIGTERM the ``pgjax`` command leaves with ``os._exit`` (no atexit, no teardown,
     which had crashed with SIGSEGV after a Ctrl-C during an XLA compile); other codes exit normally."""
-    prog = ("import atexit, pgjax.cli as c; atexit.register(lambda: print('teardown ran', flush=True)); "
+    prog = ("import atexit, pgjax.cli.command as c; atexit.register(lambda: print('teardown ran', flush=True)); "
             f"print('said'); c.main = lambda: {code}; c.console()")   # unflushed: console() must flush it
     r = subprocess.run([sys.executable, "-c", prog], capture_output=True, text=True, timeout=120)
     assert r.returncode == code and "said" in r.stdout

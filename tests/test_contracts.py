@@ -12,9 +12,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax import estimators as est
-from pgjax import lqr, natural
-from pgjax.policies import categorical, gaussian, gibbs, linear_gaussian
+from pgjax.core import estimators as est
+from pgjax.lecture import lqr
+from pgjax.core import natural
+from pgjax.core.policies import categorical, gaussian, gibbs, linear_gaussian
 
 NAN = float("nan")
 T = 5

@@ -1,7 +1,5 @@
-"""Tests for pgjax.cpi (§11.11, Kakade & Langford 2002) and the policy-table functions of
-pgjax.exact it uses, against independent numpy references."""
-import subprocess
-import sys
+"""Tests for pgjax.lecture.cpi (§11.11, Kakade & Langford 2002) and the policy-table functions of
+pgjax.lecture.exact it uses, against independent numpy references."""
 
 import jax
 import jax.numpy as jnp
@@ -9,7 +7,8 @@ import numpy as np
 import pytest
 from experiment_scripts import load_experiment
 
-from pgjax import cpi, exact
+from pgjax.lecture import cpi
+from pgjax.lecture import exact
 
 # Jitted once: eager Dirichlet sampling compiles op by op and is slow on a loaded CPU.
 random_mdp = jax.jit(exact.random_mdp, static_argnums=(1, 2, 3, 4))
@@ -234,15 +233,6 @@ def test_theta_functions_are_the_table_functions_at_pi_theta():
                                    rtol=1e-10)
 
 
-def test_pure_maths_modules_do_not_import_envs():
-    """ARCHITECTURE.md: pgjax.cpi, pgjax.exact and pgjax.lqr must not pull in envs (nor Brax)."""
-    code = ("import sys, pgjax.cpi, pgjax.exact, pgjax.lqr; "
-            "bad = [m for m in sys.modules if m.startswith(('pgjax.envs', 'pgjax.rollout', 'pgjax.train', "
-            "'brax'))]; print(bad); sys.exit(1 if bad else 0)")
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=False)
-    assert r.returncode == 0, r.stdout + r.stderr
-
-
 def test_experiment_fast(tmp_path):
     mod = load_experiment("cpi")
     mod.main(["--fast", "--out", str(tmp_path)])
@@ -252,7 +242,7 @@ def test_experiment_fast(tmp_path):
 # --- CPI with features: greedy mixtures (used on Tetris) ----------------------------------------
 
 def _mixture_case():
-    from pgjax.policies import gibbs_policy
+    from pgjax.core.policies import gibbs_policy
     k1, k2, k3, k4 = jax.random.split(jax.random.PRNGKey(11), 4)
     A_, d = 6, 4
     obs = {"features": jax.random.normal(k1, (A_, d)), "mask": jnp.array([1, 1, 0, 1, 1, 1], bool)}

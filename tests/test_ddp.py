@@ -1,5 +1,5 @@
-"""iLQR and DDP (``pgjax.ddp``) against independent references: on a linear system with quadratic
-cost one iteration is the Riccati solution (``pgjax.lqr.riccati``, whose own tests check it
+"""iLQR and DDP (``pgjax.lecture.ddp``) against independent references: on a linear system with quadratic
+cost one iteration is the Riccati solution (``pgjax.lecture.lqr.riccati``, whose own tests check it
 against scipy); the first-order back-propagation equals ``jax.grad`` of the rollout and, on the
 linear system, the block-diagram adjoint of §11.3; DDP's quadratic model predicts the cost of a
 step to third order in α while iLQR's (no second derivatives of the dynamics) predicts it to
@@ -10,7 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax import ddp, lqr
+from pgjax.lecture import ddp
+from pgjax.lecture import lqr
 
 A = np.array([[1.0, 0.1], [0.0, 1.0]])
 B = np.array([[0.0], [0.1]])

@@ -1,6 +1,6 @@
-"""``pgjax.diagnostics`` and ``HParams.discount_weighting`` against independent references: the
-exact finite-horizon ∇J of the tabular MDP (``pgjax.exact``, itself checked by enumeration in
-test_estimators.py), ``pgjax.estimators``' single-sequence γᵗ-weighted reward-to-go, numpy."""
+"""``pgjax.studies.diagnostics`` and ``HParams.discount_weighting`` against independent references: the
+exact finite-horizon ∇J of the tabular MDP (``pgjax.lecture.exact``, itself checked by enumeration in
+test_estimators.py), ``pgjax.core.estimators``' single-sequence γᵗ-weighted reward-to-go, numpy."""
 import dataclasses
 import json
 
@@ -9,11 +9,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax import diagnostics, presets
-from pgjax import estimators as est
+from pgjax.studies import diagnostics
+from pgjax.registry import presets
+from pgjax.core import estimators as est
 from pgjax.cli import main
-from pgjax.objectives import log_probs
-from pgjax.rollout import reset, rollout
+from pgjax.agents.objectives import log_probs
+from pgjax.agents.rollout import reset, rollout
 
 
 def test_summary_statistics_match_numpy_and_the_bonferroni_bound():

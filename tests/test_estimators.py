@@ -8,14 +8,14 @@ import numpy as np
 import pytest
 
 from pgjax import envs
-from pgjax import estimators as est
+from pgjax.core import estimators as est
 from pgjax.envs import tabular
-from pgjax.networks import value_init
-from pgjax.objectives import OBJECTIVES
-from pgjax.policies import gibbs
-from pgjax.rollout import Trajectory, reset, rollout
-from pgjax.train import HParams
-from pgjax.policies import gibbs_policy
+from pgjax.core.networks import value_init
+from pgjax.agents.objectives import OBJECTIVES
+from pgjax.core.policies import gibbs
+from pgjax.agents.rollout import Trajectory, reset, rollout
+from pgjax.agents.train import HParams
+from pgjax.core.policies import gibbs_policy
 
 # ---------------------------------------------------------------- closed forms and relations ----
 

@@ -1,4 +1,4 @@
-"""Locomotion pieces: vmapped hyperparameter sweeps (``pgjax.sweep``, used to tune the presets)
+"""Locomotion pieces: vmapped hyperparameter sweeps (``pgjax.runner.sweep``, used to tune the presets)
 equal separate runs and score a diverged run as NaN; the tanh-squashed Gaussian (``squash="tanh"``)
 keeps actions in the box and its density integrates and matches the CDF of tanh(u) (scipy
 quadrature, an independent reference); the hopper preset, shrunk, trains, moves its parameters and
@@ -8,9 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax import envs, presets, sweep
-from pgjax.policies import gaussian, tanh_to_box
-from pgjax.train import HParams, make_stages, seed_keys
+from pgjax import envs
+from pgjax.registry import presets
+from pgjax.runner import sweep
+from pgjax.core.policies import gaussian, tanh_to_box
+from pgjax.agents.train import HParams, make_stages, seed_keys
 
 TINY = dict(num_envs=8, num_iterations=4, eval_every=2, eval_envs=2)
 
@@ -109,8 +111,8 @@ def test_the_squashed_entropy_estimate_and_its_gradient_match_quadrature():
 
 
 def test_a_tanh_squashed_policy_reports_the_squashed_entropy_through_the_normaliser_and_a_clipped_one_the_gaussian():
-    from pgjax import normalize
-    from pgjax.policies import entropy_estimate, gaussian_mlp_policy
+    from pgjax.core import normalize
+    from pgjax.core.policies import entropy_estimate, gaussian_mlp_policy
     stats = normalize.update(normalize.init(jnp.zeros(3)), jnp.array([[0.0, 1.0, 2.0], [2.0, 3.0, 0.0]]))
     o, a = jnp.array([1.0, -2.0, 0.5]), jnp.array([2.5, -0.1])
     for squashed in (True, False):
@@ -142,9 +144,9 @@ def test_the_training_loss_runs_the_policy_network_once_for_log_prob_and_entropy
     """The fused ``log_prob_entropy`` equals the separate functions (values and gradients), and the
     loss's gradient has as many matrix products for a tanh-squashed or categorical policy (entropy
     from the network) as for a clipped Gaussian (entropy from log σ alone): one network pass."""
-    from pgjax import objectives
-    from pgjax.policies import categorical, categorical_mlp_policy, gaussian_mlp_policy
-    from pgjax.rollout import Trajectory
+    from pgjax.agents import objectives
+    from pgjax.core.policies import categorical, categorical_mlp_policy, gaussian_mlp_policy
+    from pgjax.agents.rollout import Trajectory
     key = jax.random.PRNGKey(3)
     o, a = jax.random.normal(key, (5,)), jnp.array([0.7, -2.0])
     p = gaussian.init(key, 5, 2, (16, 16), -0.5)
@@ -176,7 +178,7 @@ def test_the_training_loss_runs_the_policy_network_once_for_log_prob_and_entropy
 @pytest.mark.long
 def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_actions():
     pytest.importorskip("brax")
-    from pgjax.train import make_train
+    from pgjax.agents.train import make_train
     small = dict(num_envs=8, num_steps=16, num_iterations=3, eval_every=3, eval_envs=2, episode_length=50,
                  num_minibatches=4, num_epochs=2)
     cfg = presets.make_config("hopper", "ppo", **small)
@@ -252,7 +254,7 @@ def test_critic_hidden_sizes_the_critics_alone_and_defaults_to_hidden_also_for_o
     ``hidden`` — also the recorded ``hidden`` of a config.json written before the setting existed;
     methods without a critic refuse it; bad sizes are refused."""
     import jax
-    from pgjax.train import make_stages
+    from pgjax.agents.train import make_stages
     shapes = lambda tree: [x.shape for x in jax.tree.leaves(tree)]
     small = dict(TINY, num_minibatches=4)
     cfg = presets.make_config("hopper", "ppo", hidden=[16], critic_hidden=[32, 8], **small)
@@ -277,7 +279,7 @@ def test_critic_epochs_and_minibatches_shape_the_natural_methods_critic_fit_alon
     the policy's one step, ``natural_train.natural_update``), 1 × 1 by default — also for a recipe
     recorded before the settings existed, which rebuilds to the single combined step it ran; other
     methods refuse them; the minibatches must divide the envs."""
-    from pgjax import natural_train
+    from pgjax.agents import natural_updates as natural_train
     for method in ("npg", "trpo"):
         cfg = presets.make_config("hopper", method, critic_epochs=3, critic_minibatches=4, **TINY)
         assert (cfg.num_epochs, cfg.num_minibatches) == (3, 4) and cfg.update is natural_train.natural_update

@@ -1,4 +1,4 @@
-"""Tests for pgjax.lqr and pgjax.envs.lqr (float64 via `with jax.enable_x64(True)`).
+"""Tests for pgjax.lecture.lqr and pgjax.envs.lqr (float64 via `with jax.enable_x64(True)`).
 
 References are independent: plain-numpy Riccati, scipy's DARE and Lyapunov solvers, jax.grad,
 central finite differences, numpy policy iteration and statistical (Monte-Carlo) tests.
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from pgjax import lqr
+from pgjax.lecture import lqr
 from experiment_scripts import load_experiment
 
 SYSTEMS = (lqr.double_integrator(), lqr.random_stable_system())
@@ -28,7 +28,7 @@ def _arrays(system):
 
 
 def _numpy_riccati(A, B, Q, R, T, Qf=None):
-    """Plain-numpy backward recursion, written independently of pgjax.lqr."""
+    """Plain-numpy backward recursion, written independently of pgjax.lecture.lqr."""
     A, B, Q, R = (np.asarray(x, np.float64) for x in (A, B, Q, R))
     V = np.zeros_like(Q) if Qf is None else np.asarray(Qf, np.float64)
     Ks, Vs = [], []

@@ -1,8 +1,8 @@
 """Likelihood-ratio gradients on the LQR env vs the exact finite-horizon gradient (Eqs. 11.4.3, 11.5.1).
 
-The exact reference (``pgjax.lqr.gaussian_policy_return`` / ``gaussian_policy_gradient``: forward
+The exact reference (``pgjax.lecture.lqr.gaussian_policy_return`` / ``gaussian_policy_gradient``: forward
 moment recursion with the policy noise as process noise B σ² Bᵀ) is itself checked against
-``pgjax.lqr``'s backward closed form, central finite differences and a Monte Carlo of env returns;
+``pgjax.lecture.lqr``'s backward closed form, central finite differences and a Monte Carlo of env returns;
 the estimators are then tested statistically: z = (mean − exact)/SE with |z| < 4 per parameter
 (3 parameters: a false alarm has probability ≈ 2·10⁻⁴ per estimator), and N·tr Cov of batch-N
 estimates equals the single-trajectory tr Cov (variance ∝ 1/N) within ±30% (≈ 3 standard errors
@@ -16,10 +16,11 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from pgjax import envs, lqr
-from pgjax import estimators as est
-from pgjax.policies import linear_gaussian_policy
-from pgjax.rollout import reset, rollout
+from pgjax import envs
+from pgjax.lecture import lqr
+from pgjax.core import estimators as est
+from pgjax.core.policies import linear_gaussian_policy
+from pgjax.agents.rollout import reset, rollout
 
 T = 10
 M = 20000  # trajectories

@@ -5,7 +5,9 @@ import os
 import jax
 import pytest
 
-from pgjax import envs, methods, presets
+from pgjax import envs
+from pgjax.registry import methods
+from pgjax.registry import presets
 from pgjax.cli import list_text, main
 
 ALL_PAIRS = os.environ.get("PGJAX_ALL_PAIRS") == "1"  # every Brax pair too (slow: BUILD_NOTES)
@@ -53,7 +55,7 @@ def test_refused_pairs_are_listed_and_refused_in_one_line(capsys, tmp_path):
 
 def _trace(env, method, **extra):
     """Trace (no XLA compile) init + one chunk: every Python-level error of the pair shows here."""
-    from pgjax.train import make_parts
+    from pgjax.agents.train import make_parts
     cfg = presets.make_config(env, method, **_tiny(env, method), **extra)
     init, run_chunk = make_parts(cfg)
     runner = jax.eval_shape(init, jax.random.PRNGKey(0), cfg.hparams)

@@ -6,7 +6,8 @@ import re
 
 import pytest
 
-from pgjax import methods, presets
+from pgjax.registry import methods
+from pgjax.registry import presets
 from pgjax.cli import main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -67,8 +68,8 @@ def _readme_block(name):
 
 
 def test_readme_tables_are_the_generated_ones():
-    """Regenerate with `python -m pgjax.docs` (writes the blocks between the markers)."""
-    from pgjax import docs
+    """Regenerate with `python -m pgjax.registry.tables` (writes the blocks between the markers)."""
+    from pgjax.registry import tables as docs
     assert _readme_block("methods-table") == methods.markdown_table()
     assert _readme_block("envs-table") == docs.envs_table()
     assert _readme_block("presets-table") == presets.markdown_table()

@@ -1,4 +1,4 @@
-"""Tests for pgjax.natural (§11.9–11.10): FVPs vs explicit matrices and closed forms, CG vs numpy,
+"""Tests for pgjax.core.natural (§11.9–11.10): FVPs vs explicit matrices and closed forms, CG vs numpy,
 the ½-convention second-order KL, duplicated-feature invariance, trust-region and TRPO steps.
 
 Every reference is built independently of the code under test: per-sample Jacobians stacked and
@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from jax.flatten_util import ravel_pytree
 
-from pgjax import natural
-from pgjax.policies import categorical, categorical_mlp_policy, gaussian, gaussian_mlp_policy, gibbs, gibbs_policy
+from pgjax.core import natural
+from pgjax.core.policies import categorical, categorical_mlp_policy, gaussian, gaussian_mlp_policy, gibbs, gibbs_policy
 from experiment_scripts import load_experiment
 
 N = 7  # batch of states

@@ -1,4 +1,5 @@
-"""Tests for pgjax.natural_train: natural-gradient optax transforms inside ``pgjax.train``'s one-optimiser loop.
+"""Tests for pgjax.agents.natural_updates: natural-gradient optax transforms inside ``pgjax.agents.train``'s
+one-optimiser loop.
 
 Every update here runs the new path: ``gradient_update`` with ``TrainConfig(optimizer=npg_optimizer |
 trpo_optimizer | empirical_npg_optimizer, optimizer_args=...)`` — the transform on the policy subtree,
@@ -31,13 +32,13 @@ import optax
 import pytest
 
 from pgjax import envs
-from pgjax import natural_train as nt
+from pgjax.agents import natural_updates as nt
 from pgjax.envs import tabular
-from pgjax.networks import value_init
-from pgjax.objectives import OBJECTIVES
-from pgjax.policies import gaussian_mlp_policy, gibbs, gibbs_policy
-from pgjax.rollout import Trajectory
-from pgjax.train import (
+from pgjax.core.networks import value_init
+from pgjax.agents.objectives import OBJECTIVES
+from pgjax.core.policies import gaussian_mlp_policy, gibbs, gibbs_policy
+from pgjax.agents.rollout import Trajectory
+from pgjax.agents.train import (
     HParams,
     TrainConfig,
     default_optimizer,
@@ -90,7 +91,7 @@ def _batch(theta, seed):
     """A [T, B] ``Trajectory`` of the tabular MDP under the Gibbs policy at ``theta``, sampled in numpy.
 
     T = NUM_STEPS = H: every env runs one episode from p0, truncated by the time limit after its last
-    step (what ``pgjax.rollout.rollout`` records for this env, without compiling a rollout)."""
+    step (what ``pgjax.agents.rollout.rollout`` records for this env, without compiling a rollout)."""
     mdp = jax.tree.map(np.asarray, _env().unwrapped.mdp)
     num_states, num_actions = mdp.r.shape
     rng = np.random.default_rng(100 + seed)

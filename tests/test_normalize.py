@@ -1,4 +1,4 @@
-"""Observation normalisation (``pgjax.normalize``) against numpy, and in the run: carried in the
+"""Observation normalisation (``pgjax.core.normalize``) against numpy, and in the run: carried in the
 ``Runner``, applied in rollouts and evaluation, checkpointed and resumed exactly; reward scaling."""
 import functools
 import json
@@ -8,10 +8,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax import normalize, presets, runs
+from pgjax.core import normalize
+from pgjax.registry import presets
+from pgjax.runner import runs
 from pgjax.cli import main
-from pgjax.rollout import evaluate
-from pgjax.train import make_parts, make_train, sweep_seeds
+from pgjax.agents.rollout import evaluate
+from pgjax.agents.train import make_parts, make_train
+from pgjax.runner.sweep import sweep_seeds
 
 
 def _np_stats(x, k=1):

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax.policies import categorical, gaussian, gibbs, linear_gaussian
+from pgjax.core.policies import categorical, gaussian, gibbs, linear_gaussian
 
 
 def test_gibbs_analytic_score_equals_autodiff():

@@ -1,4 +1,4 @@
-"""The program cache (``pgjax.programs``): a hit traces nothing and computes what ``jax.jit`` does,
+"""The program cache (``pgjax.runner.programs``): a hit traces nothing and computes what ``jax.jit`` does,
 bit for bit; the key moves with the recipe, the inputs and pgjax's sources; a broken entry is traced
 again; a whole CLI run from the cache writes the same metrics as one without it."""
 import json
@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from pgjax import programs
+from pgjax.runner import programs
 
 RECIPE = {"env": "test", "method": "test", "settings": {"a": 1}}
 

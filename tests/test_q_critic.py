@@ -1,5 +1,5 @@
 """The learned action-value critic (``q_actor_critic``, ``q_actor_critic_mc``; §11.8's policy
-gradient theorem with Q_φ) against exact quantities of the tabular MDP (``pgjax.exact``): with the
+gradient theorem with Q_φ) against exact quantities of the tabular MDP (``pgjax.lecture.exact``): with the
 policy frozen, the TD-fitted Q_φ matches the exact Q^π (linear solve) and the Monte Carlo one, at
 γ = 0, the rewards; the policy gradient theorem evaluated with the fitted Q_φ (enumerating states
 under the exact d_γ and actions under π) matches the exact ∇J_γ with or without the V baseline,
@@ -12,10 +12,12 @@ import numpy as np
 import optax
 import pytest
 
-from pgjax import exact, methods, presets
-from pgjax.objectives import q_values, values
-from pgjax.policies import gibbs
-from pgjax.train import default_optimizer, make_stages
+from pgjax.lecture import exact
+from pgjax.registry import methods
+from pgjax.registry import presets
+from pgjax.agents.objectives import q_values, values
+from pgjax.core.policies import gibbs
+from pgjax.agents.train import default_optimizer, make_stages
 
 
 def _frozen_policy(hp, total, anneal):

@@ -1,7 +1,7 @@
 """``pgjax reproduce``: the claim table, its report and its door. The cheap claims run here; the
 whole ``--fast`` report is run by hand (BUILD_NOTES: "pgjax reproduce") — each claim's own
-reference is independent of the code it checks (scipy, jax.grad, finite differences, pgjax.exact)."""
-from pgjax import reproduce
+reference is independent of the code it checks (scipy, jax.grad, finite differences, pgjax.lecture.exact)."""
+from pgjax.studies import reproduce
 from pgjax.cli import main
 
 

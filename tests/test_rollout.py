@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from pgjax import envs
-from pgjax.policies import gaussian_mlp_policy, gibbs_policy
-from pgjax.rollout import clip_to_box, evaluate, evaluate_episodes, reset, rollout
+from pgjax.core.policies import gaussian_mlp_policy, gibbs_policy
+from pgjax.agents.rollout import clip_to_box, evaluate, evaluate_episodes, reset, rollout
 
 roll = jax.jit(rollout, static_argnums=(0, 1, 5, 6))
 

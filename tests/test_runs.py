@@ -14,7 +14,8 @@ import jax
 import numpy as np
 import pytest
 
-from pgjax import io, runs
+from pgjax.runner import io
+from pgjax.runner import runs
 from pgjax.cli import main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -74,7 +75,7 @@ def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, t
     ``critic_hidden``) still resumes, the new setting taking the value the record implies (its
     ``hidden``, not the moved preset's). The result is the uninterrupted run's, byte for byte. A record
     lacking a setting no rule derives is refused: today's preset need not be what the run used."""
-    from pgjax import presets
+    from pgjax.registry import presets
     out = tmp_path / "run"
     real_run = runs.run
     monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 2)))
@@ -101,7 +102,8 @@ def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, t
 def test_a_method_without_a_critic_is_not_refused_on_resume(tmp_path):
     """reinforce on a Brax env reads ``hidden`` but no ``critic_hidden``: its record has none, and the
     resume check must not invent one (it did, and refused every such run, in a first version)."""
-    from pgjax import cli, presets
+    from pgjax import cli
+    from pgjax.registry import presets
     cfg = presets.make_config("inverted_pendulum", "reinforce")
     assert "hidden" in cfg.recipe["settings"] and "critic_hidden" not in cfg.recipe["settings"]
     (tmp_path / "config.json").write_text(json.dumps(dict(cfg.recipe, run={"seed": 0, "seeds": 1})))
@@ -113,7 +115,7 @@ def test_a_recorded_run_reruns_and_resumes_under_the_xla_flags_its_seeds_chose(r
     """The scheduler flag for seed-vmapped programs follows the recorded seeds: a one-seed run's
     ``--config`` rerun and ``--resume`` stay without it (they had it, so XLA's persistent cache
     missed and the rerun compiled again; a resume also ran under other flags than its first part)."""
-    from pgjax import xla_cpu
+    from pgjax.runner import xla_cpu
     calls = []
     monkeypatch.setattr(xla_cpu, "enable_sweep_hang_workaround", lambda: calls.append(1) or True)
     one = _tab(tmp_path / "one", iterations=2)
@@ -240,8 +242,8 @@ def test_brax_evaluation_of_nan_params_scores_nan_not_the_maximum():
     """NaN physics never terminates a Brax episode: the eval must not report the episode length."""
     import jax.numpy as jnp
 
-    from pgjax import presets
-    from pgjax.rollout import evaluate
+    from pgjax.registry import presets
+    from pgjax.agents.rollout import evaluate
     cfg = presets.make_config("inverted_pendulum", "ppo", backend="spring", episode_length=50)
     params = jax.tree.map(lambda x: x * jnp.nan, cfg.policy.init(jax.random.PRNGKey(0)))
     ret = evaluate(cfg.env, cfg.policy, params, jax.random.PRNGKey(1), 2, 50, cfg.action_to_env)
@@ -256,8 +258,8 @@ def test_divergence_in_a_later_chunk_keeps_the_last_finite_checkpoint(tmp_path):
     import jax.numpy as jnp
     import optax
 
-    from pgjax import presets
-    from pgjax.train import default_optimizer
+    from pgjax.registry import presets
+    from pgjax.agents.train import default_optimizer
 
     def nan_after_4(hp, total, anneal):
         def init(params):

@@ -15,7 +15,10 @@ import sys
 import numpy as np
 import pytest
 
-from pgjax import cli, presets, stats, sweep
+from pgjax import cli
+from pgjax.registry import presets
+from pgjax.runner import stats
+from pgjax.runner import sweep
 
 TINY = ["--num-envs", "8", "--num-iterations", "4", "--eval-every", "2", "--eval-envs", "2"]
 BANDIT = ["--env", "two_action", "--method", "reinforce"] + TINY
@@ -103,7 +106,7 @@ def test_an_interrupted_sweep_resumes_to_the_same_bytes_and_a_rerun_skips_what_f
     ref = str(tmp_path / "ref")
     assert cli.main(["sweep", *args, "--out", ref]) == 0
     out = str(tmp_path / "cut")
-    from pgjax import runs
+    from pgjax.runner import runs
     real_run = runs.run
 
     def interrupt_after_first_chunk(cfg, opts, say, on_chunk=None, axis=None):
@@ -134,7 +137,8 @@ def test_a_sweep_begun_before_a_preset_moved_finishes_with_the_settings_it_recor
     """Interrupted, then tabular's preset γ moves: rerunning the command continues the sweep with the
     γ its sweep.json recorded (the same bytes as never interrupted) and says so; a setting the
     command itself states differently is still refused. Refused in one line before session 13."""
-    from pgjax import presets, runs
+    from pgjax.registry import presets
+    from pgjax.runner import runs
     args = ["--env", "tabular", "--method", method, "--num-envs", "8", "--num-iterations", "6", "--eval-every",
             "2", "--eval-envs", "2", "--grid", "lr=0.05,0.1", "--seeds", "2", "--batch", "2", "--quiet", "--cache", ""]
     ref, out = str(tmp_path / "ref"), str(tmp_path / "cut")
@@ -363,8 +367,8 @@ def test_a_sweep_of_a_method_without_a_critic_is_the_same_sweep_when_recorded_an
 def test_a_sweep_recorded_before_a_setting_existed_still_continues():
     """``resolved_again`` fills a setting added since the record (``critic_hidden``: the recorded
     ``hidden``), so the record matches today's plan; a setting that really moved is still named."""
-    from pgjax import presets
-    from pgjax.presets import _jsonable
+    from pgjax.registry import presets
+    from pgjax.registry.presets import _jsonable
     now = _jsonable(presets.resolve("hopper", "ppo", hidden=[32]))
     before = {k: v for k, v in now.items() if k != "critic_hidden"}
     rec = lambda settings: dict(env="hopper", methods=["ppo"], seeds=1, seed=0, batch={"0": 1}, num_processes=1,

@@ -13,7 +13,7 @@ from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper
 import tetris_reference as ref
 from pgjax.envs import tetris
 from pgjax.envs.tetris import Tetris, TetrisState, afterstate_features, afterstate_features_batch
-from pgjax.policies import gibbs, gibbs_policy
+from pgjax.core.policies import gibbs, gibbs_policy
 
 I, O, T, S, Z, J, L = range(7)  # noqa: E741  (the tetromino names)
 LAND, ERODED, ROW_TR, COL_TR, HOLES, WELLS = range(6)

@@ -5,8 +5,8 @@
   chain rule: each copy's partial derivative equals the holes partial), and the natural steps (pinv,
   CG) agree across the two parameterisations (to float64 round-off); the sampler's legal-placement
   counts are checked against a hand count per piece (17, 9 or 34 on a 10-wide board).
-* ``experiments/tetris_policy_gradient.py --fast``: both methods run through ``pgjax.train`` (the natural
-  one with ``pgjax.natural_train.empirical_npg_optimizer``, whose maths tests/test_natural_train.py
+* ``experiments/tetris_policy_gradient.py --fast``: both methods run through ``pgjax.agents.train`` (the natural
+  one with ``pgjax.agents.natural_updates.empirical_npg_optimizer``, whose maths tests/test_natural_train.py
   checks), the numbers are finite, lines per game lie in [0, cap·4/width], and the natural steps'
   measured KL is near the budget ε of their quadratic model.
 """
@@ -14,10 +14,10 @@
 import numpy as np
 from experiment_scripts import load_experiment
 
-from pgjax.natural_train import empirical_npg_optimizer
+from pgjax.agents.natural_updates import empirical_npg_optimizer
 
 CF = load_experiment("correlated_features")
-TPG = load_experiment("tetris_policy_gradient")
+from pgjax.studies import tetris_npg as TPG  # noqa: E402
 
 
 def test_tetris_sampler_shapes_and_mask():

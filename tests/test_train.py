@@ -12,9 +12,10 @@ import pytest
 
 from pgjax import envs
 from pgjax.envs import tabular
-from pgjax.objectives import OBJECTIVES
-from pgjax.policies import gibbs_policy
-from pgjax.train import HParams, TrainConfig, make_train, seed_keys, sweep_seeds
+from pgjax.agents.objectives import OBJECTIVES
+from pgjax.core.policies import gibbs_policy
+from pgjax.agents.train import HParams, TrainConfig, make_train, seed_keys
+from pgjax.runner.sweep import sweep_seeds
 
 H = 5
 
@@ -63,7 +64,7 @@ def test_seed_batches_equal_one_vmapped_sweep():
 
 
 def test_sweep_warns_on_cpu_without_the_hang_flag(monkeypatch):
-    from pgjax import xla_cpu
+    from pgjax.runner import xla_cpu
     monkeypatch.setenv("XLA_FLAGS", "")
     with pytest.warns(RuntimeWarning, match="enable_sweep_hang_workaround"):
         xla_cpu.warn_if_sweep_may_hang(2)
@@ -77,7 +78,8 @@ def test_sweep_warns_on_cpu_without_the_hang_flag(monkeypatch):
 def test_importing_pgjax_leaves_xla_flags_settable():
     """enable_sweep_hang_workaround only works before JAX's backend exists; no pgjax import may
     create it (a module-level jnp constant would)."""
-    code = ("import pgjax.train, pgjax.cli, pgjax.rollout, pgjax.natural, pgjax.cpi, pgjax.lqr, "
+    code = ("import pgjax.agents.train, pgjax.cli, pgjax.agents.rollout, pgjax.core.natural, pgjax.lecture.cpi, "
+            "pgjax.lecture.lqr, "
             "pgjax.envs.tetris\nfrom jax._src import xla_bridge\n"
             "assert not xla_bridge.backends_are_initialized()")
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=120)

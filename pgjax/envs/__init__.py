@@ -40,7 +40,7 @@ class EnvSpec(NamedTuple):
                    is then refused on it with this reason
     exact_gradient ``(bare_env, policy_params, horizon, gamma) -> ∇J`` (a pytree like the params) of
                    J = E Σ_{t<T} γᵗ r_t from the env's start distribution, or None where no exact
-                   gradient is known (``pgjax.diagnostics`` reads it)
+                   gradient is known (``pgjax.studies.diagnostics`` reads it)
     """
     build: Callable
     action_space: str
@@ -60,7 +60,7 @@ def _obs_shape(env):
 
 def gibbs_for(env, hidden: Sequence[int] = ()):
     """Gibbs policy over the env's per-action features ``obs["features"] [A, d]`` (Eq. 11.4.4)."""
-    from pgjax.policies import gibbs_policy
+    from pgjax.core.policies import gibbs_policy
     return gibbs_policy(_obs_shape(env)["features"].shape[-1]), None
 
 
@@ -71,7 +71,7 @@ sample clipped; ``tanh`` = a tanh-squashed Gaussian (the sample u recorded, tanh
 
 def box_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip", init_log_std: float = 0.0):
     """Gaussian MLP policy for Brax's [-1, 1] box, by ``squash`` (``SQUASHES``), log σ from ``init_log_std``."""
-    from pgjax.policies import clip_to_box, gaussian_mlp_policy, tanh_to_box
+    from pgjax.core.policies import clip_to_box, gaussian_mlp_policy, tanh_to_box
     if squash not in SQUASHES:
         raise ValueError(f"unknown squash {squash!r}; valid: {', '.join(SQUASHES)}")
     return (gaussian_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden),
@@ -84,14 +84,14 @@ def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
     """u = Kx + σε from K = 0 (the LQR policy class, u = Kx as in §11.3)."""
     import jax.numpy as jnp
 
-    from pgjax.policies import linear_gaussian_policy
+    from pgjax.core.policies import linear_gaussian_policy
     n = _obs_shape(env).shape[-1]
     return linear_gaussian_policy(jnp.zeros((env.action_size, n), jnp.float32), sigma), None
 
 
 def tabular_exact_gradient(env, theta, horizon: int, gamma):
-    """∇J of the tabular MDP's finite-horizon objective at Gibbs weights θ (``pgjax.exact``)."""
-    from pgjax.exact import finite_horizon_gradient
+    """∇J of the tabular MDP's finite-horizon objective at Gibbs weights θ (``pgjax.lecture.exact``)."""
+    from pgjax.lecture.exact import finite_horizon_gradient
     return finite_horizon_gradient(env.mdp, theta, horizon, gamma)
 
 
@@ -100,7 +100,7 @@ def bandit_exact_gradient(env, theta, horizon: int, gamma):
     import jax
     import jax.numpy as jnp
 
-    from pgjax.policies import gibbs
+    from pgjax.core.policies import gibbs
     if horizon != 1:
         raise ValueError(f"the two-action bandit has episodes of one step, got horizon {horizon}")
     acts = jnp.arange(env.features.shape[0])
@@ -110,10 +110,10 @@ def bandit_exact_gradient(env, theta, horizon: int, gamma):
 
 
 def lqr_exact_gradient(env, params, horizon: int, gamma):
-    """∇J of u = Kx + σε on the LQR env (``pgjax.lqr.gaussian_policy_gradient``, its noise W)."""
+    """∇J of u = Kx + σε on the LQR env (``pgjax.lecture.lqr.gaussian_policy_gradient``, its noise W)."""
     import jax.numpy as jnp
 
-    from pgjax import lqr
+    from pgjax.lecture import lqr
     W = env.noise_cov if env.noise_cov is not None else jnp.zeros_like(env.A)
     problem = lqr.LQRProblem(env.A, env.B, env.Q, env.R, horizon, W=W)
     return lqr.gaussian_policy_gradient(problem, params, env.sigma0, gamma)
@@ -126,7 +126,7 @@ def _brax(name: str):
             raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BRAX_BACKENDS)}")
         env = brax_envs.get_environment(name, backend=backend, **kw)
         if differentiable:
-            from pgjax.apg import differentiable as make_differentiable
+            from pgjax.envs.differentiable import differentiable as make_differentiable
             env = make_differentiable(env)
         return env
     return build
@@ -171,7 +171,7 @@ ENVS: Dict[str, EnvSpec] = {
                        "a random 4-state, 3-action MDP with exact J and ∇J (pgjax.envs.tabular)",
                        exact_gradient=tabular_exact_gradient),
     "lqr": EnvSpec(_own("lqr", "LQREnv"), CONTINUOUS, linear_gaussian_for, (), True, False,
-                   "the double-integrator LQR, u = Kx + σε (§11.3; exact ∇J in pgjax.lqr)",
+                   "the double-integrator LQR, u = Kx + σε (§11.3; exact ∇J in pgjax.lecture.lqr)",
                    exact_gradient=lqr_exact_gradient),
     "tetris": EnvSpec(_own("tetris", "Tetris"), FEATURES, gibbs_for, (), False, False,
                       "10×20 Tetris with afterstate features (Bertsekas–Ioffe / Dellacherie)"),
@@ -198,7 +198,7 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
     """Build env ``name`` (Brax or pgjax's own) with a time limit and auto-reset.
 
     ``backend`` applies to Brax envs only (default: the row's first backend, ``mjx``);
-    ``differentiable=True`` makes an MJX env reverse-mode differentiable (``pgjax.apg``).
+    ``differentiable=True`` makes an MJX env reverse-mode differentiable (``pgjax.agents.apg``).
     ``wrap=False`` returns the bare env.
     """
     row = spec(name)

@@ -4,10 +4,10 @@ x' = A x + B u + w, w ~ N(0, W); reward = −(xᵀQx + uᵀRu) of the current st
 x0 ~ N(0, Σ0) at reset; never terminal (``done`` is always 0: time limits come from Brax's
 ``EpisodeWrapper``). The state is x (``pipeline_state`` and ``obs``); the noise key lives in
 ``state.info["rng"]`` so that Brax's ``AutoResetWrapper`` does not replay it. The policy
-(e.g. u = K x + σε, ``pgjax.policies.linear_gaussian``) lives elsewhere.
+(e.g. u = K x + σε, ``pgjax.core.policies.linear_gaussian``) lives elsewhere.
 
 float32 (the rollout's dtype). The exact costs and gradients to compare against are in
-``pgjax.lqr``: the expected return of u = K x over T steps is −``finite_horizon_policy_cost``.
+``pgjax.lecture.lqr``: the expected return of u = K x over T steps is −``finite_horizon_policy_cost``.
 
 Caveat (Brax's ``AutoResetWrapper``): it restarts an episode from the state of the *first* reset,
 so under it every episode of one env starts from the same x0; x0 is fresh per env of a vmapped
@@ -40,14 +40,14 @@ class LQREnv(Env):
 
     ``A [n, n]``, ``B [n, m]``, ``Q [n, n]``, ``R [m, m]``, ``sigma0 [n, n]``, ``noise_cov [n, n]``
     or None (noiseless). With no arguments (``pgjax.envs.make("lqr")``) it is
-    ``pgjax.lqr.double_integrator()``; Q, R and sigma0 default to identities.
+    ``pgjax.lecture.lqr.double_integrator()``; Q, R and sigma0 default to identities.
     """
 
     def __init__(self, A=None, B=None, Q=None, R=None, sigma0=None, noise_cov=None):
         if (A is None) != (B is None):
             raise ValueError("give both A and B, or neither (the double integrator)")
         if A is None:
-            from pgjax.lqr import double_integrator
+            from pgjax.lecture.lqr import double_integrator
             d = double_integrator()
             A, B = d.A, d.B
             Q, R, sigma0 = (d.Q if Q is None else Q), (d.R if R is None else R), \

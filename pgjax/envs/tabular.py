@@ -1,8 +1,8 @@
-"""Finite (tabular) MDPs as a Brax-protocol env; their exact J, ∇J, d_π and Q/V live in ``pgjax.exact``.
+"""Finite (tabular) MDPs as a Brax-protocol env; their exact J, ∇J, d_π and Q/V live in ``pgjax.lecture.exact``.
 
-``TabularMDPEnv`` steps a ``pgjax.exact.TabularMDP`` with a Gibbs-policy observation; the exact
+``TabularMDPEnv`` steps a ``pgjax.lecture.exact.TabularMDP`` with a Gibbs-policy observation; the exact
 quantities every estimator is tested against (finite-horizon J and ∇J, discounted V/Q/d_γ, the
-policy gradient theorem, Eq. 11.8.1) are pure maths in ``pgjax.exact`` and re-exported here.
+policy gradient theorem, Eq. 11.8.1) are pure maths in ``pgjax.lecture.exact`` and re-exported here.
 """
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
-from pgjax.exact import (  # noqa: F401  (re-exported: pgjax.envs.tabular.<name> keeps working)
+from pgjax.lecture.exact import (  # noqa: F401  (re-exported: pgjax.envs.tabular.<name> keeps working)
     TabularMDP,
     discounted_return,
     discounted_state_distribution,

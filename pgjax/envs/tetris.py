@@ -58,7 +58,7 @@ For a losing placement the features are those of the extended board (height + 4 
 the cells that stick out); the episode ends on it anyway.
 
 Env. ``Tetris(width, height, feature_set)`` is unbatched (batch with ``jax.vmap``). Its obs is
-``{"features": [A, d] float32, "mask": [A] bool}``, so ``pgjax.policies.gibbs_policy(d)``
+``{"features": [A, d] float32, "mask": [A] bool}``, so ``pgjax.core.policies.gibbs_policy(d)``
 applies as is; ``pipeline_state`` is ``TetrisState(board, piece)``. The piece sequence comes from
 ``state.info["rng"]``, which Brax's AutoResetWrapper does not reset: after a game over it restores
 the first reset's empty board and first piece, and the pieces after it are fresh draws.

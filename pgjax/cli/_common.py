@@ -1,0 +1,112 @@
+"""What every subcommand shares: the usage error, the one-line parser, flags declared once, the
+write probe and the compilation cache."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from typing import Optional
+
+from pgjax.registry.presets import SETTINGS, defaults
+from pgjax.runner import io
+from pgjax.runner.programs import default_cache_dir, use_compilation_cache
+
+# CLI spellings kept from earlier releases: flag -> setting
+ALIASES = {"num_iterations": ["--iterations"], "num_epochs": ["--epochs"],
+           "num_minibatches": ["--minibatches"]}
+
+
+class UsageError(Exception):
+    """A bad command line: printed as one message, exit status 2, no traceback."""
+
+
+class Parser(argparse.ArgumentParser):
+    """argparse with its usage errors as one line (not the whole usage block), exit status 2."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+def _hidden(text: str):
+    try:
+        return tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated layer sizes such as 64,64, got {text!r}")
+
+
+def add_settings_flags(p: argparse.ArgumentParser) -> None:
+    """One flag per row of ``presets.SETTINGS`` (unset = the env's preset), and ``--steps``."""
+    g = p.add_argument_group("settings (default: the env's preset, `pgjax list --presets`; shown: "
+                             "the generic preset)")
+    generic = defaults("", "gae")   # an env without a preset row: HParams defaults + GENERIC
+    for key, (typ, raw) in SETTINGS.items():
+        d = generic.get(key)
+        shown = (",".join(map(str, d)) if isinstance(d, tuple) else "brax envs: per preset" if key == "backend"
+                 else "unset" if d is None else d)
+        what = f"{raw} (default: preset; generic {shown})"
+        flags = [f"--{key.replace('_', '-')}"] + ALIASES.get(key, [])
+        if typ is bool:
+            g.add_argument(*flags, dest=key, action=argparse.BooleanOptionalAction, default=None,
+                           help=what)
+        elif typ is tuple:
+            g.add_argument(*flags, dest=key, type=_hidden, default=None, metavar="N,N", help=what)
+        else:
+            g.add_argument(*flags, dest=key, type=typ, default=None, help=what)
+    g.add_argument("--steps", dest="total_steps", type=int, default=None,
+                   help="env steps per seed; sets num_iterations (rounded up to whole chunks)")
+
+
+def add_cache_flag(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--cache", default=None,
+                   help="persistent XLA compilation cache dir ('' = off; default $PGJAX_CACHE_DIR "
+                        "or ~/.cache/pgjax/xla)")
+
+
+def add_quiet_flag(p: argparse.ArgumentParser, what: str = "no progress bar") -> None:
+    p.add_argument("--quiet", action="store_true", help=what)
+
+
+def overrides(a: argparse.Namespace) -> dict:
+    """The settings the command line states (flags left unset are not overrides)."""
+    return {k: getattr(a, k) for k in SETTINGS if getattr(a, k, None) is not None}
+
+
+def load_record(path: str) -> dict:
+    """A run's ``config.json`` (``path`` = the file or its directory), else ``UsageError``."""
+    if os.path.isdir(path):
+        path = os.path.join(path, "config.json")
+    try:
+        with open(path) as f:
+            rec = json.load(f)
+    except (OSError, json.JSONDecodeError) as e:
+        raise UsageError(f"--config {path}: cannot read a config.json ({e})") from None
+    for k in ("env", "method", "settings"):
+        if k not in rec:
+            raise UsageError(f"--config {path}: not a pgjax config.json (no {k!r})")
+    return rec
+
+
+def int_list(flag: str, text: str) -> list:
+    try:
+        return [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise UsageError(f"{flag} must be comma-separated integers, got {text!r}") from None
+
+
+def writable_dir(flag: str, path: str) -> None:
+    """Create ``path`` and probe a write, else ``UsageError`` naming ``flag`` (before any work)."""
+    try:
+        io.make_writable_dir(path)
+    except OSError as e:
+        raise UsageError(f"{flag} {path} is not a writable directory: {e.strerror or e}") from None
+
+
+def set_cache(path: Optional[str]) -> str:
+    """Turn on JAX's persistent compilation cache at ``path`` (None: the default dir; '': off)."""
+    where = default_cache_dir() if path is None else path
+    if where:
+        try:
+            writable_dir("--cache", where)
+        except UsageError as e:
+            raise UsageError(f"{e}; pass --cache '' to run without the compilation cache") from None
+    return use_compilation_cache(path)

@@ -1,0 +1,33 @@
+"""``pgjax list``: the env table, the method table, the refused pairs (and the presets)."""
+from __future__ import annotations
+
+from pgjax import envs
+from pgjax.registry import methods, presets
+
+
+def add_parsers(sub) -> None:
+    ls = sub.add_parser("list", help="list envs, methods and presets",
+                        description="List envs, methods, refused pairs (and presets).")
+    ls.add_argument("--presets", action="store_true", help="also print the presets table")
+    ls.set_defaults(run=lambda a: print(list_text(a.presets)) or 0)
+
+
+def list_text(presets_too: bool = False) -> str:
+    """What ``pgjax list`` prints: the env table, the method table, each env's valid methods."""
+    lines = ["envs:"]
+    for name, e in envs.ENVS.items():
+        backends = f"; backends: {', '.join(e.backends)}" if e.backends else ""
+        policy = e.policy.__name__.removesuffix("_for")
+        lines.append(f"  {name:25s} {e.help}\n  {'':25s} actions: {e.action_space}; policy: {policy}{backends}")
+    lines.append("methods (--method):")
+    for name, m in methods.METHODS.items():
+        lines.append(f"  {name:14s} {m.help} — {m.lecture}")
+    lines.append("refused pairs:")
+    for env in envs.ENVS:
+        for name in methods.METHODS:
+            why = methods.refusal(name, env)
+            if why:
+                lines.append(f"  {env} × {name}: {why}")
+    if presets_too:
+        lines += ["presets:", presets.markdown_table()]
+    return "\n".join(lines)

@@ -1,0 +1,231 @@
+"""``pgjax sweep``: a grid of settings × seeds for one env and one or more methods, vmapped, sharded
+over devices and hosts (``jax.distributed``), resumable, with interval statistics."""
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import shutil
+import sys
+
+import jax
+import numpy as np
+from jax.experimental import multihost_utils
+
+from pgjax import envs
+from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_settings_flags, overrides,
+                               set_cache, writable_dir)
+from pgjax.registry import methods, presets
+from pgjax.runner import io, runs, stats, sweep
+from pgjax.runner.xla_cpu import enable_sweep_hang_workaround, multi_device_refusal
+
+
+def add_parsers(sub) -> None:
+    w = sub.add_parser("sweep", help="a grid of settings × seeds, vmapped, sharded, resumable, with statistics",
+                       description="Train a grid (or list) of settings × seeds for one env and one or more "
+                                   "methods: numeric HParams vmapped together, other settings as separate "
+                                   "programs; writes OUT/sweep.json, OUT/runs/*/metrics.csv, OUT/sweep.csv "
+                                   "and OUT/figures. Rerun the same command to continue an interrupted sweep.")
+    w.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}")
+    w.add_argument("--method", "--methods", dest="method", default=None,
+                   help=f"method(s), comma-separated, each its own programs (default gae): "
+                        f"{', '.join(methods.METHODS)}")
+    w.add_argument("--grid", nargs="+", default=None, metavar="NAME=V1,V2",
+                   help="swept settings (any setting flag's name; layer sizes as 64x64), cartesian product")
+    w.add_argument("--sweep-file", default=None, metavar="PATH",
+                   help="a JSON (or TOML) sweep: env, methods, grid or points, seeds, settings, steps, batch")
+    w.add_argument("--seeds", type=int, default=None, help="seeds per config (default 4)")
+    w.add_argument("--seed", type=int, default=None, help="base seed (default 0): seed s = fold_in(seed, s)")
+    w.add_argument("--batch", default=None, metavar="N|auto",
+                   help="runs vmapped together per group (default auto: the measured batching rule, "
+                        "remembered in the cache directory)")
+    add_settings_flags(w)
+    w.add_argument("--out", default=None, help="sweep directory (default runs/sweep-<env>-<timestamp>)")
+    w.add_argument("--overwrite", action="store_true", help="replace the sweep already in --out")
+    w.add_argument("--checkpoint-every", type=int, default=1, help="chunks between checkpoints (default 1)")
+    w.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the intervals (default 2000)")
+    add_cache_flag(w)
+    add_quiet_flag(w, "no progress bars")
+    g = w.add_argument_group("several hosts (jax.distributed; default: $JAX_COORDINATOR_ADDRESS, "
+                             "$JAX_NUM_PROCESSES, $JAX_PROCESS_ID when set)")
+    g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="address of process 0")
+    g.add_argument("--num-processes", type=int, default=None, help="processes in the sweep")
+    g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 … P-1")
+    w.set_defaults(run=run)
+
+
+def _distributed(a) -> tuple:
+    """``(coordinator, num_processes, process_id)`` from the flags, else JAX's environment variables."""
+    env = os.environ
+    coord = a.coordinator or env.get("JAX_COORDINATOR_ADDRESS")
+    try:
+        n = a.num_processes if a.num_processes is not None else int(env.get("JAX_NUM_PROCESSES", 1))
+        i = a.process_id if a.process_id is not None else int(env.get("JAX_PROCESS_ID", 0))
+    except ValueError:
+        raise UsageError("JAX_NUM_PROCESSES and JAX_PROCESS_ID must be integers") from None
+    if n < 1 or not 0 <= i < n:
+        raise UsageError(f"--process-id must be in [0, --num-processes) with --num-processes ≥ 1, got {i} of {n}")
+    if n > 1 and not coord:
+        raise UsageError("--num-processes > 1 needs --coordinator HOST:PORT (the address of process 0)")
+    if coord and n == 1:
+        raise UsageError("--coordinator needs --num-processes > 1")
+    if coord and (":" not in coord or not coord.rsplit(":", 1)[1].isdigit()):
+        raise UsageError(f"--coordinator must be HOST:PORT, got {coord!r}")
+    return coord, n, i
+
+
+def sweep_spec(a) -> dict:
+    """The sweep the command line (and ``--sweep-file``) asks for, validated: env, methods, points,
+    swept names, seeds, seed, fixed settings, steps and batch. Raises ``UsageError``."""
+    spec = {}
+    try:
+        if a.sweep_file:
+            if a.grid:
+                raise UsageError("give --grid or --sweep-file, not both")
+            spec = sweep.read_sweep_file(a.sweep_file)
+        env = a.env or spec.get("env")
+        if env is None:
+            raise UsageError("--env is required (or \"env\" in --sweep-file)")
+        methods = (a.method.split(",") if a.method else
+                   [spec["method"]] if "method" in spec else list(spec.get("methods", ["gae"])))
+        if len(set(methods)) != len(methods):
+            raise UsageError(f"--method: a method is repeated in {','.join(methods)}")
+        axes = sweep.parse_grid(a.grid) if a.grid else spec.get("grid")
+        points = sweep.expand(axes, spec.get("points"))
+        swept = list(dict.fromkeys(k for pt in points for k in pt))
+        fixed = dict(spec.get("settings", {}), **overrides(a))
+        seeds = a.seeds if a.seeds is not None else spec.get("seeds", 4)
+        seed = a.seed if a.seed is not None else spec.get("seed", 0)
+        steps = a.total_steps if a.total_steps is not None else spec.get("steps")
+        if steps is not None and ("num_iterations" in fixed or "num_iterations" in swept):
+            raise UsageError("give steps (--steps) or num_iterations, not both: steps sets the iterations")
+        plan = sweep.plan(env, methods, points, seeds, seed, steps, **fixed)
+    except presets.ConfigError as e:
+        raise UsageError(str(e)) from None
+    batch = a.batch if a.batch is not None else spec.get("batch", "auto")
+    if batch != "auto":
+        try:
+            batch = int(batch)
+        except (TypeError, ValueError):
+            raise UsageError(f"--batch must be a positive integer or auto, got {batch!r}") from None
+        if batch < 1:
+            raise UsageError(f"--batch must be a positive integer or auto, got {batch}")
+    if a.checkpoint_every < 0 or a.reps < 100:
+        raise UsageError("--checkpoint-every must be ≥ 0 and --reps ≥ 100")
+    return dict(plan=plan, swept=swept, batch=batch, fixed=fixed, steps=steps)
+
+
+def run(a) -> int:
+    """``pgjax sweep``: validate, (join the processes), choose batches, train this process's share,
+    and on process 0 merge everything into ``sweep.csv`` and figures."""
+    enable_sweep_hang_workaround()          # before JAX's first computation
+    coord, nproc, pid = _distributed(a)
+    spec = sweep_spec(a)
+    plan = spec["plan"]
+    out = a.out or os.path.join("runs", f"sweep-{plan.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
+    record_path = os.path.join(out, "sweep.json")
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise UsageError(f"--out {out} is a file, not a directory")
+    old = io.read_json(record_path) if os.path.exists(record_path) else None
+    if old is None and runs.holds_run(out):
+        raise UsageError(f"--out {out} holds a pgjax train run, not a sweep; choose another --out")
+    if a.overwrite and old is not None and pid == 0:
+        for name in ("runs", "figures", "sweep.csv", "sweep.json"):
+            path = os.path.join(out, name)
+            shutil.rmtree(path) if os.path.isdir(path) else os.path.exists(path) and os.remove(path)
+        old = None
+    n_runs = len(plan.configs) * plan.seeds
+    say = lambda m: print(m, file=sys.stderr, flush=True)
+    writable_dir("--out", out)
+    if nproc > 1:
+        jax.config.update("jax_cpu_collectives_implementation", "gloo")
+        jax.distributed.initialize(coord, num_processes=nproc, process_id=pid)
+    try:
+        cache_dir = set_cache(a.cache)
+        why = multi_device_refusal(plan.env)
+        if why:
+            raise UsageError(why)
+        devices = len(jax.local_devices())
+        if old is not None and not a.overwrite:
+            batch = {int(k): v for k, v in old["batch"].items()}
+        else:
+            batch = _sweep_batches(plan, spec["batch"], devices, cache_dir, say)
+        barrier = os.path.join(out, ".barrier")
+        if pid == 0:                         # before the broadcast below: no process has arrived yet
+            shutil.rmtree(barrier, ignore_errors=True)
+        if nproc > 1:                        # every process must cut the same groups: process 0's batches
+            vec = multihost_utils.broadcast_one_to_all(np.asarray([batch[g.index] for g in plan.programs]))
+            batch = {g.index: int(v) for g, v in zip(plan.programs, vec)}
+        record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
+                                   total_steps=spec["steps"], versions=io.package_versions(), argv=sys.argv[1:])
+        old_now = None if old is None else sweep.resolved_again(old)
+        moved = None if old is None else sweep.sweep_difference(old_now, record)
+        if moved and sweep.only_unstated_moved(old_now, record, list(spec["fixed"]) + list(spec["swept"])):
+            say(f"sweep: a preset moved since this sweep began ({moved}); it continues with the "
+                "settings sweep.json recorded")
+            try:
+                plan = sweep.plan_from_record(old)
+            except presets.ConfigError as e:   # a recorded setting no longer applies or validates
+                raise UsageError(f"--out {out} holds a sweep that no longer rebuilds ({e}); pass --overwrite "
+                                 "to replace it or choose another --out") from None
+            record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
+                                       total_steps=spec["steps"], versions=io.package_versions(),
+                                       argv=sys.argv[1:])
+            moved = sweep.sweep_difference(old_now, record)
+        if moved:   # what the command states differs from the recorded sweep
+            raise UsageError(f"--out {out} holds a different sweep ({moved}); pass --overwrite to replace "
+                             "it or choose another --out")
+        if pid == 0 and old is None:
+            io.write_json(record_path, record)
+        say(f"sweep: {len(plan.configs)} configs × {plan.seeds} seeds = {n_runs} runs in {len(plan.programs)} "
+            f"program(s); batches {dict(batch)}; {devices} local device(s)"
+            + (f"; process {pid} of {nproc}" if nproc > 1 else ""))
+        code = sweep.execute(plan, out, batch, pid, nproc, a.checkpoint_every, a.quiet, say)
+        if code:
+            say(f"pgjax: sweep interrupted; rerun the same command to continue ({out})")
+            return code
+        if nproc > 1:
+            io.file_barrier(barrier, "trained", pid, nproc)
+        if pid == 0:
+            rows = stats.summarise_sweep(out, record, reps=a.reps)
+            _print_sweep(rows, spec["swept"], out)
+        if nproc > 1:
+            jax.distributed.shutdown()
+        return 0
+    except runs.RunError as e:
+        raise UsageError(str(e)) from None
+
+
+def _sweep_batches(plan, batch, devices: int, cache_dir: str, say) -> dict:
+    """Runs vmapped per group, per program: ``--batch`` as given, or the measured rule (rounded up
+    to a multiple of the local devices so that a group splits evenly over them), remembered beside
+    the compilation cache ``cache_dir`` ('' off: measured every time)."""
+    out = {}
+    for prog in plan.programs:
+        r = len(prog.configs) * plan.seeds
+        if batch == "auto":
+            cfg = presets.build(plan.env, prog.method, plan.configs[prog.configs[0]].settings)
+            dev = jax.local_devices()[0]
+            shape = {k: v for k, v in prog.structure.items() if k not in ("num_iterations", "eval_every")}
+            key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
+            rule = os.path.join(cache_dir, "batch_rule.json") if cache_dir else None
+            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=sweep.probe_costs_isolated)
+            say(f"batching rule for program {prog.index} ({key}): seconds per run "
+                + ", ".join(f"{k}: {v:.3g}" for k, v in rec["seconds_per_run"].items()) + f" -> {b}")
+        else:
+            b = batch
+        if devices > 1:
+            b = min(-(-b // devices) * devices, max(devices, -(-r // devices) * devices))
+        out[prog.index] = max(1, min(b, r))
+    return out
+
+
+def _print_sweep(rows, swept, out: str) -> None:
+    f = lambda v: "nan" if v != v else f"{v:.1f}"
+    best = sorted(rows, key=lambda r: -r["final_iqm"] if r["final_iqm"] == r["final_iqm"] else float("inf"))
+    print(f"{len(rows)} configs; final eval return IQM [95% CI] over seeds, best first:")
+    for r in best[:10]:
+        pt = ", ".join(f"{k}={r[k]}" for k in swept) or "preset"
+        div = f"  ({r['seeds'] - r['finite_seeds']} diverged)" if r["finite_seeds"] < r["seeds"] else ""
+        print(f"  {r['method']:10s} {pt:40s} {f(r['final_iqm'])} [{f(r['final_iqm_lo'])}, {f(r['final_iqm_hi'])}]{div}")
+    print(f"artefacts: {out}/{{sweep.json, sweep.csv, figures/, runs/*/metrics.csv}}")
