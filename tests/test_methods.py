@@ -1,16 +1,12 @@
 """The method, env and presets tables: overrides that a run would not use are refused; config.json
-rebuilds the run byte for byte; the README's tables are the generated ones (the pair enumeration
-is in test_method_pairs.py)."""
-import os
+rebuilds the run byte for byte (the pair enumeration is in test_method_pairs.py; that the README's
+tables are the generated ones is in test_docs.py)."""
 import re
 
 import pytest
 
-from pgjax.registry import methods
 from pgjax.registry import presets
 from pgjax.cli import main
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.mark.parametrize("overrides, expect", [
@@ -59,18 +55,3 @@ def test_config_json_rebuilds_the_run_byte_for_byte(tmp_path):
                  "--out", str(tmp_path / "c")] + base) == 0
     assert (tmp_path / "c" / "metrics.csv").read_bytes() != a  # a flag given overrides the record
 
-
-def _readme_block(name):
-    text = open(os.path.join(ROOT, "README.md")).read()
-    m = re.search(rf"<!-- {name}:begin -->\n(.*?)\n<!-- {name}:end -->", text, re.S)
-    assert m, f"README.md has no generated {name} block"
-    return m.group(1)
-
-
-def test_readme_tables_are_the_generated_ones():
-    """Regenerate with `python -m pgjax.registry.tables` (writes the blocks between the markers)."""
-    from pgjax.registry import tables as docs
-    assert _readme_block("methods-table") == methods.markdown_table()
-    assert _readme_block("envs-table") == docs.envs_table()
-    assert _readme_block("presets-table") == presets.markdown_table()
-    assert _readme_block("presets-by-method") == presets.by_method_table()
