@@ -250,9 +250,9 @@ def test_the_probe_runs_in_a_child_that_is_killed_when_it_hangs_and_the_sweep_th
 
 
 def test_bootstrap_intervals_agree_with_a_direct_numpy_bootstrap():
-    """rliable's percentile intervals vs resampling the seeds with numpy: the same statistic, so
-    the endpoints agree within Monte Carlo error — with 20,000 resamples each, the 2.5% quantile's
-    standard error is ≈ 0.02 of the scores' spread here; tolerance 0.1 × std."""
+    """The percentile intervals vs an independent numpy resampling of the seeds (another stream): the
+    same statistic, so the endpoints agree within Monte Carlo error — with 20,000 resamples each, the
+    2.5% quantile's standard error is ≈ 0.02 of the scores' spread here; tolerance 0.1 × std."""
     from scipy.stats import trim_mean
     x = np.random.default_rng(3).gamma(2.0, 50.0, size=10)
     est = stats.interval_estimates(x, reps=20000, seed=1)

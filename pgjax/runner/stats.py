@@ -1,10 +1,12 @@
 """Statistics of a sweep over seeds: point and interval estimates, ``sweep.csv`` and its figures.
 
 ``interval_estimates`` gives the mean, median and interquartile mean (IQM) of a set of per-seed
-scores with 95% stratified-bootstrap confidence intervals, computed by ``rliable`` (Agarwal et al.,
-"Deep RL at the edge of the statistical precipice", NeurIPS 2021). One env is one task, so the
-stratified bootstrap resamples seeds with replacement. Only finite scores count: a diverged run's
-score is NaN and is reported as diverged, never averaged in.
+scores with 95% percentile-bootstrap confidence intervals, the estimators of Agarwal et al., "Deep
+RL at the edge of the statistical precipice" (NeurIPS 2021). One env is one task, so their
+stratified bootstrap is a plain one: seeds are resampled with replacement. The resampling is drawn
+from a NumPy ``Generator`` seeded by the caller, so an interval is a function of (scores, reps,
+seed, confidence) alone and a sweep's merge is deterministic. Only finite scores count: a diverged
+run's score is NaN and is reported as diverged, never averaged in.
 
 ``summarise_sweep(out)`` reads every run directory of a ``pgjax sweep`` (``OUT/runs/*/metrics.csv``,
 rows labelled by config and seed), and writes ``OUT/sweep.csv`` (one row per config, sorted by
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import json
 import math
 import os
 from typing import Dict, List, Mapping, Optional, Sequence
@@ -22,45 +25,47 @@ import numpy as np
 
 STATISTICS = ("mean", "median", "iqm")
 
+IQM_TRIM = 0.25
+"""The fraction of the scores the IQM drops at each end (the lowest and the highest quarter)."""
 
-def iqm(x: np.ndarray) -> float:
-    """Interquartile mean: the mean of the middle 50% of the scores (``scipy.stats.trim_mean(x, 0.25)``)."""
-    from rliable import metrics
-    return float(metrics.aggregate_iqm(np.asarray(x, float).reshape(-1, 1)))
+
+def iqm(x) -> float:
+    """Interquartile mean of all the scores in ``x`` (any shape, flattened: runs × tasks pooled, as
+    rliable's ``aggregate_iqm``): ``scipy.stats.trim_mean(x, 0.25)``."""
+    from scipy.stats import trim_mean   # scipy.stats adds ~0.6 s to every CLI start
+    return float(trim_mean(np.asarray(x, float).reshape(-1), IQM_TRIM))
+
+
+def _statistics(samples: np.ndarray) -> np.ndarray:
+    """``[..., 3]``: mean, median and IQM along the last axis of ``samples [..., n]``."""
+    from scipy.stats import trim_mean   # scipy.stats adds ~0.6 s to every CLI start
+    return np.stack([samples.mean(-1), np.median(samples, -1), trim_mean(samples, IQM_TRIM, axis=-1)], -1)
+
+
+def bootstrap_statistics(x: np.ndarray, reps: int, seed: int) -> np.ndarray:
+    """``[reps, 3]``: the mean, median and IQM of ``reps`` resamples of ``x [n]`` drawn with
+    replacement by ``numpy.random.default_rng(seed)``."""
+    x = np.asarray(x, float)
+    idx = np.random.default_rng(seed).integers(0, x.size, size=(reps, x.size))
+    return _statistics(x[idx])
 
 
 def interval_estimates(scores: Sequence[float], reps: int = 2000, seed: int = 0,
                        confidence: float = 0.95) -> Dict[str, tuple]:
     """``{"mean" | "median" | "iqm": (point, low, high)}`` of the finite ``scores`` (one per seed):
-    percentile intervals of a stratified bootstrap with ``reps`` resamples (``rliable``). NaN
-    where no score is finite; with one finite score the interval is the point."""
-    import warnings
-
-    from rliable import library as rly
-    from rliable import metrics
-    x = np.asarray(scores, float)
+    percentile intervals (linear interpolation, as ``numpy.percentile``) of ``reps`` bootstrap
+    resamples drawn by ``bootstrap_statistics(scores, reps, seed)``. NaN where no score is finite;
+    with one finite score the interval is the point."""
+    x = np.asarray(scores, float).reshape(-1)
     x = x[np.isfinite(x)]
     if x.size == 0:
         return {k: (math.nan,) * 3 for k in STATISTICS}
     if x.size == 1:
         return {k: (float(x[0]),) * 3 for k in STATISTICS}
-    # rliable's aggregate_median is the median over tasks of per-task means; over seeds of one task
-    # the median is the plain one
-    agg = lambda s: np.array([metrics.aggregate_mean(s), np.median(s), metrics.aggregate_iqm(s)])
-    # The resampling also draws from NumPy's global RNG (measured: the same call gave other intervals
-    # after other draws), so it is seeded with ``seed`` for the call and restored afterwards: the
-    # intervals are a function of (scores, reps, seed) alone — a sweep's merge is deterministic.
-    saved = np.random.get_state()
-    try:
-        np.random.seed(seed)
-        with warnings.catch_warnings():   # arch (under rliable) deprecates the RandomState rliable passes it
-            warnings.simplefilter("ignore", FutureWarning)
-            point, ci = rly.get_interval_estimates({"x": x.reshape(-1, 1)}, agg, method="percentile", reps=reps,
-                                                   confidence_interval_size=confidence,
-                                                   random_state=np.random.RandomState(seed))
-    finally:
-        np.random.set_state(saved)
-    return {k: (float(point["x"][i]), float(ci["x"][0, i]), float(ci["x"][1, i])) for i, k in enumerate(STATISTICS)}
+    point = _statistics(x)
+    alpha = (1.0 - confidence) / 2
+    lo, hi = np.percentile(bootstrap_statistics(x, reps, seed), [100 * alpha, 100 * (1 - alpha)], axis=0)
+    return {k: (float(point[i]), float(lo[i]), float(hi[i])) for i, k in enumerate(STATISTICS)}
 
 
 def read_curves(out: str) -> Dict[tuple, Dict[str, np.ndarray]]:
@@ -80,7 +85,6 @@ def read_curves(out: str) -> Dict[tuple, Dict[str, np.ndarray]]:
 
 def _wall_by_config(out: str) -> Dict[int, float]:
     """Seconds (compile + run) of the run directories that trained each config, summed."""
-    import json
     wall: Dict[int, float] = {}
     for d in sorted(glob.glob(os.path.join(out, "runs", "*"))):
         try:
@@ -150,9 +154,9 @@ def plot_sweep(folder: str, record: Mapping, rows: Sequence[Mapping], curves) ->
     """``final_vs_<setting>.png`` (final-return IQM with its 95% interval per config, against each
     swept setting, one colour per method) and ``curves_<method>.png`` (mean eval return per config
     over seeds with a min–max band). Returns the paths written."""
-    import matplotlib
+    import matplotlib   # heavy, and only a sweep with figures needs it
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt   # heavy, and only a sweep with figures needs it
     os.makedirs(folder, exist_ok=True)
     paths = []
     methods = list(dict.fromkeys(r["method"] for r in rows))
@@ -208,4 +212,5 @@ def _num(v):
         return None
 
 
-__all__ = ["interval_estimates", "iqm", "read_curves", "sweep_rows", "summarise_sweep", "plot_sweep", "write_csv"]
+__all__ = ["interval_estimates", "iqm", "bootstrap_statistics", "read_curves", "sweep_rows", "summarise_sweep",
+           "plot_sweep", "write_csv"]
