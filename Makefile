@@ -54,9 +54,11 @@ bench-fast: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/vs_brax_ppo.py --fast
 	$(PY) benchmarks/locomotion.py --fast --envs hopper --seeds 2
 
-# Re-resolve both dependency sets in fresh venvs; then `make test` and `make bench` before committing.
+# Re-resolve the dependency sets in fresh venvs (LOCK=main or LOCK=brax for one; default both);
+# then `make test` (and `make bench` after a brax lock) before committing.
+LOCK ?= main brax
 lock:
-	PYTHON=$(PYTHON) bash .ci/lock.sh
+	PYTHON=$(PYTHON) bash .ci/lock.sh $(LOCK)
 
 clean:
 	rm -rf $(VENV) $(BRAX_VENV) runs .pytest_cache
