@@ -1,14 +1,21 @@
 """pgjax.runner.stats against rliable (the test extra): point estimates equal exactly; the percentile
 bootstrap's interval endpoints agree within Monte-Carlo error; the intervals are a function of
-(scores, reps, seed) alone. Each check is also run once against a planted defect, to show it can fail."""
+(scores, reps, seed) alone. Each check is also run once against a planted defect, to show it can fail.
+Without rliable installed the comparisons skip and the determinism checks still run."""
 import warnings
 
 import numpy as np
 import pytest
-from rliable import library as rly
-from rliable import metrics as rlm
 
 from pgjax.runner import stats
+
+try:
+    from rliable import library as rly
+    from rliable import metrics as rlm
+except ImportError:   # rliable is in the test extra only; pgjax itself never imports it
+    rly = rlm = None
+
+needs_rliable = pytest.mark.skipif(rly is None, reason="rliable not installed (pip install -e '.[test]')")
 
 REPS = 20000
 SCORES = np.random.default_rng(3).lognormal(4.0, 0.8, size=24)   # skewed: the trim fraction matters
@@ -94,10 +101,12 @@ def _determinism_problems(x=SCORES[:6]):
     return bad
 
 
+@needs_rliable
 def test_point_estimates_equal_rliables_exactly():
     assert not _point_problems()
 
 
+@needs_rliable
 def test_intervals_agree_with_rliables_within_monte_carlo_error(reference):
     """Both are percentile intervals of R = 20,000 resamples of the same 24 scores with replacement (other
     random streams): each endpoint differs by Monte-Carlo error only; tolerance 4 sd of the difference."""
@@ -114,6 +123,7 @@ def test_intervals_are_a_function_of_the_scores_reps_and_seed():
     assert all(np.isnan(v) for v in stats.interval_estimates([np.nan])["mean"])
 
 
+@needs_rliable
 def test_the_checks_can_fail(reference, monkeypatch):
     """Planted defects: a wrong trim fraction fails the point and the interval checks; a 90% interval
     where 95% is asked for fails the interval check; an unseeded resampling fails the determinism check."""
