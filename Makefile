@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 
 BRAX_VENV := benchmarks/.venv-brax
 
-.PHONY: venv test test-long demo bench bench-fast clean lock lint
+.PHONY: venv test test-long demo bench bench-fast clean lock lint results
 
 # constraints.txt pins the whole resolved set the project was measured with (`make lock` regenerates it).
 $(STAMP): pyproject.toml constraints.txt
@@ -53,6 +53,10 @@ bench-fast: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/sweep.py --fast
 	$(PY) benchmarks/vs_brax_ppo.py --fast
 	$(PY) benchmarks/locomotion.py --fast --envs hopper --seeds 2
+
+# docs/results/<study>.md from the JSON files each study wrote (standard library only: no venv needed).
+results:
+	$(PYTHON) benchmarks/results.py
 
 # Re-resolve both dependency sets in fresh venvs; then `make test` and `make bench` before committing.
 lock:

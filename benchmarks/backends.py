@@ -17,6 +17,7 @@ import time
 import common
 import jax
 import jax.numpy as jnp
+from results import provenance
 
 from pgjax import envs
 
@@ -71,7 +72,7 @@ def main(argv=None):
     common.print_table("bare scan env steps/s", ["env", "backend", "B", "steps/s", "compile s"], rows)
     os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
     with open(a.json, "w") as f:
-        json.dump({"results": results, "hardware": hw}, f, indent=1)
+        json.dump({**provenance(__file__, argv), "results": results, "hardware": hw}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import tempfile
 import time
 
 import common
+from results import provenance
 
 CHILD = r"""
 import json, sys, time
@@ -133,7 +134,7 @@ def main(argv=None):
         results = cli_main(a, hw)
         if a.json:
             with open(a.json, "w") as f:
-                json.dump({"results": results, "hardware": hw}, f, indent=1)
+                json.dump({**provenance(__file__, argv), "results": results, "hardware": hw}, f, indent=1)
         return
     cases = [(f"{b} cold", dict(backend=b), None) for b in a.backends.split(",")]
     if a.grow:
@@ -159,7 +160,7 @@ def main(argv=None):
                        ["case", "init", "train chunk", "eval", "trace+lower", "compile", "import", "process"], rows)
     if a.json:
         with open(a.json, "w") as f:
-            json.dump({"results": results, "hardware": hw}, f, indent=1)
+            json.dump({**provenance(__file__, argv), "results": results, "hardware": hw}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -29,6 +29,7 @@ import common
 import jax
 import jax.numpy as jnp
 from jax.flatten_util import ravel_pytree
+from results import provenance
 
 from pgjax.core import natural
 from pgjax.core.policies import categorical_mlp_policy, gaussian_mlp_policy
@@ -153,7 +154,8 @@ def main(argv=None):
     os.makedirs(args.out, exist_ok=True)
     path = os.path.join(args.out, f"fisher_{args.policy}{'_fast' if args.fast else ''}.json")
     with open(path, "w") as f:
-        json.dump(dict(hardware=hw, batch=args.batch, policy=args.policy, reps=reps, rows=rows), f, indent=1)
+        json.dump(dict(**provenance(__file__, argv), hardware=hw, batch=args.batch, policy=args.policy, reps=reps,
+                       rows=rows), f, indent=1)
 
     plt = common.pyplot()
     fig, ax = plt.subplots(figsize=(6, 4))

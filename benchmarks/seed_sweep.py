@@ -33,6 +33,7 @@ import common
 import jax
 import jax.numpy as jnp
 import numpy as np
+from results import provenance
 from rollout import bare_scan, interleaved_best
 
 from pgjax import envs
@@ -218,7 +219,7 @@ def main(argv=None):
     os.makedirs(a.out, exist_ok=True)
     path = os.path.join(a.out, "seed_sweep_fast.json" if a.fast else "seed_sweep.json")
     with open(path, "w") as f:
-        json.dump({"args": vars(a), "hardware": hw, "loadavg_end": load_end, "rows": rows,
+        json.dump({**provenance(__file__, argv), "args": vars(a), "hardware": hw, "loadavg_end": load_end, "rows": rows,
                    "bare_env_steps_per_s": {str(k): v for k, v in scaling.items()}}, f, indent=1)
     print(f"saved {path}")
     return rows

@@ -29,6 +29,7 @@ import subprocess
 import time
 
 import common  # standard library only at import: the Jumanji worker's venv has it too
+from results import provenance  # standard library only, too
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_JUMANJI_PY = os.path.join(HERE, ".venv-jumanji", "bin", "python")
@@ -260,7 +261,7 @@ def main(argv=None):
         print(f"| {name} | {ours:,.0f} | {peer_s} | {ratio} |")
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "tetris.json"), "w") as f:
-        json.dump({"hardware": hw, "args": vars(args), "results": results}, f, indent=1,
+        json.dump({**provenance(__file__, argv), "hardware": hw, "args": vars(args), "results": results}, f, indent=1,
                   default=str)
     _plot(rows, os.path.join(args.out, "tetris.png"))
     print(f"wrote {os.path.join(args.out, 'tetris.json')} and tetris.png", flush=True)

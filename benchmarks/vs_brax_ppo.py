@@ -40,6 +40,7 @@ import tempfile
 import time
 
 import common
+from results import provenance
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 DEFAULT_BRAX_PY = os.path.join(HERE, ".venv-brax", "bin", "python")
@@ -294,8 +295,9 @@ def rethreshold(row, threshold):
             "steps_to_threshold": reached["env_steps"] if reached else None}
 
 
-def rescore(a):
-    """``--rescore FILE``: the table of a saved run at ``--threshold`` (for the envs in ``--envs``)."""
+def rescore(a, argv=None):
+    """``--rescore FILE``: the table of a saved run at ``--threshold`` (for the envs in ``--envs``); the
+    saved run's commit and command stay, the rescoring's own are added as ``rescored_by``."""
     with open(a.rescore) as f:
         saved = json.load(f)
     results = {}
@@ -312,7 +314,8 @@ def rescore(a):
     print(table(results))
     out = os.path.splitext(a.rescore)[0] + "_rescored.json"
     with open(out, "w") as f:
-        json.dump({**saved, "results": results, "rescored_from": a.rescore}, f, indent=1)
+        json.dump({**saved, "results": results, "rescored_from": a.rescore,
+                   "rescored_by": provenance(__file__, argv)}, f, indent=1)
     print(f"saved {out}")
     return results
 
@@ -354,7 +357,7 @@ def main(argv=None):
     if a.cache:
         print(f"compilation cache: {a.cache} (compile figures are not cold)", flush=True)
     if a.rescore:
-        return rescore(a)
+        return rescore(a, argv)
     results = {}
     for env_name in a.envs:
         thr = a.threshold if a.threshold is not None else BENCH[env_name]["threshold"]
@@ -370,7 +373,8 @@ def main(argv=None):
     os.makedirs(a.out, exist_ok=True)
     name = "vs_brax_ppo_fast" if a.fast else "vs_brax_ppo"
     with open(os.path.join(a.out, name + ".json"), "w") as f:
-        json.dump({"args": vars(a), "hardware": hw, "loadavg_end": hw_end, "results": results}, f, indent=1)
+        json.dump({**provenance(__file__, argv), "args": vars(a), "hardware": hw, "loadavg_end": hw_end,
+                   "results": results}, f, indent=1)
     plot(results, os.path.join(a.out, name + ".png"))
     print(f"saved {a.out}/{name}.json and {name}.png")
     return results

@@ -5,14 +5,18 @@ Q̂ = Q_π + q_noise·N(0, I) (``pgjax.lecture.cpi.noisy_q``) for several α (le
 old policy; α = 0 is approximate policy iteration) and prints, per α, J(π_k)/J* at a few iterations (mean over seeds),
 the fraction of iterations where J decreased, and the fraction of steps whose measured improvement
 was ≥ the Kakade–Langford Theorem 4.1 bound (which must be 1.0). Also one row with Monte-Carlo Q̂ (not in --fast).
-Saves ``cpi.png`` to ``--out``. Float64 via ``jax.enable_x64``. Tetris is not covered.
+Saves ``cpi.png`` and ``cpi.json`` (the table's numbers) to ``--out``. Float64 via ``jax.enable_x64``.
+Tetris is not covered.
 
     python experiments/cpi.py [--fast] [--out experiments/out]
 """
 from __future__ import annotations
 
 import argparse
+import importlib.util
+import json
 import os
+import pathlib
 import time
 
 import common
@@ -22,6 +26,16 @@ import numpy as np
 
 from pgjax.lecture import cpi
 from pgjax.lecture.exact import random_mdp
+
+
+def _provenance(argv):
+    """``benchmarks/results.provenance``: the command line and git commit the JSON records (loaded by
+    path, as ``common.py`` loads its sibling: the experiments are not a package)."""
+    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "results.py"
+    spec = importlib.util.spec_from_file_location("pgjax_benchmarks_results", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.provenance(__file__, argv)
 
 
 def _optimal_return(mdp, gamma, iters=2000):
@@ -47,7 +61,8 @@ def main(argv=None):
         args.iters, args.seeds, args.states = 10, 2, 5
     alphas = [0.0, 0.5, 0.8, 0.9, 0.95]
     os.makedirs(args.out, exist_ok=True)
-    print(common.hardware_line(common.hardware_record(measure_speed=not args.fast)), flush=True)
+    hw = common.hardware_record(measure_speed=not args.fast)
+    print(common.hardware_line(hw), flush=True)
     t0 = time.time()
 
     with jax.enable_x64(True):
@@ -80,10 +95,13 @@ def main(argv=None):
             dJ_mc = np.diff(np.asarray(res_mc.J), axis=-1)
 
     cols = sorted({0, 1, 2, 5, args.iters // 4, args.iters // 2, args.iters})
-    rows = []
+    rows, record = [], []
     for i, a in enumerate(alphas):
         m = J[i].mean(0)
         tail = J[i][:, args.iters // 2:].std(1).mean()
+        record.append(dict(alpha=a, J_over_J_star=[float(m[c]) for c in cols],
+                           frac_dJ_negative=float(np.mean(dJ[i] < -1e-12)), std_J_second_half=float(tail),
+                           frac_dJ_above_bound=float(bound_ok[i])))
         rows.append([f"{a:.2f}", *(f"{m[c]:.4f}" for c in cols), f"{np.mean(dJ[i] < -1e-12):.2f}",
                      f"{tail:.4f}", f"{bound_ok[i]:.2f}"])
     common.print_table(f"J(pi_k)/J* (mean over seeds), noisy Q (q_noise={args.q_noise}); "
@@ -95,6 +113,14 @@ def main(argv=None):
                            [[mc_iters, f"{J_mc[:, 0].mean():.4f}", f"{J_mc[:, -1].mean():.4f}",
                              f"{np.mean(dJ_mc < -1e-12):.2f}",
                              f"{np.mean(dJ_mc >= np.asarray(res_mc.bound) - 1e-9):.2f}"]])
+
+    monte_carlo = None if args.fast else dict(
+        alpha=mc_alpha, iters=mc_iters, J0_over_J_star=float(J_mc[:, 0].mean()),
+        J_final_over_J_star=float(J_mc[:, -1].mean()), frac_dJ_negative=float(np.mean(dJ_mc < -1e-12)),
+        frac_dJ_above_bound=float(np.mean(dJ_mc >= np.asarray(res_mc.bound) - 1e-9)))
+    with open(os.path.join(args.out, "cpi.json"), "w") as f:
+        json.dump({**_provenance(argv), "args": vars(args), "seeds": args.seeds, "columns": cols, "rows": record,
+                   "monte_carlo": monte_carlo, "hardware": hw}, f, indent=1)
 
     plt = common.pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))
