@@ -1,0 +1,220 @@
+"""``make results``: every ``docs/results/<study>.md`` is current, deterministic and rendered from JSON.
+
+The pages are rendered by ``benchmarks/results.py`` (standard library only), loaded here by path.
+Checks: the committed pages equal a fresh render (each able to fail: a planted stale page, a
+missing page and an edited JSON are each caught); rendering twice gives the same bytes; a page's
+tables and header come from the JSON files (tiny fixtures with known numbers; an empty folder
+gives pages with no table at all, so no number is typed into the renderer; every number of the
+committed tables moves when the JSON numbers move); the scripts record their command and commit.
+"""
+import json
+import os
+import re
+import shutil
+import subprocess
+
+import pytest
+
+from experiment_scripts import ROOT, load_experiment, load_module
+
+results = load_module("pgjax_results", os.path.join(ROOT, "benchmarks", "results.py"))
+DOCS = os.path.join(ROOT, "docs", "results")
+PAGES = [page for page, *_ in results.STUDIES]
+
+HW = {"cpu_model": "Fixture CPU", "cpu_count": 3, "affinity": [0, 1, 2], "loadavg": [0.25, 0.5, 0.75],
+      "jax_devices": ["cpu:0"], "XLA_FLAGS": "", "versions": {"python": "3.11.7", "jax": "0.10.2"},
+      "machine_speed": {"mjx_inverted_pendulum_steps_per_s": 102000.0, "speed_factor": 1.5, "batch": 512,
+                        "steps": 100, "seconds": 9.0}}
+COMMIT = "0123456789abcdef0123456789abcdef01234567"
+
+
+def _write(root, rel, obj):
+    path = os.path.join(root, rel)
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    with open(path, "w") as f:
+        json.dump(obj, f)
+
+
+def _rows(text, title_start):
+    """The data rows of the first table after the line starting with ``title_start``."""
+    lines = text.splitlines()
+    i = next(k for k, line in enumerate(lines) if line.startswith(title_start))
+    j = next(k for k in range(i, len(lines)) if lines[k].startswith("|---"))
+    out = []
+    for line in lines[j + 1:]:
+        if not line.startswith("|"):
+            break
+        out.append([c.strip() for c in line.strip("|").split(" | ")])
+    return out
+
+
+# --- the committed pages -----------------------------------------------------------------------
+
+def test_committed_pages_are_current():
+    assert results.stale(DOCS) == [], "run `make results` and commit docs/results/*.md"
+    for page in PAGES:
+        assert os.path.exists(os.path.join(DOCS, page))
+
+
+def test_rendering_twice_gives_identical_files(tmp_path):
+    first = results.render(DOCS)
+    assert results.render(DOCS) == first
+    root = tmp_path / "results"
+    shutil.copytree(DOCS, root, ignore=shutil.ignore_patterns("*.md", "*.png"))
+    results.write(str(root))
+    written = {p: (root / p).read_bytes() for p in PAGES}
+    assert results.write(str(root)) == []
+    assert {p: (root / p).read_bytes() for p in PAGES} == written
+
+
+def test_a_stale_or_missing_page_is_caught(tmp_path):
+    root = tmp_path / "results"
+    _write(str(root), "compile/x.json", {"results": {"mjx cold": {"process_s": 10.0, "compile_s": 5.0,
+                                                                  "initial_eval_s": 1.0, "run_s": 2.0}}})
+    results.write(str(root))
+    assert results.stale(str(root)) == []
+    assert results.main(["--check", "--root", str(root)]) == 0
+    page = root / "compile-time.md"
+    page.write_text(page.read_text().replace("10.0", "9.0"))          # a number edited by hand
+    assert results.stale(str(root)) == ["compile-time.md"]
+    assert results.main(["--check", "--root", str(root)]) == 1
+    results.write(str(root))
+    (root / "tetris.md").unlink()
+    assert results.stale(str(root)) == ["tetris.md"]
+    results.write(str(root))
+    _write(str(root), "compile/x.json", {"results": {"mjx cold": {"process_s": 11.0, "compile_s": 5.0,
+                                                                  "initial_eval_s": 1.0, "run_s": 2.0}}})
+    assert results.stale(str(root)) == ["compile-time.md"]          # a new run, the page not rerendered
+
+
+# --- numbers come from the JSON -------------------------------------------------------------------
+
+def test_an_empty_results_folder_gives_pages_without_numbers(tmp_path):
+    pages = results.render(str(tmp_path))
+    assert sorted(pages) == sorted(PAGES)
+    for page, text in pages.items():
+        assert "|---" not in text, page
+        assert "No recorded run" in text, page
+        for field in ("Commit", "Command", "Machine"):
+            assert f"- **{field}:** no recorded run" in text, page
+
+
+def test_locomotion_page_from_a_fixture(tmp_path):
+    root = str(tmp_path)
+    side = dict(seeds=3, finite_seeds=2, final_mean=1234.4, final_std=56.2, best_mean=1500.0, best_std=7.0,
+                env_steps=3010561, wall_s=333.3, train_steps_per_s=22222.2, compile_s=12.34, steps_to_goal=123456,
+                wall_to_goal=77.7, wall_to_brax_final=44.4, wall_ratio_to_brax=0.25, goal=900.0)
+    rec = {"commit": COMMIT, "dirty": False, "command": "python benchmarks/locomotion.py --summary", "hardware": HW}
+    _write(root, "locomotion/summary.json", {"envs": {"hopper": {"pgjax_ppo": side}}, **rec})
+    _write(root, "locomotion/hopper-pgjax_ppo-seed0.json", {
+        "env": "hopper", "side": "pgjax_ppo", "seed": 0, "train_steps_per_s": 35876.3, **rec,
+        "curve": [{"env_steps": 0, "eval_return": 447.7}, {"env_steps": 1, "eval_return": 1999.6},
+                  {"env_steps": 2, "eval_return": 952.0}]})
+    text = results.render(root)["locomotion.md"]
+    assert "- **Commit:** `0123456789ab`" in text
+    assert "- **Command:** `python benchmarks/locomotion.py --summary`" in text
+    assert ("- **Machine:** Fixture CPU, 3 CPUs (affinity [0, 1, 2]); devices cpu:0; load average "
+            "[0.25, 0.5, 0.75] at start; machine speed 1.50 (bare MJX inverted_pendulum at B = 512: "
+            "102,000 steps/s); python 3.11.7 jax 0.10.2") in text
+    assert _rows(text, "## hopper (goal 900)") == [[
+        "pgjax_ppo", "2/3", "1,234 ± 56", "1,500 ± 7", "3,010,561", "333", "22,222", "12.3", "123,456", "78",
+        "44", "0.25"]]
+    assert _rows(text, "## Runs") == [["hopper", "pgjax_ppo", "0", "952", "2,000", "35,876", "[0.25, 0.5, 0.75]"]]
+
+
+def test_unrecorded_fields_say_so(tmp_path):
+    root = str(tmp_path)
+    _write(root, "seed_sweep/seed_sweep.json", {"hardware": HW, "rows": [dict(
+        num_envs=16, seq_s=6.004, vmap_s=3.51, speedup=1.71, goal=2.0, goal_met=False, grouped_s=None,
+        seq_train_steps_per_s=1000.0, vmap_train_steps_per_s=2000.0, compile_seq_s=10.0, compile_vmap_s=12.0,
+        max_abs_param_diff=3e-7, bare_steps_per_s=71700.0, bare_steps_per_s_vmapped=69900.0)]})
+    _write(root, "diagnostics/a/diagnostics.json", {"env": "tabular", "gamma": 0.9, "batches": 200, "ns": [2, 4],
+                                                    "seed": 0, "cosine_target": 0.9, "versions": {"jax": "0.10.2"},
+                                                    "rows": []})
+    pages = results.render(root)
+    text = pages["seed-sweep.md"]
+    assert "- **Commit:** not recorded" in text and "- **Command:** not recorded" in text
+    assert "- **Machine:** Fixture CPU" in text
+    assert _rows(text, "## `seed_sweep/seed_sweep.json`") == [[
+        "16", "6.00", "3.51", "1.71×", "≥ 2×: not met", "–", "1,000 → 2,000", "10.0 / 12.0", "3.0e-07",
+        "71,700 → 69,900"]]
+    assert "No recorded run: `benchmarks/sweep_hang_repro.py`" in text
+    assert "- **Machine:** not recorded (versions: jax 0.10.2)" in pages["diagnostics.md"]
+
+
+def _perturb(x):
+    if isinstance(x, bool) or x is None or isinstance(x, str):
+        return x
+    if isinstance(x, int):
+        return x + 7
+    if isinstance(x, float):
+        return x * 1.37 + 0.11
+    if isinstance(x, list):
+        return [_perturb(v) for v in x]
+    return {k: _perturb(v) for k, v in x.items()}
+
+
+def test_every_table_number_moves_with_the_json(tmp_path):
+    """Each table row of the committed pages that shows a number changes when every number in the
+    JSON (and CSV) files changes: no row's numbers are typed into the renderer."""
+    root = tmp_path / "results"
+    shutil.copytree(DOCS, root, ignore=shutil.ignore_patterns("*.md", "*.png"))
+    for dirpath, _, files in os.walk(root):
+        for name in files:
+            path = os.path.join(dirpath, name)
+            if name.endswith(".json"):
+                with open(path) as f:
+                    obj = json.load(f)
+                with open(path, "w") as f:
+                    json.dump(_perturb(obj), f)
+            elif name.endswith(".csv"):
+                with open(path) as f:
+                    lines = f.read().splitlines()
+                bump = lambda m: repr(float(m.group(0)) * 1.37 + 0.11)
+                with open(path, "w") as f:
+                    f.write("\n".join([lines[0]] + [re.sub(r"-?\d+\.\d+", bump, line) for line in lines[1:]]))
+    before, after = results.render(DOCS), results.render(str(root))
+    for page in PAGES:
+        moved = set(after[page].splitlines())
+        lines = before[page].splitlines()
+        for k, line in enumerate(lines):
+            is_row = line.startswith("| ") and k + 1 < len(lines) and not lines[k + 1].startswith("|---")
+            if is_row and re.search(r"\d", re.sub(r"`[^`]*`", "", line)):  # digits outside file names
+                assert line not in moved, (page, line)
+
+
+# --- the scripts record their command and commit --------------------------------------------------
+
+def test_provenance_names_the_command_and_commit():
+    rec = results.provenance(os.path.join(ROOT, "benchmarks", "seed_sweep.py"), ["--repeats", "3", "--out", "a b"])
+    assert rec["command"] == "python benchmarks/seed_sweep.py --repeats 3 --out 'a b'"
+    head = subprocess.run(["git", "-C", ROOT, "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode == 0:
+        assert rec["commit"] == head.stdout.strip() and isinstance(rec["dirty"], bool)
+    else:  # not a git checkout: nothing is invented
+        assert rec["commit"] is None
+
+
+def test_each_json_writer_records_its_provenance():
+    writers = ["benchmarks/seed_sweep.py", "benchmarks/tetris.py", "benchmarks/compile_time.py",
+               "benchmarks/vs_brax_ppo.py", "benchmarks/backends.py", "benchmarks/fisher.py",
+               "experiments/cpi.py", "experiments/cpi_tetris.py"]
+    for rel in writers:
+        src = open(os.path.join(ROOT, rel)).read()
+        dumps = src.count("json.dump(")
+        assert dumps and src.count("provenance(") >= dumps, rel
+
+
+@pytest.mark.long  # runs experiments/cpi.py --fast (≈ 15-30 s on 2 cores); the check above is static
+def test_cpi_json_renders_its_page(tmp_path):
+    out = tmp_path / "cpi"
+    load_experiment("cpi").main(["--fast", "--out", str(out)])
+    rec = json.loads((out / "cpi.json").read_text())
+    assert rec["command"] == f"python experiments/cpi.py --fast --out {out}"
+    text = results.render(str(tmp_path))["cpi.md"]
+    assert f"- **Command:** `{rec['command']}`" in text
+    first = rec["rows"][0]
+    assert _rows(text, "### `cpi/cpi.json`")[0] == (
+        [f"{first['alpha']:.2f}"] + [f"{x:.4f}" for x in first["J_over_J_star"]]
+        + [f"{first['frac_dJ_negative']:.2f}", f"{first['std_J_second_half']:.4f}",
+           f"{first['frac_dJ_above_bound']:.2f}"])
