@@ -90,9 +90,10 @@ def point(d: dict) -> str:
     return " ".join(f"{k}={v}" for k, v in d.items()) or "preset"
 
 
-def machine(rec: dict) -> str:
+def machine(rec: dict, per_run: bool = True) -> str:
     """One line of a JSON's hardware record; "not recorded" where it has none (its package
-    versions, where recorded without a hardware record, are named)."""
+    versions, where recorded without a hardware record, are named). ``per_run=False`` leaves out
+    the load average and the machine-speed calibration, which every run measures anew."""
     hw = rec.get("hardware")
     if not isinstance(hw, dict):
         v = rec.get("versions")
@@ -103,12 +104,13 @@ def machine(rec: dict) -> str:
              + (f" (affinity {hw['affinity']})" if hw.get("affinity") is not None else "")]
     if hw.get("jax_devices"):
         parts.append("devices " + ", ".join(hw["jax_devices"]))
-    if hw.get("loadavg") is not None:
-        parts.append(f"load average {hw['loadavg']} at start")
-    speed = hw.get("machine_speed")
-    parts.append(f"machine speed {speed['speed_factor']:.2f} (bare MJX inverted_pendulum at B = "
-                 f"{speed['batch']}: {speed['mjx_inverted_pendulum_steps_per_s']:,.0f} steps/s)"
-                 if isinstance(speed, dict) else "machine speed not measured")
+    if per_run:
+        if hw.get("loadavg") is not None:
+            parts.append(f"load average {hw['loadavg']} at start")
+        speed = hw.get("machine_speed")
+        parts.append(f"machine speed {speed['speed_factor']:.2f} (bare MJX inverted_pendulum at B = "
+                     f"{speed['batch']}: {speed['mjx_inverted_pendulum_steps_per_s']:,.0f} steps/s)"
+                     if isinstance(speed, dict) else "machine speed not measured")
     v = hw.get("versions") or {}
     vers = " ".join(f"{k} {v[k]}" for k in ("python", "jax", "jaxlib", "brax", "mujoco-mjx", "optax", "numpy")
                     if v.get(k))
@@ -136,7 +138,8 @@ def command(rec: dict) -> str:
 
 def header(sources) -> list:
     """The page's commit, command and machine: the one value all its files share, else a pointer
-    to the per-file list; "no recorded run" where the page has no file."""
+    to the per-file list; "no recorded run" where the page has no file. Files that differ only in
+    their load average or speed calibration name their machine once (up to three machines, counted)."""
     lines = []
     for label, field in (("Commit", commit), ("Command", command), ("Machine", machine)):
         values = sorted({field(rec) for _, rec in sources})
@@ -144,16 +147,33 @@ def header(sources) -> list:
             text = NO_RUN
         elif len(values) == 1:
             text = values[0]
+        elif field is machine and len(stable := _counts(machine(rec, per_run=False) for _, rec in sources)) <= 3:
+            text = (f"{stable[0][0]}; load average and machine speed per file (see Sources)" if len(stable) == 1
+                    else "".join(f"{n} files: {m}. " for m, n in stable)
+                    + "Load average and machine speed per file (see Sources)")
         else:
             text = f"varies by file ({len(values)} values; see Sources)"
         lines.append(f"- **{label}:** {text}")
     return lines
 
 
+def _counts(values) -> list:
+    """``[(value, how many times)]``, most frequent first (ties in sorted order)."""
+    counts = {}
+    for v in values:
+        counts[v] = counts.get(v, 0) + 1
+    return sorted(counts.items(), key=lambda kv: (-kv[1], kv[0]))
+
+
+def link(name: str) -> str:
+    """A markdown link to a cited file, relative to the page (the pages sit in the results folder)."""
+    return f"[`{name}`]({name})"
+
+
 def sources_section(sources) -> list:
     if not sources:
         return []
-    rows = [(f"`{name}`", commit(rec), command(rec), machine(rec)) for name, rec in sources]
+    rows = [(link(name), commit(rec), command(rec), machine(rec)) for name, rec in sources]
     return ["## Sources", "", table(["file", "commit", "command", "machine"], rows), ""]
 
 
@@ -364,9 +384,9 @@ def cpi(root):
                            [(num(mc.get("alpha"), ".2f"), num(mc.get("iters")), num(mc.get("J0_over_J_star"), ".4f"),
                              num(mc.get("J_final_over_J_star"), ".4f"), num(mc.get("frac_dJ_negative"), ".2f"),
                              num(mc.get("frac_dJ_above_bound"), ".2f"))]), ""]
+        body += figure(root, os.path.splitext(name)[0] + ".png", "CPI vs API on random MDPs")
     if not tab:
         body += no_run("python experiments/cpi.py --out docs/results/cpi")
-    body += figure(root, "../figures/cpi_tabular.png", "CPI vs API on random MDPs")
     body += ["## Tetris (`experiments/cpi_tetris.py`)", ""]
     for name, s in tet:
         alphas, J, evals = s.get("alphas", []), s.get("J", []), s.get("evals", [])
@@ -450,7 +470,7 @@ def throughput(root):
     if not backends:
         body += no_run("python benchmarks/backends.py --json docs/results/backends.json")
     body += ["## One training iteration: rollout, update, eval (`benchmarks/profile_iteration.py`)", ""]
-    rows = [(f"`{name}`", s.get("env"), s.get("method"), (s.get("settings") or {}).get("backend"),
+    rows = [(link(name), s.get("env"), s.get("method"), (s.get("settings") or {}).get("backend"),
              num(s.get("bare_scan_steps_per_s")), num(s.get("rollout_steps_per_s")), num(s.get("train_steps_per_s")),
              num(s.get("ratio_train_to_bare"), ".2f"), num(s.get("rollout_s"), ".3f"), num(s.get("update_s"), ".3f"),
              num(s.get("iteration_s"), ".3f"), num(s.get("eval_share_of_chunk"), ".2f")) for name, s in profiles]
@@ -462,7 +482,7 @@ def throughput(root):
     for name, r in runs:
         final, _ = curve_stats(r)
         compile_s = r.get("compile_s")
-        rows.append((f"`{name}`", r.get("env"), r.get("side"), r.get("backend") or (r.get("settings") or {}).get(
+        rows.append((link(name), r.get("env"), r.get("side"), r.get("backend") or (r.get("settings") or {}).get(
             "backend"), num(r.get("env_steps") or ((r.get("curve") or [{}])[-1]).get("env_steps")),
             num(r.get("train_steps_per_s")), num(compile_s, ".1f"), num(final)))
     body += [table(["file", "env", "side", "backend", "env steps", "train env steps/s", "compile (s)", "final eval"],
@@ -502,19 +522,22 @@ def tune(root):
         base = os.path.splitext(name)[0]
         tables = sorted(glob.glob(os.path.join(root, base + "-*.csv")))
         body += [f"### `{name}`: {s.get('env')} / {', '.join(s.get('methods', []))}, {num(s.get('seeds'))} seeds × "
-                 f"{num(s.get('steps'))} env steps, points {', '.join(point(p) for p in s.get('points', []))}", ""]
+                 f"{num(s.get('steps'))} env steps", ""]
         for path in tables:
             rows = _csv_rows(path)
             if not rows:
                 continue
             keys = list(rows[0])
             swept = keys[keys.index("config") + 1:keys.index("seeds")] if "config" in keys and "seeds" in keys else []
-            out = [[r.get("method"), *(r[k] for k in swept), f"{r.get('finite_seeds')}/{r.get('seeds')}",
-                    num(_float(r.get("final_mean"))), f"{num(_float(r.get('final_mean_lo')))} – "
-                    f"{num(_float(r.get('final_mean_hi')))}", num(_float(r.get("best_mean"))),
-                    num(_float(r.get("wall_s")))] for r in rows]
-            body += [f"`{os.path.relpath(path, root)}`", "", table(["method", *swept, "finite seeds", "final mean",
-                                                                    "its interval", "best mean", "wall (s)"], out), ""]
+            # an empty cell is a setting the point leaves at its preset value
+            out = [[r.get("method"), point({k: r[k] for k in swept if r.get(k)}),
+                    f"{r.get('finite_seeds')}/{r.get('seeds')}", num(_float(r.get("final_mean"))),
+                    f"{num(_float(r.get('final_mean_lo')))} – {num(_float(r.get('final_mean_hi')))}",
+                    num(_float(r.get("best_mean"))), num(_float(r.get("wall_s")))] for r in rows]
+            rel = os.path.relpath(path, root).replace(os.sep, "/")
+            body += [f"{link(rel)}, swept: {', '.join(swept) or 'nothing'}", "",
+                     table(["method", "point", "finite seeds", "final mean", "its 95% bootstrap interval",
+                            "best mean", "wall of the runs that trained it (s)"], out), ""]
     if tuned:
         body += ["## Tuning runs (`experiments/tune.py`)", ""]
     for name, s in tuned:
@@ -530,7 +553,7 @@ def tune(root):
         rows = []
         for name, r in singles:
             final, best = curve_stats(r)
-            rows.append((f"`{name}`", r.get("env"), r.get("side"), r.get("seed"), num(final), num(best),
+            rows.append((link(name), r.get("env"), r.get("side"), r.get("seed"), num(final), num(best),
                          num(r.get("train_steps_per_s"))))
         body += ["## Single runs kept for comparison", "",
                  table(["file", "env", "side", "seed", "final eval", "best eval", "train env steps/s"], rows), ""]
