@@ -7,6 +7,7 @@ tables and header come from the JSON files (tiny fixtures with known numbers; an
 gives pages with no table at all, so no number is typed into the renderer; every number of the
 committed tables moves when the JSON numbers move); the scripts record their command and commit.
 """
+import glob
 import json
 import os
 import re
@@ -143,22 +144,53 @@ def test_unrecorded_fields_say_so(tmp_path):
 
 
 def _perturb(x):
-    if isinstance(x, bool) or x is None or isinstance(x, str):
+    """Every number in a JSON value moved, those written inside strings too (``"batch_arg": "4"``,
+    a grid ``"lr=3e-4,1e-3"``) and in keys that name a case (``"spring epochs 8"``); identifier keys
+    (field names, env names) stay, so the renderer finds the same fields."""
+    if isinstance(x, str):
+        return re.sub(r"\d+", lambda m: str(int(m.group(0)) + 7), x)
+    if isinstance(x, bool) or x is None:
         return x
     if isinstance(x, int):
         return x + 7
     if isinstance(x, float):
-        return x * 1.37 + 0.11
+        return x * 1.37 + 1.11
     if isinstance(x, list):
         return [_perturb(v) for v in x]
-    return {k: _perturb(v) for k, v in x.items()}
+    return {(k if k.isidentifier() else _perturb(k)): _perturb(v) for k, v in x.items()}
 
 
-def test_every_table_number_moves_with_the_json(tmp_path):
-    """Each table row of the committed pages that shows a number changes when every number in the
-    JSON (and CSV) files changes: no row's numbers are typed into the renderer."""
-    root = tmp_path / "results"
-    shutil.copytree(DOCS, root, ignore=shutil.ignore_patterns("*.md", "*.png"))
+# A number on a page: digits not inside a word, a version (``3.11.7``) or a device name (``cpu:0``).
+NUMBER = re.compile(r"(?<![\w.:])[-−]?\d[\d,]*(?:\.\d+)?(?:e[-+]?\d+)?(?![\w.])")
+
+
+def _numbers(line):
+    """The numbers of a page line outside code spans, link targets and images (file names,
+    commands and figure captions)."""
+    if line.startswith("!["):
+        return []
+    line = re.sub(r"\]\([^)]*\)", "]", re.sub(r"`[^`]*`", "", line))
+    return NUMBER.findall(line)
+
+
+def _bump(m):
+    """A number of a CSV cell moved as ``_perturb`` moves a JSON number."""
+    text = m.group(0)
+    return str(int(text) + 7) if re.fullmatch(r"-?\d+", text) else repr(float(text) * 1.37 + 1.11)
+
+
+def _copy(tmp_path, pages=True):
+    """A copy of the committed results folder (its pages too where ``pages``), beside the figures
+    the pages link (``../figures``), so a render of it is the render of the committed one."""
+    root = tmp_path / "docs" / "results"
+    shutil.copytree(DOCS, root, ignore=None if pages else shutil.ignore_patterns("*.md"))
+    (tmp_path / "docs" / "figures").symlink_to(os.path.join(os.path.dirname(DOCS), "figures"))
+    return root
+
+
+def _perturbed_copy(tmp_path):
+    """The committed results folder with every number of its JSON and CSV files moved."""
+    root = _copy(tmp_path, pages=False)
     for dirpath, _, files in os.walk(root):
         for name in files:
             path = os.path.join(dirpath, name)
@@ -170,17 +202,130 @@ def test_every_table_number_moves_with_the_json(tmp_path):
             elif name.endswith(".csv"):
                 with open(path) as f:
                     lines = f.read().splitlines()
-                bump = lambda m: repr(float(m.group(0)) * 1.37 + 0.11)
                 with open(path, "w") as f:
-                    f.write("\n".join([lines[0]] + [re.sub(r"-?\d+\.\d+", bump, line) for line in lines[1:]]))
-    before, after = results.render(DOCS), results.render(str(root))
+                    f.write("\n".join([lines[0]] + [re.sub(r"-?\d+(\.\d+)?(e[-+]?\d+)?", _bump, line)
+                                                     for line in lines[1:]]))
+    return root
+
+
+# Numbers a page shows that are counts of files, not values in them.
+COUNTS = re.compile(r"^- \*\*Machine:\*\* \d+ files: |^- \*\*\w+:\*\* varies by file")
+
+
+def test_every_number_on_a_page_comes_from_its_json(tmp_path):
+    """Move every number in the JSON (and CSV) files: each number a committed page shows moves
+    with them, at the same place on the same line, so none is typed into the renderer. The fixed
+    parts are the title, the one sentence per study and the table headers."""
+    before, after = results.render(DOCS), results.render(str(_perturbed_copy(tmp_path)))
+    fixed = {title for _, title, _, _ in results.STUDIES} | {what for _, _, what, _ in results.STUDIES}
+    checked = 0
     for page in PAGES:
-        moved = set(after[page].splitlines())
-        lines = before[page].splitlines()
-        for k, line in enumerate(lines):
-            is_row = line.startswith("| ") and k + 1 < len(lines) and not lines[k + 1].startswith("|---")
-            if is_row and re.search(r"\d", re.sub(r"`[^`]*`", "", line)):  # digits outside file names
-                assert line not in moved, (page, line)
+        old, new = before[page].splitlines(), after[page].splitlines()
+        assert len(old) == len(new), page
+        for k, (a, b) in enumerate(zip(old, new)):
+            is_table_header = k + 1 < len(old) and old[k + 1].startswith("|---")
+            if is_table_header or a.lstrip("# ") in fixed or a == results.GENERATED:
+                continue
+            xs, ys = _numbers(a), _numbers(b)
+            if COUNTS.match(a):              # "31 files: …": the counts stay, the hardware moves
+                assert a != b, (page, a)
+                continue
+            assert len(xs) == len(ys), (page, a, b)
+            for x, y in zip(xs, ys):
+                assert x != y, (page, a, x)
+                checked += 1
+    assert checked > 1000
+
+
+def test_an_edited_json_value_or_a_deleted_record_field_is_caught(tmp_path):
+    """Planted defects in a copy of the committed results: a changed number and a deleted
+    ``command`` field each leave exactly their page stale, and the rerender shows the defect."""
+    root = _copy(tmp_path)
+    assert results.stale(str(root)) == []
+    summary = root / "locomotion" / "summary.json"
+    obj = json.loads(summary.read_text())
+    side = obj["envs"]["hopper"]["pgjax_ppo"]
+    side["final_mean"] += 100.0
+    summary.write_text(json.dumps(obj))
+    assert results.stale(str(root)) == ["locomotion.md"]
+    results.write(str(root))
+    row = next(r for r in _rows((root / "locomotion.md").read_text(), "## hopper") if r[0] == "pgjax_ppo")
+    assert row[2] == results.pm(side["final_mean"], side["final_std"])
+
+    cpi = root / "cpi" / "cpi.json"
+    obj = json.loads(cpi.read_text())
+    del obj["command"]
+    cpi.write_text(json.dumps(obj))
+    assert results.stale(str(root)) == ["cpi.md"]
+    results.write(str(root))
+    assert _header((root / "cpi.md").read_text())["Command"] == "not recorded"
+
+
+# --- every page: header, links, coverage, no journal ---------------------------------------------
+
+HEADER = re.compile(r"^- \*\*(Commit|Command|Machine):\*\* (.+)$")
+
+
+def _header(text):
+    """``{field: value}`` of the page's header bullets (the block after the study sentence)."""
+    fields = {}
+    for line in text.splitlines():
+        m = HEADER.match(line)
+        if m:
+            assert m.group(1) not in fields, f"{m.group(1)} twice"
+            fields[m.group(1)] = m.group(2)
+    return fields
+
+
+def _header_ok(text):
+    lines = text.splitlines()
+    return (lines[0].startswith("# ") and lines[2] == results.GENERATED
+            and [HEADER.match(line) and HEADER.match(line).group(1) for line in lines[6:9]]
+            == ["Commit", "Command", "Machine"] and all(v.strip() for v in _header(text).values()))
+
+
+def test_each_page_is_headed_by_commit_command_and_machine():
+    for page in PAGES:
+        text = open(os.path.join(DOCS, page), encoding="utf-8").read()
+        assert _header_ok(text), page
+        planted = "\n".join(line for line in text.splitlines() if not line.startswith("- **Command:**"))
+        assert not _header_ok(planted), page                        # a deleted header field is caught
+        assert not _header_ok(text.replace(text.splitlines()[8], "- **Machine:** "))   # so is an empty one
+
+
+def test_each_page_links_the_files_it_cites():
+    for page, _, _, fn in results.STUDIES:
+        text = open(os.path.join(DOCS, page), encoding="utf-8").read()
+        sources, _ = fn(DOCS)
+        for name, _ in sources:
+            assert f"[`{name}`]({name})" in text, (page, name)
+        for target in re.findall(r"\]\(([^)]+)\)", text):
+            assert os.path.exists(os.path.normpath(os.path.join(DOCS, target))), (page, target)
+
+
+def test_every_study_of_the_redesign_has_a_page():
+    studies = {"locomotion": "locomotion.md", "vs Brax PPO": "vs-brax-ppo.md", "sweeps": "sweeps.md",
+               "seed sweep": "seed-sweep.md", "XLA:CPU hang": "seed-sweep.md", "Tetris": "tetris.md",
+               "CPI": "cpi.md", "compile time": "compile-time.md", "diagnostics": "diagnostics.md"}
+    assert set(studies.values()) <= set(PAGES)
+    assert "XLA:CPU hang" in open(os.path.join(DOCS, "seed-sweep.md"), encoding="utf-8").read()
+    assert sorted(glob.glob(os.path.join(DOCS, "*.md"))) == sorted(os.path.join(DOCS, p) for p in PAGES)
+
+
+DATE = re.compile(r"\b(19|20)\d\d-\d\d-\d\d\b|\b\d\d?:\d\d(:\d\d)? ?(UTC|GMT)\b|\b(Jan|Feb|Mar|Apr|May|Jun|Jul|Aug|"
+                  r"Sep|Oct|Nov|Dec)[a-z]* \d{1,2}\b|\b(today|yesterday|tonight|I stopped|where I)\b", re.I)
+
+
+def test_pages_carry_no_journal_prose_or_dates():
+    """A page is its header, headings, tables, figures and links, and its one sentence: no other
+    prose line, and no date anywhere."""
+    fixed = {what for _, _, what, _ in results.STUDIES} | {results.GENERATED}
+    for page in PAGES:
+        text = open(os.path.join(DOCS, page), encoding="utf-8").read()
+        assert not DATE.search(text), (page, DATE.search(text).group(0))
+        for line in text.splitlines():
+            assert (not line or line in fixed or line.startswith(("#", "|", "- **", "![", "[`", "No recorded run",
+                                                                   "Jumanji: "))), (page, line)
 
 
 # --- the scripts record their command and commit --------------------------------------------------
