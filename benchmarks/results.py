@@ -505,9 +505,23 @@ def throughput(root):
     return backends + profiles + runs + fisher, body
 
 
-def _csv_rows(path):
+def _sweep_table(root, path) -> list:
+    """The table of one ``pgjax sweep`` CSV: a row per config, its point named by the settings it
+    sets (an empty cell leaves a setting at its preset value)."""
     with open(path, newline="") as f:
-        return list(csv.DictReader(f))
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return []
+    keys = list(rows[0])
+    swept = keys[keys.index("config") + 1:keys.index("seeds")] if "config" in keys and "seeds" in keys else []
+    out = [[r.get("method"), point({k: r[k] for k in swept if r.get(k)}),
+            f"{r.get('finite_seeds')}/{r.get('seeds')}", num(_float(r.get("final_mean"))),
+            f"{num(_float(r.get('final_mean_lo')))} – {num(_float(r.get('final_mean_hi')))}",
+            num(_float(r.get("best_mean"))), num(_float(r.get("wall_s")))] for r in rows]
+    rel = os.path.relpath(path, root).replace(os.sep, "/")
+    return [f"{link(rel)}, swept: {', '.join(swept) or 'nothing'}", "",
+            table(["method", "point", "finite seeds", "final mean", "its 95% bootstrap interval", "best mean",
+                   "wall of the runs that trained it (s)"], out), ""]
 
 
 def tune(root):
@@ -518,26 +532,20 @@ def tune(root):
     singles = [(n, s) for n, s in files if "curve" in s]
     if specs:
         body += ["## Sweeps (`pgjax sweep`; results in the CSV beside each spec)", ""]
+    claimed = set()
     for name, s in specs:
         base = os.path.splitext(name)[0]
         tables = sorted(glob.glob(os.path.join(root, base + "-*.csv")))
+        claimed.update(tables)
         body += [f"### `{name}`: {s.get('env')} / {', '.join(s.get('methods', []))}, {num(s.get('seeds'))} seeds × "
                  f"{num(s.get('steps'))} env steps", ""]
         for path in tables:
-            rows = _csv_rows(path)
-            if not rows:
-                continue
-            keys = list(rows[0])
-            swept = keys[keys.index("config") + 1:keys.index("seeds")] if "config" in keys and "seeds" in keys else []
-            # an empty cell is a setting the point leaves at its preset value
-            out = [[r.get("method"), point({k: r[k] for k in swept if r.get(k)}),
-                    f"{r.get('finite_seeds')}/{r.get('seeds')}", num(_float(r.get("final_mean"))),
-                    f"{num(_float(r.get('final_mean_lo')))} – {num(_float(r.get('final_mean_hi')))}",
-                    num(_float(r.get("best_mean"))), num(_float(r.get("wall_s")))] for r in rows]
-            rel = os.path.relpath(path, root).replace(os.sep, "/")
-            body += [f"{link(rel)}, swept: {', '.join(swept) or 'nothing'}", "",
-                     table(["method", "point", "finite seeds", "final mean", "its 95% bootstrap interval",
-                            "best mean", "wall of the runs that trained it (s)"], out), ""]
+            body += _sweep_table(root, path)
+    orphans = [p for p in sorted(glob.glob(os.path.join(root, "tune", "*.csv"))) if p not in claimed]
+    if orphans:
+        body += ["## Sweeps whose spec was not kept (the CSV alone)", ""]
+    for path in orphans:
+        body += _sweep_table(root, path)
     if tuned:
         body += ["## Tuning runs (`experiments/tune.py`)", ""]
     for name, s in tuned:

@@ -303,6 +303,18 @@ def test_each_page_links_the_files_it_cites():
             assert os.path.exists(os.path.normpath(os.path.join(DOCS, target))), (page, target)
 
 
+def test_every_recorded_file_is_shown_on_a_page():
+    """No JSON or CSV under docs/results is committed without a page that links it."""
+    linked = set()
+    for page in PAGES:
+        text = open(os.path.join(DOCS, page), encoding="utf-8").read()
+        linked.update(os.path.normpath(t) for t in re.findall(r"\]\(([^)]+)\)", text))
+    data = {os.path.relpath(os.path.join(d, n), DOCS) for d, _, names in os.walk(DOCS) for n in names
+            if n.endswith((".json", ".csv")) and not (n.endswith(".csv") and os.path.exists(
+                os.path.join(d, n[:-4] + ".json")))}                  # a CSV beside its JSON twin
+    assert sorted(data - linked) == []
+
+
 def test_every_study_of_the_redesign_has_a_page():
     studies = {"locomotion": "locomotion.md", "vs Brax PPO": "vs-brax-ppo.md", "sweeps": "sweeps.md",
                "seed sweep": "seed-sweep.md", "XLA:CPU hang": "seed-sweep.md", "Tetris": "tetris.md",
