@@ -3,8 +3,9 @@
 Each page is headed by the commit, the exact command and the machine record read from its JSON
 files (``"commit"``, ``"command"``, ``"hardware"``); a field a file lacks is printed as "not
 recorded", never filled in, and a study with no JSON file says "no recorded run". Every number
-on a page is formatted from a JSON (or, for the sweep tables of ``tune/``, the CSV beside it);
-the only fixed prose is one sentence per study on what it measures. Standard library only, so
+on a page is formatted from a JSON (or, for the sweep tables of ``tune/``, a sweep's CSV), and
+every file a page shows is linked from it; the only fixed prose is one sentence per study on what
+it measures. Standard library only, so
 it runs without pgjax and renders the same bytes from the same files.
 
     python benchmarks/results.py                 # (re)write docs/results/*.md

@@ -1,11 +1,13 @@
 """``make results``: every ``docs/results/<study>.md`` is current, deterministic and rendered from JSON.
 
 The pages are rendered by ``benchmarks/results.py`` (standard library only), loaded here by path.
-Checks: the committed pages equal a fresh render (each able to fail: a planted stale page, a
-missing page and an edited JSON are each caught); rendering twice gives the same bytes; a page's
-tables and header come from the JSON files (tiny fixtures with known numbers; an empty folder
-gives pages with no table at all, so no number is typed into the renderer; every number of the
-committed tables moves when the JSON numbers move); the scripts record their command and commit.
+Checks: the committed pages equal a fresh render, and planted defects are caught (a page edited by
+hand, a missing page, an edited JSON value, a deleted ``command`` or header field); rendering twice
+gives the same bytes; every number a page shows moves when the numbers of its JSON and CSV files
+move (so none is typed into the renderer), and tiny fixtures give known rows; each page is headed
+by commit, command and machine, links every file it cites, and carries no prose beyond its one
+sentence and no date; every study of the redesign has a page and every committed JSON/CSV is on
+one; the scripts record their command and commit.
 """
 import glob
 import json
