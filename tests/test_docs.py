@@ -211,8 +211,6 @@ def test_the_results_numbers_come_from_their_files():
         assert unsupported_numbers(headline, values) == [], f"{study}: numbers not in {data}"
 
 
-@pytest.mark.xfail(strict=False, reason="the Makefile's `results` target lands from the results branch; "
-                                        "drop this mark after merging it")
 def test_the_readme_make_targets_exist():
     named = set(re.findall(r"`?make ([a-z][\w-]*)", _read("README.md")))
     assert named >= {"demo", "test"}, "README.md must give the two set-up commands, make demo and make test"
