@@ -8,12 +8,23 @@ record (``pgjax.envs.wrappers``); the rollout batches it with ``jax.vmap``.
 """
 from __future__ import annotations
 
+import importlib
 from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 
+import jax
+import jax.numpy as jnp
+
+from pgjax.core.policies import (clip_to_box, gaussian_mlp_policy, gibbs, gibbs_policy, linear_gaussian_policy,
+                                 tanh_to_box)
 from pgjax.envs._quiet import import_mjx_quietly
+from pgjax.lecture.exact import finite_horizon_gradient
+from pgjax.lecture.lqr import LQRProblem, gaussian_policy_gradient
 
-import_mjx_quietly()  # before brax (imported by the wrappers) pulls in mujoco.mjx
+import_mjx_quietly()  # before brax pulls in mujoco.mjx
 
+from brax import envs as brax_envs  # noqa: E402
+
+from pgjax.envs.differentiable import differentiable as make_differentiable  # noqa: E402
 from pgjax.envs.wrappers import RecordNextObs, wrap_for_training  # noqa: E402
 
 BRAX_BACKENDS = ("mjx", "spring", "positional", "generalized")
@@ -54,13 +65,11 @@ class EnvSpec(NamedTuple):
 
 
 def _obs_shape(env):
-    import jax
     return jax.eval_shape(lambda k: env.reset(k).obs, jax.random.PRNGKey(0))
 
 
 def gibbs_for(env, hidden: Sequence[int] = ()):
     """Gibbs policy over the env's per-action features ``obs["features"] [A, d]`` (Eq. 11.4.4)."""
-    from pgjax.core.policies import gibbs_policy
     return gibbs_policy(_obs_shape(env)["features"].shape[-1]), None
 
 
@@ -71,7 +80,6 @@ sample clipped; ``tanh`` = a tanh-squashed Gaussian (the sample u recorded, tanh
 
 def box_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip", init_log_std: float = 0.0):
     """Gaussian MLP policy for Brax's [-1, 1] box, by ``squash`` (``SQUASHES``), log σ from ``init_log_std``."""
-    from pgjax.core.policies import clip_to_box, gaussian_mlp_policy, tanh_to_box
     if squash not in SQUASHES:
         raise ValueError(f"unknown squash {squash!r}; valid: {', '.join(SQUASHES)}")
     return (gaussian_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden),
@@ -82,25 +90,17 @@ def box_gaussian_for(env, hidden: Sequence[int] = (64, 64), squash: str = "clip"
 
 def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
     """u = Kx + σε from K = 0 (the LQR policy class, u = Kx as in §11.3)."""
-    import jax.numpy as jnp
-
-    from pgjax.core.policies import linear_gaussian_policy
     n = _obs_shape(env).shape[-1]
     return linear_gaussian_policy(jnp.zeros((env.action_size, n), jnp.float32), sigma), None
 
 
 def tabular_exact_gradient(env, theta, horizon: int, gamma):
     """∇J of the tabular MDP's finite-horizon objective at Gibbs weights θ (``pgjax.lecture.exact``)."""
-    from pgjax.lecture.exact import finite_horizon_gradient
     return finite_horizon_gradient(env.mdp, theta, horizon, gamma)
 
 
 def bandit_exact_gradient(env, theta, horizon: int, gamma):
     """∇J = Σ_a π(a) ∇log π(a) r(a) of the one-step bandit (§11.8's worked example; horizon 1)."""
-    import jax
-    import jax.numpy as jnp
-
-    from pgjax.core.policies import gibbs
     if horizon != 1:
         raise ValueError(f"the two-action bandit has episodes of one step, got horizon {horizon}")
     acts = jnp.arange(env.features.shape[0])
@@ -111,22 +111,17 @@ def bandit_exact_gradient(env, theta, horizon: int, gamma):
 
 def lqr_exact_gradient(env, params, horizon: int, gamma):
     """∇J of u = Kx + σε on the LQR env (``pgjax.lecture.lqr.gaussian_policy_gradient``, its noise W)."""
-    import jax.numpy as jnp
-
-    from pgjax.lecture import lqr
     W = env.noise_cov if env.noise_cov is not None else jnp.zeros_like(env.A)
-    problem = lqr.LQRProblem(env.A, env.B, env.Q, env.R, horizon, W=W)
-    return lqr.gaussian_policy_gradient(problem, params, env.sigma0, gamma)
+    problem = LQRProblem(env.A, env.B, env.Q, env.R, horizon, W=W)
+    return gaussian_policy_gradient(problem, params, env.sigma0, gamma)
 
 
 def _brax(name: str):
     def build(backend: str = "mjx", differentiable: bool = False, **kw):
-        from brax import envs as brax_envs
         if backend not in BRAX_BACKENDS:
             raise ValueError(f"unknown backend {backend!r}; valid backends: {', '.join(BRAX_BACKENDS)}")
         env = brax_envs.get_environment(name, backend=backend, **kw)
         if differentiable:
-            from pgjax.envs.differentiable import differentiable as make_differentiable
             env = make_differentiable(env)
         return env
     return build
@@ -135,7 +130,6 @@ def _brax(name: str):
 def _own(module: str, attr: str) -> Callable:
     """A constructor that imports ``pgjax.envs.<module>`` only when the env is built."""
     def build(**kw):
-        import importlib
         return getattr(importlib.import_module(f"pgjax.envs.{module}"), attr)(**kw)
     return build
 

@@ -20,8 +20,8 @@ def import_mjx_quietly() -> None:
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         try:
-            import mujoco.mjx  # noqa: F401
-            import mujoco.mjx.warp  # noqa: F401
+            import mujoco.mjx  # noqa: F401  (here, not at the top: its notice must go into the redirect)
+            import mujoco.mjx.warp  # noqa: F401  (here for the same reason)
         except ImportError:  # an mjx without the warp shim: nothing to hide
             pass
     for line in buf.getvalue().splitlines():

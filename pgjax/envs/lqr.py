@@ -20,6 +20,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
+from pgjax.lecture.lqr import double_integrator
+
 
 def _matrix(name, X, shape):
     X = np.asarray(X, np.float64)
@@ -47,7 +49,6 @@ class LQREnv(Env):
         if (A is None) != (B is None):
             raise ValueError("give both A and B, or neither (the double integrator)")
         if A is None:
-            from pgjax.lecture.lqr import double_integrator
             d = double_integrator()
             A, B = d.A, d.B
             Q, R, sigma0 = (d.Q if Q is None else Q), (d.R if R is None else R), \

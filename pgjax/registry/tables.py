@@ -6,11 +6,12 @@ from __future__ import annotations
 import re
 import sys
 
+from pgjax import envs
+from pgjax.registry import methods, presets
+
 
 def envs_table() -> str:
     """The README's env table, generated from ``pgjax.envs.ENVS``."""
-    from pgjax import envs
-    from pgjax.registry import methods
     rows = ["| `--env` | what | actions | policy | backends | refused methods |", "|---|---|---|---|---|---|"]
     for name, e in envs.ENVS.items():
         refused = [m for m in methods.METHODS if methods.refusal(m, name)]
@@ -20,8 +21,6 @@ def envs_table() -> str:
 
 
 def blocks() -> dict:
-    from pgjax.registry import methods
-    from pgjax.registry import presets
     return {"methods-table": methods.markdown_table(), "envs-table": envs_table(),
             "presets-table": presets.markdown_table(), "presets-by-method": presets.by_method_table()}
 

@@ -24,6 +24,7 @@ Nota & Thomas 2020, "Is the policy gradient a gradient?").
 from __future__ import annotations
 
 import math
+from statistics import NormalDist
 from typing import Dict, List, Optional, Sequence
 
 import jax
@@ -46,7 +47,6 @@ class DiagnosticsError(ValueError):
 
 
 def _normal_quantile(p: float) -> float:
-    from statistics import NormalDist
     return NormalDist().inv_cdf(p)
 
 
@@ -205,9 +205,9 @@ def label(row) -> str:
 
 def plot(rows, path: str, title: str = "") -> None:
     """Variance, cosine to ∇J and max |z| of the bias against N (log-log), one line per method."""
-    import matplotlib
+    import matplotlib  # deferred: matplotlib is heavy and only the figure needs it
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred with matplotlib, after choosing the Agg backend
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
     curves: Dict[str, list] = {}
     for r in rows:

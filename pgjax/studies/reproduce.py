@@ -9,9 +9,13 @@ hold`` or ``erratum`` (the lecture's statement is wrong as printed; the row says
 """
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import math
 import os
+import shutil
+import tempfile
 import time
 from typing import Callable, Dict, NamedTuple
 
@@ -19,6 +23,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
+
+from pgjax.core import estimators as est
+from pgjax.core import natural
+from pgjax.core.networks import mlp_apply, mlp_init
+from pgjax.core.policies import gibbs
+from pgjax.envs import bandit_exact_gradient, make
+from pgjax.lecture import backprop, cpi, ddp, exact, lqr
+from pgjax.studies import diagnostics, tetris_npg
 
 HOLDS, FAILS, ERRATUM = "holds", "does not hold", "erratum"
 
@@ -32,9 +44,9 @@ class Claim(NamedTuple):
 
 
 def _pyplot():
-    import matplotlib
+    import matplotlib  # deferred: matplotlib is heavy and only the figures need it
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred with matplotlib, after choosing the Agg backend
     return plt
 
 
@@ -48,8 +60,6 @@ def _verdict(ok: bool) -> str:
 
 def backprop_modules(fast: bool, out: str = "") -> dict:
     """The module sweep of Eqs. 11.2.1–11.2.3 (``pgjax.lecture.backprop.mlp_loss_and_grad``) vs ``jax.grad``."""
-    from pgjax.lecture import backprop
-    from pgjax.core.networks import mlp_init
     errs = []
     for seed in range(5 if fast else 50):
         k1, k2, k3 = jax.random.split(jax.random.PRNGKey(seed), 3)
@@ -75,7 +85,6 @@ def backprop_modules(fast: bool, out: str = "") -> dict:
 
 def lqr_open_loop_gradient(fast: bool, out: str = "") -> dict:
     """The adjoint (back-propagated) open-loop LQR gradient vs jax.grad and central differences."""
-    from pgjax.lecture import lqr
     with jax.enable_x64(True):
         s = lqr.double_integrator()
         T = 20
@@ -98,9 +107,7 @@ def lqr_open_loop_gradient(fast: bool, out: str = "") -> dict:
 def riccati_from_gradients(fast: bool, out: str = "") -> dict:
     """Gains from zeroing autodiff gradients of the cost-to-go equal the Riccati recursion; the
     recursion's fixed point is scipy's DARE solution."""
-    import scipy.linalg as sla
-
-    from pgjax.lecture import lqr
+    import scipy.linalg as sla  # deferred: scipy is heavy and only the independent references need it
     with jax.enable_x64(True):
         errs, dare = [], []
         for sys_ in (lqr.double_integrator(), lqr.random_stable_system(0), lqr.random_stable_system(1)):
@@ -122,7 +129,6 @@ def riccati_from_gradients(fast: bool, out: str = "") -> dict:
 # ---------------------------------------------------------------------------------------------
 
 def _rows(env, methods, ns, batches, **kw):
-    from pgjax.studies import diagnostics
     return {(diagnostics.label(r), r["N"]): r for r in diagnostics.diagnose(env, methods, ns, batches, **kw)}
 
 
@@ -157,7 +163,6 @@ def variance_ordering(fast: bool, out: str = "") -> dict:
 
 def worked_example(fast: bool, out: str = "") -> dict:
     """§11.8's two-action example: at θ = 1 the gradient is ≈ −20.79."""
-    from pgjax.envs import bandit_exact_gradient, make
     M = 2000 if fast else 20000
     r = _rows("two_action", ("reinforce",), (1,), M, policy_params=jnp.ones(1))["reinforce", 1]
     g = float(bandit_exact_gradient(make("two_action", episode_length=1).unwrapped, jnp.ones(1), 1, 1.0)[0])
@@ -170,7 +175,6 @@ def worked_example(fast: bool, out: str = "") -> dict:
 def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
     """With γ < 1 the common Σ_t ∇log π_t G_t is biased for ∇J_γ; weighting by γᵗ removes it."""
     M = 600 if fast else 3000
-    from pgjax.studies import diagnostics
     listed = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], (2, 8, 32), M, gamma=0.5)
     rows = {(diagnostics.label(r), r["N"]): r for r in listed}
     c, w = rows["reward_to_go", 8], rows["reward_to_go (γᵗ)", 8]
@@ -187,7 +191,6 @@ def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
 def _tabular_episode(mdp, theta, T: int, key):
     """One T-step episode of the Gibbs policy θ on ``mdp``, sampled from its tables:
     ``(s, a, r, s_next)`` ``[T]`` each and ``log_probs(θ') -> [T]`` along it."""
-    from pgjax.core.policies import gibbs
     S = mdp.p0.shape[0]
     k0, key = jax.random.split(key)
 
@@ -203,8 +206,6 @@ def _tabular_episode(mdp, theta, T: int, key):
 
 def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
     """Alg. 21 as printed: its Δ estimates ∇J / T, not ∇J."""
-    from pgjax.core import estimators as est
-    from pgjax.lecture import exact
     T, M = 10, (2000 if fast else 20000)
     mdp = exact.random_mdp(jax.random.PRNGKey(0))
     theta = jnp.zeros(mdp.features.shape[-1])
@@ -230,7 +231,6 @@ def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
 
 def kl_quadratic(fast: bool, out: str = "") -> dict:
     """KL(π_θ ‖ π_{θ+Δθ}) ≈ ½ΔθᵀFΔθ (the lecture's Eq. 11.10.9 omits the ½)."""
-    from pgjax.core import natural
     key = jax.random.PRNGKey(0)
     feats = jax.random.normal(key, (64, 5, 6))
     theta = 0.5 * jax.random.normal(jax.random.fold_in(key, 1), (6,))
@@ -265,8 +265,6 @@ def _quad_final(x):
 
 def ddp_linear_is_riccati(fast: bool, out: str = "") -> dict:
     """On a linear system with quadratic cost one iLQR (and DDP) iteration is the Riccati solution."""
-    from pgjax.lecture import ddp
-    from pgjax.lecture import lqr
     with jax.enable_x64(True):
         s = lqr.double_integrator()
         A, B = jnp.asarray(s.A), jnp.asarray(s.B)
@@ -305,9 +303,7 @@ def _upright(x):
 
 def ddp_pendulum(fast: bool, out: str = "") -> dict:
     """iLQR and DDP swing a pendulum up and reach the optimum of an independent solver."""
-    from scipy.optimize import minimize
-
-    from pgjax.lecture import ddp
+    from scipy.optimize import minimize  # deferred: scipy is heavy and only the independent references need it
     with jax.enable_x64(True):
         T = 100
         u0 = jnp.zeros((T, 1))
@@ -348,7 +344,6 @@ def ddp_pendulum(fast: bool, out: str = "") -> dict:
 # ---------------------------------------------------------------------------------------------
 
 def _tabular_problem(T: int = 10):
-    from pgjax.lecture import exact
     mdp = exact.random_mdp(jax.random.PRNGKey(0))
     theta = 0.5 * jax.random.normal(jax.random.PRNGKey(3), (mdp.features.shape[-1],))
     return mdp, theta, T
@@ -363,8 +358,6 @@ def _visits(mdp, pi, T):
 def pgt_finite_horizon(fast: bool, out: str = "") -> dict:
     """Eqs. 11.8.1–11.8.2 with d = (1/T) Σ_t p(s, t): the finite-horizon theorem needs a factor T
     and a time-indexed Q_t."""
-    from pgjax.lecture import exact
-    from pgjax.core.policies import gibbs
     with jax.enable_x64(True):
         mdp, theta, T = _tabular_problem()
         mdp = jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), mdp)
@@ -393,9 +386,6 @@ def pgt_finite_horizon(fast: bool, out: str = "") -> dict:
 
 def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
     """GAE(λ = 1) with the exact V_t and actor-critic with the exact Q_t are unbiased for ∇J."""
-    from pgjax.studies import diagnostics
-    from pgjax.lecture import exact
-    from pgjax.core import estimators as est
     mdp, theta, T = _tabular_problem()
     M = 10000 if fast else 40000
     q, v = exact.finite_horizon_values(mdp, theta, T)
@@ -431,7 +421,6 @@ def _placements(n: int = 256, A: int = 10):
 def correlated_features(fast: bool, out: str = "") -> dict:
     """§11.9: 100 copies of one feature make the vanilla step on its effective weight 100× larger;
     the natural step (§11.10) is the same under both parameterisations."""
-    from pgjax.core import natural
     with jax.enable_x64(True):
         f, reward, C = _placements()
         g_feat = jnp.concatenate([jnp.repeat(f[..., :1], C, -1), f[..., 1:]], -1)     # [n, A, 101]
@@ -456,8 +445,6 @@ def correlated_features(fast: bool, out: str = "") -> dict:
 def cg_early_stopping(fast: bool, out: str = "") -> dict:
     """§11.10: each CG iteration on (F + δI) x = g lowers the error in the F-norm (what CG minimises);
     the residual falls overall but not monotonically, so early stopping trades accuracy for products."""
-    from pgjax.core import natural
-    from pgjax.core.networks import mlp_apply, mlp_init
     key = jax.random.PRNGKey(0)
     obs = jax.random.normal(key, (512, 8))
     params = mlp_init(jax.random.fold_in(key, 1), (8, 16, 6))
@@ -487,7 +474,6 @@ def cg_early_stopping(fast: bool, out: str = "") -> dict:
 
 def fazel_lqr(fast: bool, out: str = "") -> dict:
     """Fazel et al. (2018): exact natural gradient and Gauss–Newton (policy iteration) converge to K*."""
-    from pgjax.lecture import lqr
     with jax.enable_x64(True):
         s = lqr.double_integrator()
         A, B, Q, R, S0, K0 = (jnp.asarray(x) for x in (s.A, s.B, s.Q, s.R, s.sigma0, s.K0))
@@ -508,12 +494,10 @@ def fazel_lqr(fast: bool, out: str = "") -> dict:
 def cpi_bound(fast: bool, out: str = "") -> dict:
     """§11.11: every CPI step improves J by at least the Kakade–Langford bound; with noisy Q̂,
     approximate policy iteration (α = 0) lowers J on some steps and conservative steps do not."""
-    from pgjax.lecture import cpi
-    from pgjax.lecture.exact import random_mdp
     seeds, iters = (4, 30) if fast else (20, 100)
     with jax.enable_x64(True):
         keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-        mdps = jax.jit(jax.vmap(lambda k: random_mdp(k, 10, 4, dtype=jnp.float64)))(keys)
+        mdps = jax.jit(jax.vmap(lambda k: exact.random_mdp(k, 10, 4, dtype=jnp.float64)))(keys)
         pi0 = jnp.full((10, 4), 0.25, jnp.float64)
         run = jax.jit(jax.vmap(jax.vmap(lambda k, m, a: cpi.run_cpi(k, m, pi0, a, 0.9, iters, cpi.noisy_q(0.3)),
                                         (0, 0, None)), (None, None, 0)))
@@ -531,8 +515,6 @@ def cpi_bound(fast: bool, out: str = "") -> dict:
 def notation_errata(fast: bool, out: str = "") -> dict:
     """Three notational slips, each checked numerically: §11.6's expansion ends with r(s_T, a_T);
     §11.8's softmax denominator sums exp θᵀf(s, a) over a′; Eqs. 11.8.2–11.8.7 write ∇log(π·Q)."""
-    from pgjax.core import estimators as est
-    from pgjax.core.policies import gibbs
     key = jax.random.PRNGKey(0)
     T, A, d = 12, 4, 3
     feats = jax.random.normal(key, (T, A, d))
@@ -570,7 +552,6 @@ def cg_in_training(fast: bool, out: str = "") -> dict:
     """§11.10: natural steps with k CG iterations on the duplicated-feature placement problem (101
     parameters, an ill-conditioned Fisher): the return after a fixed number of KL-normalised steps
     rises with k, at k Fisher-vector products per step (k = 1 is the KL-normalised vanilla step)."""
-    from pgjax.core import natural
     with jax.enable_x64(True):
         f, reward, C = _placements()
         g_feat = jnp.concatenate([jnp.repeat(f[..., :1], C, -1), f[..., 1:]], -1)     # [n, A, 101]
@@ -603,8 +584,6 @@ def cg_in_training(fast: bool, out: str = "") -> dict:
 def backprop_lqr_errata(fast: bool, out: str = "") -> dict:
     """§11.1–11.3 slips, each checked against jax.grad: Eq. 11.1.6's linear-module gradients, Eq.
     11.1.12's (∂y₂/∂y) for (∂y₂/∂x), the x_{T−2} step's spurious 2 and the recursion's R_t for R."""
-    from pgjax.lecture import backprop
-    from pgjax.lecture import lqr
     key = jax.random.PRNGKey(0)
     w, x = jax.random.normal(key, (5,)), jax.random.normal(jax.random.fold_in(key, 1), (5,))
     L = lambda y: jnp.sin(y) + y ** 2                     # any scalar loss of y = wᵀx
@@ -647,21 +626,16 @@ def backprop_lqr_errata(fast: bool, out: str = "") -> dict:
 def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
     """§11.10 (Kakade 2001): on Tetris the natural gradient far outpaces the vanilla one on the same
     samples; on the 10×20 board with uncapped games it reaches Kakade's ≈ 6,800 lines per game."""
-    import tempfile
-    from pgjax.studies import tetris_npg as tpg
     with tempfile.TemporaryDirectory() as tmp:
         if fast:
             argv = ["--height", "10", "--updates", "30", "--eval-every", "15", "--eval-games", "16", "--out", tmp]
         else:
             argv = ["--height", "20", "--max-pieces", "0", "--updates", "300", "--eval-every", "50",
                     "--eval-games", "16", "--final-eval-games", "128", "--out", tmp]
-        import contextlib
-        import io
         with contextlib.redirect_stdout(io.StringIO()):    # the script's own tables: not the report's
-            r = tpg.main(argv)
+            r = tetris_npg.main(argv)
         figure = None
         if out:
-            import shutil
             figure = "tetris_npg.png"
             shutil.copy(os.path.join(tmp, "tetris_pg.png"), os.path.join(out, figure))
     van, nat = r["vanilla"], r["natural"]
@@ -675,8 +649,8 @@ def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
     fv, fn = van["final_eval"], nat["final_eval"]
     return dict(reference="Kakade (2001): ≈ 6,800 lines/game on 10×20 with the natural gradient",
                 measured=f"10×20 uncapped, 300 updates, final θ over 128 fresh games: natural {fn['mean']:,.0f} ± "
-                         f"{fn['se']:,.0f}, vanilla {fv['mean']:,.0f} ± {fv['se']:,.0f} (one seed; seeds 0–4 range "
-                         "5,947–10,284 in BUILD_NOTES)",
+                         f"{fn['se']:,.0f}, vanilla {fv['mean']:,.0f} ± {fv['se']:,.0f} (one seed; seeds 0–4 ranged "
+                         "5,947–10,284)",
                 verdict=_verdict(finite and fn["mean"] > 6800 / 2 and fn["mean"] > 5 * fv["mean"]), figure=figure)
 
 
@@ -730,7 +704,7 @@ CLAIMS: Dict[str, Claim] = {
 """The claim table: ``pgjax reproduce --only`` names, REPORT.md rows and the README derive from it."""
 
 NOT_YET = ()
-"""Claims checked elsewhere (experiments, tests, BUILD_NOTES) and not yet rows of the report."""
+"""Claims checked elsewhere (experiments, tests) and not yet rows of the report."""
 
 
 def check_only(names) -> list:

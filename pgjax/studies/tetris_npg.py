@@ -46,6 +46,7 @@ the vanilla gradient stalls.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import time
 
@@ -237,9 +238,9 @@ def main(argv=None, header=None):
               f"({r['theta'][2 * args.width - 1]:.2f}, {r['theta'][2 * args.width]:.2f})")
 
     os.makedirs(args.out, exist_ok=True)
-    import matplotlib   # deferred: matplotlib is only needed for the figure
+    import matplotlib  # deferred: matplotlib is heavy and only the figure needs it
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # deferred with matplotlib, after choosing the Agg backend
     fig, ax = plt.subplots(figsize=(6, 4))
     for method, r in results.items():
         ax.plot(r["updates"], r["lines"], "o-", ms=3, label=f"{method} policy gradient")
@@ -253,7 +254,6 @@ def main(argv=None, header=None):
     plt.close(fig)
     results["figure"] = path
     results["wall"] = time.perf_counter() - t_start
-    import json
     with open(os.path.join(args.out, "tetris_pg.json"), "w") as f:
         json.dump({"args": vars(args), "wall_s": results["wall"],
                    **{m: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()}
