@@ -142,7 +142,7 @@ def print_table(title: str, header, rows, align: str = ">") -> None:
 
 
 def markdown_table(header, rows) -> str:
-    """A markdown table (the form BUILD_NOTES.md quotes) of already formatted cells."""
+    """A markdown table of already formatted cells (header row, separator, one line per row)."""
     lines = ["| " + " | ".join(map(str, header)) + " |", "|" + "---|" * len(header)]
     lines += ["| " + " | ".join(map(str, r)) + " |" for r in rows]
     return "\n".join(lines)

@@ -3,8 +3,8 @@ bare env-step scan at the same batch and backend, in one process.
 
 Timed (best of ``--reps`` after a warm-up, each jitted and blocked on): the bare scan of
 ``jax.vmap(env.step)`` with random actions (``benchmarks/backends.py``'s) over as many steps as one
-chunk takes (``eval_every × num_steps``, so both sides of the ratio are timed over the same span;
-BUILD_NOTES "XLA:CPU flags on the hopper iteration"), pgjax's rollout
+chunk takes (``eval_every × num_steps``, so that both sides of the ratio are timed over the same
+span), pgjax's rollout
 (``num_steps`` steps under the preset's policy, observation normalisation included), one training
 chunk (``eval_every`` iterations: rollout + update), and one evaluation. The update's share is
 the chunk's time minus its rollouts'. The ratio the locomotion issue asks for is the chunk's

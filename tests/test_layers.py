@@ -1,4 +1,4 @@
-"""The layers of ``pgjax`` (BUILD_NOTES "Layers"): each sub-package imports only the layers below it.
+"""The layers of ``pgjax`` (``pgjax.LAYERS``, lowest first): each sub-package imports only the layers below it.
 
 Three checks, each able to fail on its own:
 * static: every ``import`` of a pgjax module anywhere in a module's source (module level or inside

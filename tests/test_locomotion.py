@@ -186,7 +186,7 @@ def test_the_hopper_preset_shrunk_trains_and_stays_finite_with_tanh_squashed_act
     assert (s["backend"], s["normalize_obs"], s["squash"]) == ("spring", True, "tanh")
     assert cfg.action_to_env is tanh_to_box                    # u recorded, tanh(u) sent, tanh(μ) in eval
     assert cfg.policy.log_prob_entropy is not None             # the entropy bonus is the squashed policy's
-    assert presets.resolve("hopper", "ppo")["squash"] == "tanh"   # the preset: BUILD_NOTES, "Locomotion"
+    assert presets.resolve("hopper", "ppo")["squash"] == "tanh"   # the hopper preset squashes
     assert float(jnp.max(jnp.abs(presets.make_config("hopper", "ppo", squash="clip", **small).action_to_env(
         jnp.array([-3.0, 0.0, 2.0]))))) == 1.0
     params0 = cfg.policy.init(jax.random.PRNGKey(5))

@@ -10,7 +10,7 @@ from pgjax.registry import methods
 from pgjax.registry import presets
 from pgjax.cli import list_text, main
 
-ALL_PAIRS = os.environ.get("PGJAX_ALL_PAIRS") == "1"  # every Brax pair too (slow: BUILD_NOTES)
+ALL_PAIRS = os.environ.get("PGJAX_ALL_PAIRS") == "1"  # every Brax pair too (slow: each compiles a Brax env)
 OWN_ENVS = [n for n, e in envs.ENVS.items() if not e.backends]
 TINY = dict(num_envs=2, num_iterations=1, eval_every=1, eval_envs=1)
 

@@ -1,6 +1,6 @@
-"""``pgjax reproduce``: the claim table, its report and its door. The cheap claims run here; the
-whole ``--fast`` report is run by hand (BUILD_NOTES: "pgjax reproduce") — each claim's own
-reference is independent of the code it checks (scipy, jax.grad, finite differences, pgjax.lecture.exact)."""
+"""``pgjax reproduce``: the claim table, its report and its door. The cheap claims run here and the
+whole ``--fast`` report by hand (it takes minutes); each claim's reference is independent of the
+code it checks (scipy, jax.grad, finite differences, pgjax.lecture.exact)."""
 from pgjax.studies import reproduce
 from pgjax.cli import main
 

@@ -230,7 +230,7 @@ def _drop(cols, pcols, bottom, valid):
 def _columns(columns, d, start=0):
     """``[n, d]`` float32 with ``columns`` (each ``[n]``) in columns start, start+1, … and zeros elsewhere.
 
-    A sum of one-hot broadcasts: XLA:CPU fuses it, where a concatenate was slower (BUILD_NOTES.md)."""
+    A sum of one-hot broadcasts rather than a concatenate, because XLA:CPU fuses the sum and runs it faster."""
     eye = np.eye(d, dtype=np.float32)
     return sum(c.astype(jnp.float32)[:, None] * eye[start + i] for i, c in enumerate(columns))
 
@@ -261,7 +261,7 @@ def _features(after, y0, piece_height, placed, full, rows, feature_set):
     eroded = lines * jnp.sum(_popcount(placed & full[:, None]), axis=-1)
     landing = y0.astype(jnp.float32) + (piece_height.astype(jnp.float32) + 1.0) / 2.0
     # The walls are handled through the two edge columns apart: padding the board with wall
-    # columns (a concatenate) was slower on XLA:CPU (BUILD_NOTES.md, "Tetris").
+    # columns (a concatenate) is slower on XLA:CPU.
     left, mid, right, first, last = after[:, :-2], after[:, 1:-1], after[:, 2:], after[:, 0], after[:, -1]
     stack = ((jnp.uint32(1) << max_h.astype(jnp.uint32)) - 1)[:, None]
     row_tr = (jnp.sum(_popcount((after[:, :-1] ^ after[:, 1:]) & stack), axis=-1)
