@@ -20,8 +20,10 @@ def import_mjx_quietly() -> None:
     buf = io.StringIO()
     with contextlib.redirect_stdout(buf):
         try:
-            import mujoco.mjx  # noqa: F401  (here, not at the top: its notice must go into the redirect)
-            import mujoco.mjx.warp  # noqa: F401  (here for the same reason)
+            # deferred: mujoco is heavy and only the MJX envs need it; imported here so that its
+            # notice goes into the redirect
+            import mujoco.mjx  # noqa: F401
+            import mujoco.mjx.warp  # noqa: F401  (deferred with mujoco.mjx, inside the same redirect)
         except ImportError:  # an mjx without the warp shim: nothing to hide
             pass
     for line in buf.getvalue().splitlines():
