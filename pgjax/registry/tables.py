@@ -9,6 +9,8 @@ import re
 import sys
 
 import pgjax
+from pgjax import envs
+from pgjax.registry import methods, presets
 
 FILES = {"README.md": ("methods-table", "envs-table", "presets-table", "presets-by-method", "public-api")}
 """The generated blocks each document holds, by path from the repository root (each block in one file)."""
@@ -18,8 +20,6 @@ _PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 def envs_table() -> str:
     """The README's env table, generated from ``pgjax.envs.ENVS``."""
-    from pgjax import envs
-    from pgjax.registry import methods
     rows = ["| `--env` | what | actions | policy | backends | refused methods |", "|---|---|---|---|---|---|"]
     for name, e in envs.ENVS.items():
         refused = [m for m in methods.METHODS if methods.refusal(m, name)]
@@ -74,8 +74,6 @@ def _code_list(names) -> str:
 
 def blocks() -> dict:
     """``{block name: its current text}`` for every generated block of ``FILES``."""
-    from pgjax.registry import methods
-    from pgjax.registry import presets
     return {"methods-table": methods.markdown_table(), "envs-table": envs_table(),
             "public-api": public_api_table(),
             "presets-table": presets.markdown_table(), "presets-by-method": presets.by_method_table()}
