@@ -68,6 +68,36 @@ class HParams(NamedTuple):
     discount_weighting: float = 0.0  # 1: step t's score term weighted by γᵗ (unbiased for J_γ); 0: the common form
 
 
+class Bounds(NamedTuple):
+    """A closed or open interval of numbers; ``x in bounds`` is False for NaN. ``str`` is how an error
+    message states it (``> 0``, ``>= 0``, ``in (0, 1]``)."""
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    high_open: bool = False
+
+    def __contains__(self, x) -> bool:
+        x = float(x)
+        above = x > self.low if self.low_open else x >= self.low
+        below = x < self.high if self.high_open else x <= self.high
+        return above and below
+
+    def __str__(self) -> str:
+        if self.high == math.inf:
+            return f"{'>' if self.low_open else '>='} {self.low:g}"
+        return f"in {'(' if self.low_open else '['}{self.low:g}, {self.high:g}{')' if self.high_open else ']'}"
+
+
+_POSITIVE, _NON_NEGATIVE, _UNIT = Bounds(0.0, low_open=True), Bounds(0.0), Bounds(0.0, 1.0)
+HPARAM_BOUNDS = {
+    "lr": _POSITIVE, "gamma": _UNIT, "lam": _UNIT, "ent_coef": _NON_NEGATIVE, "vf_coef": _NON_NEGATIVE,
+    "clip_eps": _POSITIVE, "max_grad_norm": _POSITIVE, "max_kl": _POSITIVE, "damping": _NON_NEGATIVE,
+    "fisher_beta": Bounds(0.0, 1.0, low_open=True), "npg_lambda": _POSITIVE, "reward_scale": _POSITIVE,
+    "q_baseline": _UNIT, "discount_weighting": _UNIT}
+"""The range of every ``HParams`` field: the one source of these checks (``validate_hparams`` here,
+the settings rows of ``pgjax.registry.settings``, which this layer may not import)."""
+
+
 def default_optimizer(hp: HParams, total_updates: int, anneal_lr: bool = False) -> optax.GradientTransformation:
     """Global-norm clipping then Adam at ``hp.lr``, optionally annealed linearly to 0 over the run.
 
@@ -158,29 +188,18 @@ def validate(config: TrainConfig) -> None:
 
 
 def validate_hparams(hp: HParams) -> None:
-    """Ranges of the numeric hyperparameters (checked on concrete values only)."""
-    checks = {"lr": lambda v: v > 0, "gamma": lambda v: 0 <= v <= 1, "lam": lambda v: 0 <= v <= 1,
-              "ent_coef": lambda v: v >= 0, "vf_coef": lambda v: v >= 0,
-              "clip_eps": lambda v: v > 0, "max_grad_norm": lambda v: v > 0,
-              "max_kl": lambda v: v > 0, "damping": lambda v: v >= 0,
-              "fisher_beta": lambda v: 0 < v <= 1, "npg_lambda": lambda v: v > 0,
-              "reward_scale": lambda v: v > 0, "q_baseline": lambda v: 0 <= v <= 1,
-              "discount_weighting": lambda v: 0 <= v <= 1}
-    ranges = {"lr": "> 0", "gamma": "in [0, 1]", "lam": "in [0, 1]", "ent_coef": ">= 0",
-              "vf_coef": ">= 0", "clip_eps": "> 0", "max_grad_norm": "> 0", "max_kl": "> 0",
-              "damping": ">= 0", "fisher_beta": "in (0, 1]", "npg_lambda": "> 0",
-              "reward_scale": "> 0", "q_baseline": "in [0, 1]", "discount_weighting": "in [0, 1]"}
-    for name, ok in checks.items():
+    """Every leaf of ``hp`` lies in its ``HPARAM_BOUNDS`` (checked on concrete values only: a traced,
+    swept leaf is checked where the sweep is built). ``ValueError`` naming the field otherwise."""
+    for name, bounds in HPARAM_BOUNDS.items():
         v = getattr(hp, name)
         if isinstance(v, jax.core.Tracer):
             continue
         concrete = np.asarray(v, np.float64)   # host values: no JAX computation (jax.distributed may not be up yet)
         if concrete.ndim == 0:
-            fv = float(concrete)
-            if math.isnan(fv) or not ok(fv):
-                raise ValueError(f"{name} must be {ranges[name]}, got {fv}")
-        elif not all(not math.isnan(x) and ok(x) for x in concrete.ravel().tolist()):
-            raise ValueError(f"every {name} in the sweep must be {ranges[name]}, got {concrete}")
+            if float(concrete) not in bounds:
+                raise ValueError(f"{name} must be {bounds}, got {float(concrete)}")
+        elif not all(x in bounds for x in concrete.ravel().tolist()):
+            raise ValueError(f"every {name} in the sweep must be {bounds}, got {concrete}")
 
 
 class Runner(NamedTuple):

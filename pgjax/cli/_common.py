@@ -7,14 +7,9 @@ import json
 import os
 from typing import Optional
 
-from pgjax.registry.presets import SETTINGS, defaults
+from pgjax.registry.settings import SETTINGS, accepts, show
 from pgjax.runner import io
 from pgjax.runner.programs import default_cache_dir, use_compilation_cache
-
-# CLI spellings kept from earlier releases: flag -> setting
-ALIASES = {"num_iterations": ["--iterations"], "num_epochs": ["--epochs"],
-           "num_minibatches": ["--minibatches"]}
-
 
 class UsageError(Exception):
     """A bad command line: printed as one message, exit status 2, no traceback."""
@@ -35,23 +30,21 @@ def _hidden(text: str):
 
 
 def add_settings_flags(p: argparse.ArgumentParser) -> None:
-    """One flag per row of ``presets.SETTINGS`` (unset = the env's preset), and ``--steps``."""
+    """One flag per row of the settings table (``pgjax.registry.settings.SETTINGS``; unset = the env's
+    preset), its help from the row (what, accepted values, generic default), and ``--steps``."""
     g = p.add_argument_group("settings (default: the env's preset, `pgjax list --presets`; shown: "
-                             "the generic preset)")
-    generic = defaults("", "gae")   # an env without a preset row: HParams defaults + GENERIC
-    for key, (typ, raw) in SETTINGS.items():
-        d = generic.get(key)
-        shown = (",".join(map(str, d)) if isinstance(d, tuple) else "brax envs: per preset" if key == "backend"
-                 else "unset" if d is None else d)
-        what = f"{raw} (default: preset; generic {shown})"
-        flags = [f"--{key.replace('_', '-')}"] + ALIASES.get(key, [])
-        if typ is bool:
+                             "the generic preset; `pgjax list --settings` says who reads each)")
+    for key, row in SETTINGS.items():
+        shown = "unset" if row.default is None else show(row.default)
+        what = f"{row.help}; {accepts(key)} (default: preset; generic {shown})"
+        flags = [f"--{key.replace('_', '-')}", *row.flags]
+        if row.type is bool:
             g.add_argument(*flags, dest=key, action=argparse.BooleanOptionalAction, default=None,
                            help=what)
-        elif typ is tuple:
+        elif row.type is tuple:
             g.add_argument(*flags, dest=key, type=_hidden, default=None, metavar="N,N", help=what)
         else:
-            g.add_argument(*flags, dest=key, type=typ, default=None, help=what)
+            g.add_argument(*flags, dest=key, type=row.type, default=None, help=what)
     g.add_argument("--steps", dest="total_steps", type=int, default=None,
                    help="env steps per seed; sets num_iterations (rounded up to whole chunks)")
 

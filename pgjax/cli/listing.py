@@ -1,19 +1,22 @@
-"""``pgjax list``: the env table, the method table, the refused pairs (and the presets)."""
+"""``pgjax list``: the env table, the method table, the refused pairs (and the presets, the settings)."""
 from __future__ import annotations
 
 from pgjax import envs
-from pgjax.registry import methods, presets
+from pgjax.registry import methods, presets, settings
 
 
 def add_parsers(sub) -> None:
     ls = sub.add_parser("list", help="list envs, methods and presets",
                         description="List envs, methods, refused pairs (and presets).")
     ls.add_argument("--presets", action="store_true", help="also print the presets table")
-    ls.set_defaults(run=lambda a: print(list_text(a.presets)) or 0)
+    ls.add_argument("--settings", action="store_true",
+                    help="also print the settings table (type, generic default, accepted values, who reads each)")
+    ls.set_defaults(run=lambda a: print(list_text(a.presets, a.settings)) or 0)
 
 
-def list_text(presets_too: bool = False) -> str:
-    """What ``pgjax list`` prints: the env table, the method table, each env's valid methods."""
+def list_text(presets_too: bool = False, settings_too: bool = False) -> str:
+    """What ``pgjax list`` prints: the env table, the method table, each env's refused methods (and
+    the presets and settings tables when asked)."""
     lines = ["envs:"]
     for name, e in envs.ENVS.items():
         backends = f"; backends: {', '.join(e.backends)}" if e.backends else ""
@@ -30,4 +33,6 @@ def list_text(presets_too: bool = False) -> str:
                 lines.append(f"  {env} × {name}: {why}")
     if presets_too:
         lines += ["presets:", presets.markdown_table()]
+    if settings_too:
+        lines += ["settings:", settings.markdown_table(methods.METHODS)]
     return "\n".join(lines)
