@@ -193,6 +193,20 @@ def spec(name: str) -> EnvSpec:
     return ENVS[name]
 
 
+def register(name: str, spec_row: EnvSpec) -> EnvSpec:
+    """Add ``spec_row`` to the env table as ``name`` (research code's own env; docs/extending.md), so
+    ``make``, ``pgjax list``, the presets and every method's refusal rules see it. ``ValueError`` for
+    a taken name or a row that is not an ``EnvSpec``."""
+    if name in ENVS:
+        raise ValueError(f"cannot register env {name!r}: the name is taken")
+    if not isinstance(spec_row, EnvSpec):
+        raise ValueError(f"env {name!r}: expected an EnvSpec row, got {type(spec_row).__name__}")
+    if spec_row.action_space not in (FEATURES, DISCRETE, CONTINUOUS):
+        raise ValueError(f"env {name!r}: action_space must be FEATURES, DISCRETE or CONTINUOUS")
+    ENVS[name] = spec_row
+    return spec_row
+
+
 def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optional[str] = None,
          wrap: bool = True, differentiable: bool = False, **kw):
     """Build env ``name`` (Brax or pgjax's own) with a time limit and auto-reset.
@@ -215,6 +229,6 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
     return wrap_for_training(env, episode_length) if wrap else env
 
 
-__all__ = ["make", "spec", "env_names", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
+__all__ = ["make", "spec", "env_names", "register", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
            "BRAX_ENVS", "BRAX_BACKENDS", "SQUASHES", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
            "box_gaussian_for", "linear_gaussian_for"]

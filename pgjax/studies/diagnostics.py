@@ -35,7 +35,7 @@ from pgjax import envs
 from pgjax.registry import methods
 from pgjax.registry import presets
 from pgjax.agents.rollout import reset, rollout
-from pgjax.agents.train import gradient_update, make_stages
+from pgjax.agents.train import make_stages
 
 COLUMNS = ("method", "weighting", "N", "batches", "bias_rel", "bias_max_z", "z_bound", "unbiased",
            "var_trace", "n_var_trace", "cosine", "cosine_se", "mse", "exact_norm", "n_for_cosine")
@@ -138,12 +138,14 @@ def check_request(env: str, method_names: Sequence[str], ns: Sequence[int], num_
         why = methods.refusal(m, env)
         if why:
             raise DiagnosticsError(f"--methods: {why}")
-        if methods.method(m).update is not gradient_update:
-            raise DiagnosticsError(f"--methods: {m} re-simulates its own gradient (not an objective's estimate)")
+        if methods.method(m).not_diagnosed:
+            raise DiagnosticsError(f"--methods: {m} {methods.method(m).not_diagnosed}")
     if not ns or any(int(n) != n or n < 1 for n in ns) or list(ns) != sorted(set(ns)):
         raise DiagnosticsError(f"--ns must be ascending distinct positive integers, got {list(ns)}")
-    if ns[0] < 2 and {"time_baseline", "npg_empirical"} & set(method_names):
-        raise DiagnosticsError("--ns: time_baseline's leave-one-out baseline needs N >= 2")
+    for m in method_names:
+        if ns[0] < methods.method(m).min_envs:
+            raise DiagnosticsError(f"--ns: {m} needs N >= {methods.method(m).min_envs} envs per batch "
+                                   "(its row's min_envs)")
     if num_batches < 10:
         raise DiagnosticsError(f"--batches must be >= 10 (the z-scores need a sample), got {num_batches}")
     if horizon is not None and horizon < 1:
