@@ -21,7 +21,7 @@ from typing import Any, Dict, Mapping, Optional
 from pgjax import envs
 from pgjax.agents.train import HParams, TrainConfig
 from pgjax.registry import settings as table
-from pgjax.registry.methods import DIFFERENTIABLE, METHODS, method as method_row, refusal
+from pgjax.registry.methods import DIFFERENTIABLE, method as method_row, refusal
 from pgjax.registry.settings import SETTINGS, ConfigError, coerce, show
 
 MAX_ENV_STEPS = 10 ** 11
@@ -279,5 +279,5 @@ def by_method_table() -> str:
 
 
 __all__ = ["make_config", "resolve", "build", "config_from_recipe", "defaults", "applicable", "completed",
-           "register", "markdown_table", "by_method_table", "ConfigError", "PRESETS", "SETTINGS", "METHODS",
+           "register", "markdown_table", "by_method_table", "ConfigError", "PRESETS", "SETTINGS",
            "MAX_ENV_STEPS"]

@@ -103,7 +103,8 @@ def _int(help: str, default: int, most: int, read: str = METHOD, **kw) -> Settin
 
 
 def _hparam(name: str, help: str, **kw) -> Setting:
-    return Setting(float, help, HParams._field_defaults[name], HPARAM_BOUNDS[name], **kw)
+    """The row of an ``HParams`` leaf: its default and its range (if any) from ``pgjax.agents.train``."""
+    return Setting(float, help, HParams._field_defaults[name], HPARAM_BOUNDS.get(name), **kw)
 
 
 SETTINGS: Dict[str, Setting] = {
