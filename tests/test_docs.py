@@ -246,8 +246,6 @@ def test_no_docstring_cites_build_notes():
     assert not found, "state the contract and the reason instead of pointing into BUILD_NOTES: " + ", ".join(found)
 
 
-@pytest.mark.xfail(strict=False, reason="docs/extending.md and docs/results/*.md land from other branches; "
-                                        "drop this mark after merging them")
 def test_readme_links_resolve():
     assert broken_links(_read("README.md"), ROOT) == []
 
