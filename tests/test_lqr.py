@@ -90,11 +90,11 @@ def test_infinite_horizon_equals_scipy_dare(system):
 
 def test_infinite_horizon_not_stabilisable_raises_or_flags():
     A, B, Q, R = 2.0 * jnp.eye(2), jnp.zeros((2, 1)), jnp.eye(2), jnp.eye(1)
-    with pytest.raises(ValueError, match="did not converge"):
+    with pytest.raises(ValueError, match="^infinite_horizon: \\(A, B\\) must be stabilisable.*did not converge"):
         lqr.infinite_horizon(A, B, Q, R, max_iter=50)
     K, P = jax.jit(lambda *a: lqr.infinite_horizon(*a, max_iter=50))(A, B, Q, R)
     assert np.all(np.isposinf(K)) and np.all(np.isposinf(P))
-    with jax.enable_x64(False), pytest.raises(ValueError, match="float64"):
+    with jax.enable_x64(False), pytest.raises(ValueError, match="^infinite_horizon: A, B, Q and R must be float64"):
         lqr.infinite_horizon(jnp.eye(2), jnp.ones((2, 1)), jnp.eye(2), jnp.eye(1))
 
 
@@ -220,7 +220,7 @@ def test_unstable_gain_raises_eagerly_and_is_inf_under_jit():
                                np.max(np.abs(np.linalg.eigvals(np.asarray(A + B @ K_bad)))))
     for fn in (lqr.policy_cost, lqr.policy_gradient, lqr.natural_policy_gradient,
                lqr.gauss_newton_step, lqr.evaluate_policy):
-        with pytest.raises(ValueError, match="spectral radius of A \\+ B K is 2.175"):
+        with pytest.raises(ValueError, match="K must be stabilising.*spectral radius of A \\+ B K is 2.175"):
             fn(A, B, Q, R, K_bad, S0)
     fns = (lqr.policy_cost, lqr.policy_gradient, lqr.gauss_newton_step, lqr.natural_step_size,
            jax.grad(lqr.policy_cost, argnums=4))
@@ -246,13 +246,13 @@ def test_unstable_gain_raises_eagerly_and_is_inf_under_jit():
 
 def test_argument_checks():
     A, B, Q, R, S0, K0 = _arrays(SYSTEMS[0])
-    with pytest.raises(ValueError, match="K must be"):
+    with pytest.raises(ValueError, match="^policy_cost: K must be"):
         lqr.policy_cost(A, B, Q, R, K0.T, S0)
-    with pytest.raises(ValueError, match="R must be"):
+    with pytest.raises(ValueError, match="^riccati: R must be"):
         lqr.riccati(A, B, Q, jnp.eye(2), 5)
-    with pytest.raises(ValueError, match="horizon"):
+    with pytest.raises(ValueError, match="^riccati_via_grad: horizon must be"):
         lqr.riccati_via_grad(A, B, Q, R, 0)
-    with pytest.raises(ValueError, match="sigma0"):
+    with pytest.raises(ValueError, match="^policy_gradient: sigma0 must be"):
         lqr.policy_gradient(A, B, Q, R, K0, jnp.eye(3))
 
 

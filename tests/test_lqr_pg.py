@@ -77,11 +77,11 @@ def test_exact_reference_matches_pgjax_lqr_and_finite_differences():
 def test_exact_reference_rejects_malformed_params():
     with jax.enable_x64(True):
         prob, S0 = _problem(), jnp.asarray(SYS.sigma0)
-        with pytest.raises(ValueError, match="K must be"):
+        with pytest.raises(ValueError, match=r"^gaussian_policy_return: params\['K'\] must be"):
             lqr.gaussian_policy_return(prob, {"K": jnp.zeros((2, 1)), "log_std": jnp.zeros(1)}, S0)
-        with pytest.raises(ValueError, match="log_std"):
+        with pytest.raises(ValueError, match=r"^gaussian_policy_gradient: params\['log_std'\] must be"):
             lqr.gaussian_policy_gradient(prob, {"K": jnp.zeros((1, 2)), "log_std": jnp.zeros(2)}, S0)
-        with pytest.raises(ValueError, match="params must be"):
+        with pytest.raises(ValueError, match="^gaussian_policy_return: params must be"):
             lqr.gaussian_policy_return(prob, {"K": jnp.zeros((1, 2))}, S0)
 
 

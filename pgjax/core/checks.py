@@ -1,24 +1,28 @@
-"""Argument checks at the door of pgjax's public functions (pure maths: estimators, policies, natural, lqr).
+"""Argument checks at the door of pgjax's public functions: the one idiom of core/ and lecture/.
 
 Every checker takes the calling function's name ``fn`` and the argument's ``name``, returns the
-argument as the function will use it, and raises a one-line error naming both:
+argument as the function will use it, and raises a one-line error worded ``"{fn}: {name} must …,
+got …"``, in Python, before anything is traced or compiled:
 
 * ``TypeError`` for the wrong kind of value (a string, a complex or an integer where floats are
-  refused, a float action);
-* ``ValueError`` for a wrong rank or shape, or a bad value (γ outside [0, 1], a non-binary flag,
-  an indefinite R, an action out of range, a NaN gradient).
+  refused, a float action, a non-callable where a function is expected);
+* ``ValueError`` for a wrong rank or shape (tested by ``chex.assert_rank`` / ``assert_shape`` /
+  ``assert_equal_shape`` / ``assert_trees_all_equal_structs``, reworded by ``_chex``), or a bad
+  value (γ outside [0, 1], a non-binary flag, an indefinite R, an action out of range, a NaN).
 
-Integer and boolean arrays, Python numbers and (nested) lists are promoted to JAX's default float
-dtype where the argument means a real number (``reward_to_go(jnp.arange(5), 0.9)`` is a float
-sequence). Value checks run only on *concrete* values: under ``jax.jit``, ``vmap`` or ``grad`` an
-argument is a tracer and only its shape and dtype are checked, once, at trace time; so the checks
-cost nothing per call of a compiled function.
+Every value check goes through ``value``: it inspects a *concrete* argument and is skipped for a
+tracer (under ``jax.jit``, ``vmap`` or ``grad`` only shapes and dtypes are checked, once, at trace
+time), so the checks cost nothing per call of a compiled function. Integer and boolean arrays,
+Python numbers and (nested) lists are promoted to JAX's default float dtype where the argument means
+a real number (``reward_to_go(jnp.arange(5), 0.9)`` is a float sequence).
 """
 from __future__ import annotations
 
 import numbers
+from collections.abc import Callable
 from typing import Any
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -44,6 +48,100 @@ def _fmt(v) -> str:
     return repr(v.item()) if v.size == 1 else np.array2string(v.ravel(), threshold=6, precision=4)
 
 
+def value(fn: str, name: str, x, ok: Callable[[np.ndarray], Any], must: str,
+          got: Callable[[np.ndarray], str] | None = None):
+    """The one value check: unless ``ok(v)`` holds for the concrete value ``v`` of ``x``, raise
+    ``ValueError("{fn}: {name} must {must}, got {got(v)}")``; a tracer is not inspected. Returns ``x``."""
+    v = _value(x)
+    if v is not None and not bool(ok(v)):
+        raise ValueError(f"{fn}: {name} must {must}, got {_fmt(v) if got is None else got(v)}")
+    return x
+
+
+def _chex(fn: str, name: str, must: str, got: str, assertion: Callable, *args, **kwargs) -> None:
+    """Run a chex shape assertion; on failure raise ``ValueError("{fn}: {name} must {must}, got {got}")``."""
+    try:
+        assertion(*args, **kwargs)
+    except AssertionError:
+        raise ValueError(f"{fn}: {name} must {must}, got {got}") from None
+
+
+def _dims(shape) -> str:
+    return "[" + ", ".join("..." if d is Ellipsis else str(d) for d in shape) + "]"
+
+
+def rank(fn: str, name: str, x, expected) -> None:
+    """``x`` has rank ``expected`` (an int or a set of ints), by ``chex.assert_rank``."""
+    ranks = {expected} if isinstance(expected, int) else set(expected)
+    want = " or ".join(str(r) for r in sorted(ranks))
+    _chex(fn, name, f"have rank {want}", f"shape {jnp.shape(x)}", chex.assert_rank, x, ranks)
+
+
+def shape(fn: str, name: str, x, expected, what: str = "") -> None:
+    """``x`` has shape ``expected`` (``...`` and None as in ``chex.assert_shape``); ``what``, when given,
+    describes it in the message instead (e.g. ``"[m, n] = [1, 2] (u = K x)"``)."""
+    _chex(fn, name, f"be {what or _dims(expected)}", f"shape {jnp.shape(x)}", chex.assert_shape, x,
+          tuple(expected))
+
+
+def same_shape(fn: str, **arrays) -> None:
+    """The named arrays share one shape (``chex.assert_equal_shape``); the message names the second
+    one that differs from the first."""
+    (first, ref), *rest = arrays.items()
+    for name, x in rest:
+        _chex(fn, name, f"have the shape of {first} {jnp.shape(ref)}", f"shape {jnp.shape(x)}",
+              chex.assert_equal_shape, [ref, x])
+
+
+def same_structure(fn: str, name: str, tree, ref, ref_name: str = "params") -> None:
+    """``tree`` is laid out exactly like ``ref``: the same pytree structure
+    (``chex.assert_trees_all_equal_structs``) and the same leaf shapes."""
+    _chex(fn, name, f"have the same pytree structure as {ref_name}",
+          f"{jax.tree.structure(tree)} but {ref_name}: {jax.tree.structure(ref)}",
+          chex.assert_trees_all_equal_structs, tree, ref)
+    tshapes = [jnp.shape(x) for x in jax.tree.leaves(tree)]
+    rshapes = [jnp.shape(x) for x in jax.tree.leaves(ref)]
+    if tshapes != rshapes:
+        raise ValueError(f"{fn}: {name} leaves must have the shapes of {ref_name}'s leaves, "
+                         f"got {tshapes} but {ref_name}: {rshapes}")
+
+
+def batch_size(fn: str, **batched) -> int:
+    """The common leading (batch) dimension N ≥ 1 of every leaf of the named pytrees."""
+    sizes = {}
+    for name, tree in batched.items():
+        leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+        if not leaves:
+            raise ValueError(f"{fn}: {name} must carry a leading batch axis [N, ...], got an empty pytree")
+        for path, x in leaves:
+            where = name + jax.tree_util.keystr(path)
+            if jnp.ndim(x) < 1:
+                raise ValueError(f"{fn}: {where} must carry a leading batch axis [N, ...], "
+                                 f"got shape {jnp.shape(x)}")
+            sizes[where] = jnp.shape(x)[0]
+    if len(set(sizes.values())) != 1:
+        raise ValueError(f"{fn}: {', '.join(batched)} must share the leading batch size N, got {sizes}")
+    n = next(iter(sizes.values()))
+    if n == 0:
+        raise ValueError(f"{fn}: {', '.join(batched)} must hold at least one sample, got N = 0")
+    return n
+
+
+def function(fn: str, name: str, f, signature: str = "") -> Callable:
+    """``f`` is callable (TypeError otherwise); ``signature`` describes the expected one."""
+    if not callable(f):
+        raise TypeError(f"{fn}: {name} must be a function{' ' + signature if signature else ''}, "
+                        f"got {type(f).__name__}")
+    return f
+
+
+def one_of(fn: str, name: str, x, options) -> Any:
+    """``x`` is one of ``options`` (a static choice such as a convention name)."""
+    if x not in tuple(options):
+        raise ValueError(f"{fn}: {name} must be one of {', '.join(repr(o) for o in options)}, got {x!r}")
+    return x
+
+
 # ----------------------------------------------------------------------------- arrays: kind and rank
 
 
@@ -59,14 +157,11 @@ def _asarray(fn, name, x):
                         f"({str(e).splitlines()[0]})") from None
 
 
-def _check_rank(fn, name, x, rank, shape):
-    if rank is not None:
-        ranks = (rank,) if isinstance(rank, int) else tuple(rank)
-        if jnp.ndim(x) not in ranks:
-            want = " or ".join(str(r) for r in ranks)
-            raise ValueError(f"{fn}: {name} must have rank {want}, got shape {jnp.shape(x)}")
-    if shape is not None and tuple(jnp.shape(x)) != tuple(shape):
-        raise ValueError(f"{fn}: {name} must have shape {tuple(shape)}, got {jnp.shape(x)}")
+def _check_rank(fn, name, x, expected_rank, expected_shape):
+    if expected_rank is not None:
+        rank(fn, name, x, expected_rank)
+    if expected_shape is not None:
+        shape(fn, name, x, expected_shape)
 
 
 def floating(fn: str, name: str, x, rank=None, shape=None) -> jax.Array:
@@ -107,10 +202,8 @@ def float_tree(fn: str, name: str, tree, finite: bool = False):
                             + (" (cast it, e.g. with .astype(jnp.float32))"
                                if jnp.issubdtype(dt, jnp.integer) else ""))
         if finite:
-            v = _value(x)
-            if v is not None and not np.all(np.isfinite(v)):
-                raise ValueError(f"{fn}: {where} must be finite, got {int(np.sum(~np.isfinite(v)))} "
-                                 "NaN/inf entries")
+            value(fn, where, x, lambda v: np.all(np.isfinite(v)), "be finite",
+                  lambda v: f"{int(np.sum(~np.isfinite(v)))} NaN/inf entries")
     return tree
 
 
@@ -124,10 +217,7 @@ def unit_interval(fn: str, name: str, x, rank=0):
         raise TypeError(f"{fn}: {name} must be a number in [0, 1], got a bool")
     if not isinstance(x, numbers.Real):
         x = floating(fn, name, x, rank=rank)
-    v = _value(x)
-    if v is not None and not (np.all(v >= 0.0) and np.all(v <= 1.0)):  # False on NaN
-        raise ValueError(f"{fn}: {name} must be in [0, 1], got {_fmt(v)}")
-    return x
+    return value(fn, name, x, lambda v: np.all(v >= 0.0) & np.all(v <= 1.0), "be in [0, 1]")  # NaN fails
 
 
 def positive(fn: str, name: str, x, strict: bool = True, rank=0):
@@ -136,30 +226,20 @@ def positive(fn: str, name: str, x, strict: bool = True, rank=0):
         raise TypeError(f"{fn}: {name} must be a number, got a bool")
     if not isinstance(x, numbers.Real):
         x = floating(fn, name, x, rank=rank)
-    v = _value(x)
-    if v is not None:
-        ok = (v > 0) if strict else (v >= 0)
-        if not (np.all(ok) and np.all(np.isfinite(v))):
-            raise ValueError(f"{fn}: {name} must be finite and {'>' if strict else '>='} 0, got {_fmt(v)}")
-    return x
+    return value(fn, name, x, lambda v: np.all(np.isfinite(v)) & np.all((v > 0) if strict else (v >= 0)),
+                 f"be finite and {'>' if strict else '>='} 0")
 
 
 def finite(fn: str, name: str, x):
     """No NaN or ±inf in a concrete ``x``; returns ``x``."""
-    v = _value(x)
-    if v is not None and not np.all(np.isfinite(v)):
-        raise ValueError(f"{fn}: {name} must be finite, got {_fmt(v)}")
-    return x
+    return value(fn, name, x, lambda v: np.all(np.isfinite(v)), "be finite")
 
 
 def flags(fn: str, name: str, x, rank=1) -> jax.Array:
     """A 0/1 flag array (done, terminated, truncated) as floats; other values refused when concrete."""
     x = floating(fn, name, x, rank=rank)
-    v = _value(x)
-    if v is not None and not np.all((v == 0) | (v == 1)):
-        bad = v[(v != 0) & (v != 1)]
-        raise ValueError(f"{fn}: {name} must hold only 0 and 1 (episode-end flags), got {_fmt(bad)}")
-    return x
+    return value(fn, name, x, lambda v: np.all((v == 0) | (v == 1)), "hold only 0 and 1 (episode-end flags)",
+                 lambda v: _fmt(v[(v != 0) & (v != 1)]))
 
 
 def mask(fn: str, name: str, x, size: int) -> jax.Array:
@@ -173,22 +253,17 @@ def mask(fn: str, name: str, x, size: int) -> jax.Array:
         if v is not None and not np.all((v == 0) | (v == 1)):
             raise TypeError(f"{fn}: {name} must be a boolean array (or 0/1), got values {_fmt(v)}")
         x = x != 0
-    _check_rank(fn, name, x, 1, None)
+    rank(fn, name, x, 1)
     if x.shape[0] != size:
-        raise ValueError(f"{fn}: {name} has {x.shape[0]} entries but there are {size} actions")
-    v = _value(x)
-    if v is not None and not v.any():
-        raise ValueError(f"{fn}: {name} allows no action (all False)")
-    return x
+        raise ValueError(f"{fn}: {name} must have one entry per action ({size}), got {x.shape[0]}")
+    return value(fn, name, x, np.any, "allow some action", lambda v: "all False")
 
 
 def index(fn: str, name: str, x, size: int, rank=0) -> jax.Array:
     """An integer index in [0, size) (an action), checked when concrete. A Python int comes back as
     itself (a static index is cheaper to apply than an array)."""
     arr = integer(fn, name, x, rank=rank)
-    v = _value(arr)
-    if v is not None and not np.all((v >= 0) & (v < size)):
-        raise ValueError(f"{fn}: {name} must be in [0, {size}), got {_fmt(v)}")
+    value(fn, name, arr, lambda v: np.all((v >= 0) & (v < size)), f"be in [0, {size})")
     return x if isinstance(x, (int, np.integer)) else arr
 
 
@@ -247,23 +322,15 @@ def _sym_tol(v) -> float:
 
 
 def symmetric(fn: str, name: str, x, definite: str = "psd"):
-    """A concrete square matrix must be symmetric and positive semidefinite (``definite="psd"``) or
-    definite (``"pd"``); skipped for tracers. Returns ``x``."""
-    v = _value(x)
-    if v is None:
-        return x
-    tol = _sym_tol(v)
-    v = v.astype(np.float64)
-    if not np.all(np.isfinite(v)):
-        raise ValueError(f"{fn}: {name} must be finite")
-    if np.max(np.abs(v - v.T), initial=0.0) > tol:
-        raise ValueError(f"{fn}: {name} must be symmetric, max |{name} - {name}ᵀ| = "
-                         f"{np.max(np.abs(v - v.T)):.3g}")
-    lam_min = float(np.linalg.eigvalsh(0.5 * (v + v.T))[0]) if v.size else 0.0
-    if definite == "pd" and not lam_min > 0.0:
-        raise ValueError(f"{fn}: {name} must be positive definite ({name} ≻ 0), "
-                         f"its smallest eigenvalue is {lam_min:.6g}")
-    if definite == "psd" and lam_min < -tol:
-        raise ValueError(f"{fn}: {name} must be positive semidefinite ({name} ⪰ 0), "
-                         f"its smallest eigenvalue is {lam_min:.6g}")
-    return x
+    """A concrete square matrix must be finite, symmetric and positive semidefinite
+    (``definite="psd"``) or definite (``"pd"``); skipped for tracers. Returns ``x``."""
+    value(fn, name, x, lambda v: np.all(np.isfinite(v)), "be finite")
+    asym = lambda v: np.max(np.abs(v - v.T), initial=0.0)
+    value(fn, name, x, lambda v: asym(v) <= _sym_tol(v), "be symmetric",
+          lambda v: f"max |{name} - {name}ᵀ| = {asym(v):.3g}")
+    lam_min = lambda v: float(np.linalg.eigvalsh(0.5 * (v + v.T).astype(np.float64))[0]) if v.size else 0.0
+    if definite == "pd":
+        return value(fn, name, x, lambda v: lam_min(v) > 0.0, f"be positive definite ({name} ≻ 0)",
+                     lambda v: f"smallest eigenvalue {lam_min(v):.6g}")
+    return value(fn, name, x, lambda v: lam_min(v) >= -_sym_tol(v), f"be positive semidefinite ({name} ⪰ 0)",
+                 lambda v: f"smallest eigenvalue {lam_min(v):.6g}")

@@ -55,70 +55,12 @@ def _tree_axpy(alpha, x, y):
     return jax.tree.map(lambda xi, yi: yi + alpha * xi, x, y)
 
 
-def _pre(fn: str) -> str:
-    return f"{fn}: " if fn else ""
-
-
-def _check_like(name: str, tree, ref, ref_name: str = "params", fn: str = "") -> None:
-    """ValueError naming both structures / shapes unless ``tree`` is laid out exactly like ``ref``."""
-    ts, rs = jax.tree.structure(tree), jax.tree.structure(ref)
-    if ts != rs:
-        raise ValueError(f"{_pre(fn)}{name} must have the same pytree structure as {ref_name}; "
-                         f"got {name}: {ts} but {ref_name}: {rs}")
-    tshapes = [jnp.shape(x) for x in jax.tree.leaves(tree)]
-    rshapes = [jnp.shape(x) for x in jax.tree.leaves(ref)]
-    if tshapes != rshapes:
-        raise ValueError(f"{_pre(fn)}{name} leaves must have the shapes of {ref_name}'s leaves; "
-                         f"got {name}: {tshapes} but {ref_name}: {rshapes}")
-
-
-def _check_params(params, fn: str = "", name: str = "params") -> None:
-    """Every leaf of ``params`` is a floating-point array (TypeError naming the leaf)."""
-    ck.float_tree(fn or "pgjax.core.natural", name, params)
-
-
 def _check_grad(fn: str, grad, params=None) -> None:
     """``grad``: float leaves (an integer gradient is a TypeError), laid out like ``params`` if given,
     and finite when concrete (CG on a NaN gradient silently returns zeros)."""
     ck.float_tree(fn, "grad", grad, finite=True)
     if params is not None:
-        _check_like("grad", grad, params, fn=fn)
-
-
-def _check_callable(fn: str, name: str, f) -> None:
-    if not callable(f):
-        raise TypeError(f"{fn}: {name} must be a function, got {type(f).__name__}")
-
-
-def _batch_size(fn: str = "", **batched) -> int:
-    """The common leading (batch) dimension N of every leaf of the named pytrees; ValueError if none."""
-    sizes = {}
-    for name, tree in batched.items():
-        leaves = jax.tree.leaves(tree)
-        if not leaves:
-            raise ValueError(f"{_pre(fn)}{name} is empty; it must carry a leading batch axis [N, ...]")
-        for path, x in jax.tree_util.tree_flatten_with_path(tree)[0]:
-            where = name + jax.tree_util.keystr(path)
-            if jnp.ndim(x) < 1:
-                raise ValueError(f"{_pre(fn)}{where} has shape {jnp.shape(x)}; "
-                                 "it must carry a leading batch axis [N, ...]")
-            sizes[where] = jnp.shape(x)[0]
-    if len(set(sizes.values())) != 1:
-        raise ValueError(f"{_pre(fn)}all of {', '.join(batched)} must share the leading batch size N; "
-                         f"got {sizes}")
-    n = next(iter(sizes.values()))
-    if n == 0:
-        raise ValueError(f"{_pre(fn)}the batch is empty (N = 0)")
-    return n
-
-
-def _check_positive(name: str, value, fn: str = "") -> None:
-    """A finite value > 0 (checked when concrete; NaN refused)."""
-    ck.positive(fn or "pgjax.core.natural", name, value)
-
-
-def _check_int(name: str, value, minimum: int = 1, fn: str = "") -> None:
-    ck.python_int(fn or "pgjax.core.natural", name, value, minimum)
+        ck.same_structure(fn, "grad", grad, params)
 
 
 # ----------------------------------------------------------------------------- KL divergences
@@ -129,13 +71,10 @@ def categorical_kl(logits_p: jax.Array, logits_q: jax.Array) -> jax.Array:
     Masked actions carry logits ≈ −1e30 (or −inf, clamped to −1e30): where p(a) = 0 the term is 0,
     and values, gradients and Hessians stay finite as long as q gives mass wherever p does.
     """
-    logits_p = ck.floating("categorical_kl", "logits_p", logits_p)
-    logits_q = ck.floating("categorical_kl", "logits_q", logits_q)
-    if logits_p.shape != logits_q.shape:
-        raise ValueError(f"categorical_kl: logits_p {logits_p.shape} and logits_q {logits_q.shape} "
-                         "must have the same shape")
-    if jnp.ndim(logits_p) < 1:
-        raise ValueError(f"categorical_kl: logits must be [..., A], got shape {jnp.shape(logits_p)}")
+    fn = "categorical_kl"
+    logits_p, logits_q = ck.floating(fn, "logits_p", logits_p), ck.floating(fn, "logits_q", logits_q)
+    ck.shape(fn, "logits_p", logits_p, (..., None), "[..., A]")
+    ck.same_shape(fn, logits_p=logits_p, logits_q=logits_q)
     logp = jax.nn.log_softmax(jnp.maximum(logits_p, _NEG), axis=-1)
     logq = jax.nn.log_softmax(jnp.maximum(logits_q, _NEG), axis=-1)
     p = jnp.exp(logp)
@@ -151,11 +90,9 @@ def diag_gaussian_kl(mean_p, log_std_p, mean_q, log_std_q) -> jax.Array:
     mean_p, log_std_p, mean_q, log_std_q = (
         ck.floating(fn, k, v) for k, v in (("mean_p", mean_p), ("log_std_p", log_std_p),
                                            ("mean_q", mean_q), ("log_std_q", log_std_q)))
-    for a, b, na, nb in ((mean_p, mean_q, "mean_p", "mean_q"), (log_std_p, log_std_q, "log_std_p", "log_std_q")):
-        if a.shape != b.shape:
-            raise ValueError(f"{fn}: {na} {a.shape} and {nb} {b.shape} must have the same shape")
-    if jnp.ndim(mean_p) < 1:
-        raise ValueError(f"{fn}: means must be [..., m], got shape {jnp.shape(mean_p)}")
+    ck.same_shape(fn, mean_p=mean_p, mean_q=mean_q)
+    ck.same_shape(fn, log_std_p=log_std_p, log_std_q=log_std_q)
+    ck.shape(fn, "mean_p", mean_p, (..., None), "[..., m]")
     var_ratio = jnp.exp(2.0 * (log_std_p - log_std_q))
     mahal = jnp.square(mean_p - mean_q) * jnp.exp(-2.0 * log_std_q)
     return jnp.sum(log_std_q - log_std_p + 0.5 * (var_ratio + mahal - 1.0), axis=-1)
@@ -168,27 +105,19 @@ def _dist_kl(dist_p, dist_q) -> jax.Array:
     return categorical_kl(dist_p, dist_q)
 
 
-def _check_dist_inputs(dist_fn, params, obs, fn: str = "") -> int:
-    """Validate params, the batch axis of ``obs`` and the per-sample ``dist_fn`` output; returns N."""
-    if fn:
-        _check_callable(fn, "dist_fn", dist_fn)
-    _check_params(params, fn)
-    n = _batch_size(fn, obs=obs)
-    _check_dist(jax.eval_shape(dist_fn, params, jax.tree.map(lambda x: x[0], obs)))
+def _check_dist_inputs(fn: str, dist_fn, params, obs) -> int:
+    """Validate ``dist_fn``, params, the batch axis of ``obs`` and the per-sample ``dist_fn`` output
+    (logits ``[A]`` or ``(mean [m], log_std [m])``); returns N."""
+    ck.function(fn, "dist_fn", dist_fn)
+    ck.float_tree(fn, "params", params)
+    n = ck.batch_size(fn, obs=obs)
+    out = jax.eval_shape(dist_fn, params, jax.tree.map(lambda x: x[0], obs))
+    shapes = [getattr(d, "shape", d) for d in (out if isinstance(out, tuple) else (out,))]
+    gaussian = isinstance(out, tuple) and len(shapes) == 2 and shapes[0] == shapes[1] and len(shapes[0]) == 1
+    if not (gaussian or (not isinstance(out, tuple) and len(shapes[0]) == 1)):
+        raise ValueError(f"{fn}: dist_fn must return logits [A] (categorical/Gibbs) or a tuple "
+                         f"(mean [m], log_std [m]) for one observation, got shapes {shapes}")
     return n
-
-
-def _check_dist(dist_shape) -> None:
-    """Per-sample ``dist_fn`` output must be logits ``[A]`` or ``(mean [m], log_std [m])``."""
-    if isinstance(dist_shape, tuple):
-        if len(dist_shape) != 2 or any(len(d.shape) != 1 for d in dist_shape):
-            raise ValueError("a tuple from dist_fn must be (mean [m], log_std [m]) for one observation; "
-                             f"got shapes {[getattr(d, 'shape', d) for d in dist_shape]}")
-        if dist_shape[0].shape != dist_shape[1].shape:
-            raise ValueError(f"dist_fn's mean {dist_shape[0].shape} and log_std {dist_shape[1].shape} differ in shape")
-    elif not hasattr(dist_shape, "shape") or len(dist_shape.shape) != 1:
-        raise ValueError("dist_fn must return logits [A] (categorical/Gibbs) or a tuple (mean [m], log_std [m]) "
-                         f"for one observation; got {dist_shape}")
 
 
 def mean_kl(dist_fn: Callable, old_params: Params, obs) -> Callable[[Params], jax.Array]:
@@ -197,7 +126,7 @@ def mean_kl(dist_fn: Callable, old_params: Params, obs) -> Callable[[Params], ja
     ``dist_fn(params, obs_i)`` gives logits ``[A]`` or ``(mean [m], log_std [m])``; ``obs`` leaves are
     ``[N, ...]``. This is the measured KL that TRPO constrains (Schulman et al. 2015, Eq. 12).
     """
-    _check_dist_inputs(dist_fn, old_params, obs, "mean_kl")
+    _check_dist_inputs("mean_kl", dist_fn, old_params, obs)
     batched = jax.vmap(dist_fn, in_axes=(None, 0))
     old = jax.lax.stop_gradient(batched(old_params, obs))
 
@@ -208,12 +137,12 @@ def mean_kl(dist_fn: Callable, old_params: Params, obs) -> Callable[[Params], ja
 
 # ----------------------------------------------------------------------------- Fisher-vector products
 
-def _damped(fvp: Fvp, params: Params, damping, fn: str = "") -> Fvp:
+def _damped(fn: str, fvp: Fvp, params: Params, damping) -> Fvp:
     """Wrap a raw product with the structure check of ``v`` and Tikhonov damping (F + δI) v."""
-    ck.positive(fn or "pgjax.core.natural", "damping", damping, strict=False)
+    ck.positive(fn, "damping", damping, strict=False)
 
     def damped_fvp(v):
-        _check_like("v", v, params)
+        ck.same_structure(fn, "v", v, params)
         fv = fvp(v)
         return jax.tree.map(lambda a, b: a + damping * b, fv, v)
     return damped_fvp
@@ -230,9 +159,9 @@ def empirical_fvp(log_prob_fn: Callable, params: Params, obs, actions, damping=0
     (Amari 1998; Kakade 2001; Bagnell & Schneider 2003.)
     """
     fn = "empirical_fvp"
-    _check_callable(fn, "log_prob_fn", log_prob_fn)
-    _check_params(params, fn)
-    n = _batch_size(fn, obs=obs, actions=actions)
+    ck.function(fn, "log_prob_fn", log_prob_fn)
+    ck.float_tree(fn, "params", params)
+    n = ck.batch_size(fn, obs=obs, actions=actions)
 
     def per_sample(p):
         return jax.vmap(log_prob_fn, in_axes=(None, 0, 0))(p, obs, actions)
@@ -247,7 +176,7 @@ def empirical_fvp(log_prob_fn: Callable, params: Params, obs, actions, damping=0
     def fvp(v):
         (fv,) = vjp_fn(jvp_fn(v) / n)
         return fv
-    return _damped(fvp, params, damping, fn)
+    return _damped(fn, fvp, params, damping)
 
 
 def kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> Fvp:
@@ -259,10 +188,10 @@ def kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> Fvp:
     ``dist_fn(params, obs_i)`` returns logits ``[A]`` (masked entries −1e30 allowed) or
     ``(mean [m], log_std [m])``; ``obs`` leaves are ``[N, ...]``. (Schulman et al. 2015, App. C.)
     """
-    _check_dist_inputs(dist_fn, params, obs, "kl_fvp")
+    _check_dist_inputs("kl_fvp", dist_fn, params, obs)
     kl = mean_kl(dist_fn, params, obs)
     _, hvp = jax.linearize(jax.grad(kl), params)
-    return _damped(hvp, params, damping, "kl_fvp")
+    return _damped("kl_fvp", hvp, params, damping)
 
 
 def gauss_newton_kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> Fvp:
@@ -274,7 +203,7 @@ def gauss_newton_kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> 
     matrix (Schraudolph 2002; Martens 2014). J v by ``jax.linearize``, Jᵀu by ``jax.vjp``, M u by
     forward-over-reverse on the small distribution-parameter space. Arguments as in ``kl_fvp``.
     """
-    n = _check_dist_inputs(dist_fn, params, obs, "gauss_newton_kl_fvp")
+    n = _check_dist_inputs("gauss_newton_kl_fvp", dist_fn, params, obs)
 
     def batched(p):
         return jax.vmap(dist_fn, in_axes=(None, 0))(p, obs)
@@ -289,7 +218,7 @@ def gauss_newton_kl_fvp(dist_fn: Callable, params: Params, obs, damping=0.0) -> 
         mu = jax.vmap(kl_hvp)(old, jvp_fn(v))
         (fv,) = vjp_fn(jax.tree.map(lambda x: x / n, mu))
         return fv
-    return _damped(fvp, params, damping, "gauss_newton_kl_fvp")
+    return _damped("gauss_newton_kl_fvp", fvp, params, damping)
 
 
 # ----------------------------------------------------------------------------- explicit Fisher (small P)
@@ -301,9 +230,9 @@ def explicit_empirical_fisher(log_prob_fn: Callable, params: Params, obs, action
     small P (memory N·P + P²); argument conventions as in ``empirical_fvp``.
     """
     fn = "explicit_empirical_fisher"
-    _check_callable(fn, "log_prob_fn", log_prob_fn)
-    _check_params(params, fn)
-    n = _batch_size(fn, obs=obs, actions=actions)
+    ck.function(fn, "log_prob_fn", log_prob_fn)
+    ck.float_tree(fn, "params", params)
+    n = ck.batch_size(fn, obs=obs, actions=actions)
     flat, unravel = ravel_pytree(params)
 
     def per_sample(f):
@@ -319,7 +248,7 @@ def explicit_kl_fisher(dist_fn: Callable, params: Params, obs) -> jax.Array:
 
     ``jax.hessian`` over ``ravel_pytree(params)``; argument conventions as in ``kl_fvp``.
     """
-    _check_dist_inputs(dist_fn, params, obs, "explicit_kl_fisher")
+    _check_dist_inputs("explicit_kl_fisher", dist_fn, params, obs)
     flat, unravel = ravel_pytree(params)
     kl = mean_kl(dist_fn, params, obs)
     return jax.hessian(lambda f: kl(unravel(f)))(flat)
@@ -336,9 +265,7 @@ def pinv_natural_gradient(grad: Params, fisher_matrix: jax.Array, rcond: float |
     _check_grad(fn, grad)
     flat, unravel = ravel_pytree(grad)
     fisher_matrix = ck.floating(fn, "fisher_matrix", fisher_matrix)
-    if fisher_matrix.shape != (flat.size, flat.size):
-        raise ValueError(f"{fn}: fisher_matrix must be [P, P] with P = {flat.size} (the size of grad), "
-                         f"got {fisher_matrix.shape}")
+    ck.shape(fn, "fisher_matrix", fisher_matrix, (flat.size, flat.size), "[P, P] (P = the size of grad)")
     ck.finite(fn, "fisher_matrix", fisher_matrix)
     if rcond is not None:
         ck.positive(fn, "rcond", rcond, strict=False)
@@ -357,8 +284,8 @@ def natural_gradient(grad: Params, fvp: Fvp, cg_iters: int = 10, tol: float = 1e
     """
     fn = "natural_gradient"
     _check_grad(fn, grad)
-    _check_callable(fn, "fvp", fvp)
-    _check_int("cg_iters", cg_iters, fn=fn)
+    ck.function(fn, "fvp", fvp)
+    ck.python_int(fn, "cg_iters", cg_iters)
     ck.positive(fn, "tol", tol, strict=False)
     return _natural_gradient(grad, fvp, cg_iters, tol)
 
@@ -385,14 +312,14 @@ def trust_region_step(grad: Params, fvp: Fvp, max_kl, cg_iters: int = 10) -> Par
     (Schulman et al. 2015, App. C.)
     """
     _check_step_args("trust_region_step", grad, fvp, cg_iters)
-    _check_positive("max_kl", max_kl, fn="trust_region_step")
+    ck.positive("trust_region_step", "max_kl", max_kl)
     return _trust_region_step(grad, fvp, max_kl, cg_iters)
 
 
 def _check_step_args(fn: str, grad, fvp, cg_iters, params=None) -> None:
     _check_grad(fn, grad, params)
-    _check_callable(fn, "fvp", fvp)
-    _check_int("cg_iters", cg_iters, fn=fn)
+    ck.function(fn, "fvp", fvp)
+    ck.python_int(fn, "cg_iters", cg_iters)
 
 
 def _trust_region_step(grad: Params, fvp: Fvp, max_kl, cg_iters: int) -> Params:
@@ -426,15 +353,14 @@ def trpo_step(surrogate_fn: Callable[[Params], jax.Array], kl_fn: Callable[[Para
     ``params``. Returns ``(new_params, TRPOInfo)``. (Schulman et al. 2015, Alg. 1 and App. C.)
     """
     fn = "trpo_step"
-    _check_callable(fn, "surrogate_fn", surrogate_fn)
-    _check_callable(fn, "kl_fn", kl_fn)
-    _check_params(params, fn)
+    ck.function(fn, "surrogate_fn", surrogate_fn)
+    ck.function(fn, "kl_fn", kl_fn)
+    ck.float_tree(fn, "params", params)
     _check_step_args(fn, grad, fvp, cg_iters, params)
-    _check_positive("max_kl", max_kl, fn=fn)
-    _check_int("backtrack_iters", backtrack_iters, fn=fn)
+    ck.positive(fn, "max_kl", max_kl)
+    ck.python_int(fn, "backtrack_iters", backtrack_iters)
     ck.unit_interval(fn, "backtrack_coef", backtrack_coef)
-    if ck.is_concrete(backtrack_coef) and float(backtrack_coef) in (0.0, 1.0):
-        raise ValueError(f"{fn}: backtrack_coef must be in (0, 1), got {backtrack_coef}")
+    ck.value(fn, "backtrack_coef", backtrack_coef, lambda v: (v > 0) & (v < 1), "be in (0, 1)")
 
     step = _trust_region_step(grad, fvp, max_kl, cg_iters)
     surr_old = surrogate_fn(params)
@@ -470,17 +396,17 @@ def trpo_step(surrogate_fn: Callable[[Params], jax.Array], kl_fn: Callable[[Para
 
 def npg_update(params: Params, grad: Params, fvp: Fvp, step_size, cg_iters: int = 10) -> Params:
     """θ + α F⁻¹∇θJ with a fixed step size α = 1/(2λ) (Eq. 11.10.12), F⁻¹ by truncated CG; ascent."""
-    _check_params(params, "npg_update")
+    ck.float_tree("npg_update", "params", params)
     _check_step_args("npg_update", grad, fvp, cg_iters, params)
-    _check_positive("step_size", step_size, fn="npg_update")
+    ck.positive("npg_update", "step_size", step_size)
     return _tree_axpy(step_size, _natural_gradient(grad, fvp, cg_iters), params)
 
 
 def trust_region_update(params: Params, grad: Params, fvp: Fvp, max_kl, cg_iters: int = 10) -> Params:
     """θ + Δθ with Δθ = ``trust_region_step`` (second-order KL of the step = ``max_kl``); ascent."""
-    _check_params(params, "trust_region_update")
+    ck.float_tree("trust_region_update", "params", params)
     _check_step_args("trust_region_update", grad, fvp, cg_iters, params)
-    _check_positive("max_kl", max_kl, fn="trust_region_update")
+    ck.positive("trust_region_update", "max_kl", max_kl)
     return _tree_axpy(1.0, _trust_region_step(grad, fvp, max_kl, cg_iters), params)
 
 
