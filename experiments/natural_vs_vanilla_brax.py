@@ -1,23 +1,25 @@
 """NPG and TRPO vs the vanilla GAE actor-critic on Brax inverted_pendulum / inverted_double_pendulum.
 
-Three update rules on the same GAE(γ, λ) advantages, the same Gaussian MLP policy and critic, and the
-same budget (num_envs × num_steps per iteration, the same iterations: equal env steps):
+Three optimisers on the same GAE(γ, λ) advantages, the same Gaussian MLP policy and critic, and the
+same budget (num_envs × num_steps per iteration, the same iterations: equal env steps), each taking
+one ``pgjax.agents.train.gradient_update`` step per rollout (num_epochs = num_minibatches = 1):
 
-* vanilla  ``pgjax.agents.train.gradient_update``, one Adam step per rollout (num_epochs = num_minibatches = 1);
-* NPG      ``pgjax.agents.natural_updates.npg_update``: the trust-region natural step, ½ΔθᵀFΔθ = max_kl
-           (Eq. 11.10.12; Kakade 2001);
-* TRPO     ``pgjax.agents.natural_updates.trpo_update``: that step plus a backtracking line search on the
-           surrogate and the measured KL (Schulman et al. 2015).
+* vanilla  ``pgjax.agents.train.default_optimizer``: clip + Adam on policy and critic together;
+* NPG      ``pgjax.agents.natural_updates.npg_optimizer``: the trust-region natural step on the policy,
+           ½ΔθᵀFΔθ = max_kl (Eq. 11.10.12; Kakade 2001);
+* TRPO     ``pgjax.agents.natural_updates.trpo_optimizer``: that step plus a backtracking line search on
+           the surrogate and the measured KL (Schulman et al. 2015).
 
 The critic takes one Adam step per rollout in all three (vanilla: at the arm's lr, shared with the
-actor; NPG/TRPO: at ``--critic-lr``). Each "arm" is a method with one setting (the vanilla lr, or
-max_kl): by default two vanilla lrs and one max_kl. Every arm × seed runs in ONE jitted program per
-env: the update rule is chosen inside ``lax.switch`` by an integer carried with the hyperparameters
-and the whole grid is ``jax.vmap``-ed (arms outside, ``pgjax.runner.sweep.sweep_seeds`` inside), because an
-MJX training program costs 0.5–2 minutes of tracing and XLA compilation on 2 CPU cores and six
-separate programs would not fit the time budget. Under vmap the switch evaluates all three rules for
-every arm, so per-method cost is timed separately: one update on a synthetic batch of the run's shape
-("update ms", median of repeats). Seeds share keys across arms (common random numbers).
+actor; NPG/TRPO: at ``--critic-lr``, ``with_critic``). Each "arm" is a method with one setting (the
+vanilla lr, or max_kl): by default two vanilla lrs and one max_kl. Every arm × seed runs in ONE jitted
+program per env: ``arm_optimizer`` picks the method's optimiser inside ``lax.switch`` by an integer
+carried with the hyperparameters and the whole grid is ``jax.vmap``-ed (arms outside,
+``pgjax.runner.sweep.sweep_seeds`` inside), because an MJX training program costs 0.5–2 minutes of
+tracing and XLA compilation on 2 CPU cores and six separate programs would not fit the time budget.
+Under vmap the switch evaluates all three optimisers for every arm, so per-method cost is timed
+separately: one update on a synthetic batch of the run's shape ("update ms", median of repeats).
+Seeds share keys across arms (common random numbers).
 
 Printed: per env and arm, the deterministic-policy eval return (``metrics["eval_return"]``, mean over
 eval envs, then mean ± std over seeds) at the end and its best over the curve, the mean measured
@@ -29,6 +31,7 @@ wall time. Saves ``natural_vs_vanilla_brax.png`` (learning curves vs env steps p
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import statistics
 import time
@@ -38,13 +41,11 @@ import common
 import jax
 import jax.numpy as jnp
 import numpy as np
+import optax
 
 from pgjax import envs
-from pgjax.core import natural
-from pgjax.agents.natural_updates import npg_update, trpo_update
-from pgjax.core.networks import value_init
+from pgjax.agents.natural_updates import natural_optimizer_args, npg_optimizer, trpo_optimizer
 from pgjax.agents.objectives import OBJECTIVES
-from pgjax.core.policies import gaussian_mlp_policy
 from pgjax.agents.rollout import Trajectory, clip_to_box
 from pgjax.agents.train import (
     HParams,
@@ -52,13 +53,17 @@ from pgjax.agents.train import (
     default_optimizer,
     gradient_update,
     make_train,
+    optimizer_metrics,
 )
+from pgjax.core.networks import value_init
+from pgjax.core.policies import gaussian_mlp_policy
 from pgjax.runner.sweep import sweep_seeds
 from pgjax.runner.xla_cpu import enable_sweep_hang_workaround
 
 METHODS = ("vanilla", "npg", "trpo")        # index = the switch branch
-RULES = (gradient_update, npg_update, trpo_update)
-AUX_KEYS = ("policy_loss", "entropy", "value_loss", "loss", "grad_norm", "kl", "accepted", "step_fraction")
+OPTIMIZERS = (default_optimizer, npg_optimizer, trpo_optimizer)
+OPTIMIZER_ARGS = (None, natural_optimizer_args, natural_optimizer_args)
+METRIC_KEYS = ("kl", "accepted", "step_fraction", "step_norm")   # the union of the optimisers' metrics
 
 # per env: hidden sizes (policy and critic), default iterations; shared: 32 envs × 32 steps per update
 ENVS = {"inverted_pendulum": dict(hidden=(32, 32), iterations=60),
@@ -70,29 +75,42 @@ ENVS = {"inverted_pendulum": dict(hidden=(32, 32), iterations=60),
 ArmHParams = NamedTuple("ArmHParams", [*((f, float) for f in HParams._fields), ("method", int)])
 
 
-def switch_update(config):
-    """Update rule that runs ``RULES[hp.method]`` (``lax.switch``), reporting the union of their metrics.
+class ArmState(NamedTuple):
+    """``arm_optimizer``'s state: every method's optimiser state (``inner``, one per method, so the
+    branches of ``lax.switch`` share one structure) and the last step's ``metrics`` of the active one."""
+    inner: tuple
+    metrics: dict
 
-    Adds ``step_kl``: the measured mean KL(π_old ‖ π_new) over the batch's states of the step taken,
-    for every rule (for TRPO 0 when the line search rejects; the rule's own ``kl`` is then that of
-    its last candidate)."""
-    branches = [rule(config) for rule in RULES]
-    policy = config.policy
 
-    def update(params, opt_state, traj, hp, key, optimizer):
-        def run(branch):  # the optimizer (functions) is closed over: switch operands must be arrays
-            def f(params, opt_state, traj, base, key):
-                new, state, aux = branch(params, opt_state, traj, base, key, optimizer)
-                return new, state, {k: jnp.asarray(aux.get(k, 0.0), jnp.float32) for k in AUX_KEYS}
-            return f
+def arm_optimizer(hp, total_updates: int, anneal_lr: bool = False):
+    """The optimiser ``OPTIMIZERS[hp.method]``, chosen by ``lax.switch`` (so arms of different methods
+    vmap together); extra args are ``natural_optimizer_args``' (Adam ignores them).
 
-        new, opt_state, aux = jax.lax.switch(hp.method, [run(b) for b in branches],
-                                             params, opt_state, traj, HParams(*hp[:-1]), key)
-        obs = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), traj.obs)
-        aux["step_kl"] = natural.mean_kl(policy.dist, params["policy"], obs)(new["policy"])
-        return new, opt_state, aux
+    ``metrics`` (read by ``optimizer_metrics``): the active optimiser's ``METRIC_KEYS`` (0 where it
+    has none), and ``step_kl``, the measured mean KL(π_old ‖ π_new) over the batch's states of the
+    step taken, for every method (for TRPO 0 when the line search rejects)."""
+    txs = [optax.with_extra_args_support(make(hp, total_updates, anneal_lr)) for make in OPTIMIZERS]
 
-    return update
+    def init(params):
+        zero = jnp.zeros((), jnp.float32)
+        return ArmState(tuple(tx.init(params) for tx in txs), dict.fromkeys(METRIC_KEYS + ("step_kl",), zero))
+
+    def update(grads, state, params=None, **extra_args):
+        def branch(i):  # extra args (functions) are closed over: switch operands must be arrays
+            def run(grads, inner, params):
+                updates, sub = txs[i].update(grads, inner[i], params, **extra_args)
+                m = optimizer_metrics(sub)
+                return updates, inner[:i] + (sub,) + inner[i + 1:], {
+                    k: jnp.asarray(m.get(k, 0.0), jnp.float32) for k in METRIC_KEYS}
+            return run
+
+        updates, inner, metrics = jax.lax.switch(hp.method, [branch(i) for i in range(len(txs))],
+                                                 grads, state.inner, params)
+        new_policy = optax.apply_updates(params, updates)["policy"]
+        metrics["step_kl"] = extra_args["kl"](new_policy).astype(jnp.float32)
+        return updates, ArmState(inner, metrics)
+
+    return optax.GradientTransformationExtraArgs(init, update)
 
 
 def obs_size(env) -> int:
@@ -108,8 +126,8 @@ def make_config(env_name, backend, num_envs, num_steps, iterations, eval_every, 
     return TrainConfig(env=env, policy=policy, objective=OBJECTIVES["gae"], num_envs=num_envs,
                        num_steps=num_steps, num_iterations=iterations, eval_every=eval_every,
                        eval_envs=eval_envs, eval_steps=episode_length, value_hidden=hidden,
-                       action_to_env=clip_to_box, update=switch_update,
-                       hparams=HParams(gamma=0.97, lam=0.95))
+                       action_to_env=clip_to_box, optimizer=arm_optimizer,
+                       optimizer_args=natural_optimizer_args, hparams=HParams(gamma=0.97, lam=0.95))
 
 
 def make_arms(lrs, max_kls, critic_lr, base: HParams):
@@ -145,10 +163,10 @@ def update_timers(config, base: HParams, critic_lr, max_kl):
                       terminated=zeros, truncated=zeros, next_obs=jnp.roll(obs, -1, axis=0),
                       time=jnp.zeros((T, B), jnp.int32))
     out = {}
-    for name, rule in zip(METHODS, RULES):
+    for name, make_optimizer, optimizer_args in zip(METHODS, OPTIMIZERS, OPTIMIZER_ARGS):
         hp = base._replace(lr=critic_lr if name != "vanilla" else base.lr, max_kl=max_kl)
-        optimizer = default_optimizer(hp, 1)
-        upd = rule(config)
+        optimizer = make_optimizer(hp, 1)
+        upd = gradient_update(dataclasses.replace(config, optimizer=make_optimizer, optimizer_args=optimizer_args))
         f = jax.jit(lambda p, t, key, upd=upd, optimizer=optimizer, hp=hp:
                     upd(p, optimizer.init(p), t, hp, key, optimizer)[0])
         out[name] = (f.lower(params, traj, jax.random.PRNGKey(1)), (params, traj))

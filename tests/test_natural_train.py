@@ -13,14 +13,17 @@ Adam on the critic, ``optax.partition`` — and is checked against references bu
     at most 2 dimensions per state, so F + δI has ≤ 8 distinct eigenvalues on the Krylov space of g;
 (b) TRPO: the accepted fraction is the first of 0.8^k whose exact mean KL (numpy) is ≤ max_kl and
     whose exact surrogate improves; the realised KL is ≤ max_kl and is the reported metric;
-(c) the transforms reproduce the legacy update rules (``npg_update`` / ``trpo_update``, the old
-    "zero the policy's gradient so Adam stays idle" form) to float32 tolerance, on the tabular MDP and
-    on a small Gaussian MLP policy, and the critic's params equal one clip+Adam step on the critic's
-    own gradient (so the critic still learns with Adam while the policy takes the natural step);
+(c) the transforms equal ``pgjax.core.natural``'s ``trust_region_step`` / ``trpo_step`` called directly
+    on ∇ of a surrogate (1/N) Σ π_θ/π_old · Â written here from ``policy.log_prob``, to float32
+    tolerance, on the tabular MDP and on a small Gaussian MLP policy, and the critic's params equal
+    one clip+Adam step on the critic's own gradient (so the critic still learns with Adam while the
+    policy takes the natural step);
 (d) the empirical-Fisher transform's state is the numpy running average of outer products of the
     scores (Eq. 11.10.11) and its step (1/2λ) G̃⁻¹g by ``numpy.linalg.solve`` (Eq. 11.10.12), or the
     KL-normalised step; through the training loop its scores are the analytic Gibbs scores;
-(e) ``make_train`` with each natural optimiser improves the tabular MDP's exact finite-horizon J.
+(e) ``make_train`` with each natural optimiser improves the tabular MDP's exact finite-horizon J;
+(f) ``experiments/natural_vs_vanilla_brax.py``'s ``arm_optimizer`` (one optimiser state for vanilla,
+    NPG and TRPO arms, the method picked by ``lax.switch``) takes each method's own step.
 """
 import functools
 import inspect
@@ -31,8 +34,10 @@ import numpy as np
 import optax
 import pytest
 
+from experiment_scripts import load_experiment
 from pgjax import envs
 from pgjax.agents import natural_updates as nt
+from pgjax.core import natural
 from pgjax.envs import tabular
 from pgjax.core.networks import value_init
 from pgjax.agents.objectives import OBJECTIVES
@@ -55,7 +60,6 @@ HP = {"lr": 0.05, "gamma": 0.9, "lam": 0.9}
 OPTIMISERS = {"npg": (nt.npg_optimizer, nt.natural_optimizer_args),
               "trpo": (nt.trpo_optimizer, nt.natural_optimizer_args),
               "empirical": (nt.empirical_npg_optimizer, nt.empirical_npg_optimizer_args)}
-LEGACY = {"npg": nt.npg_update, "trpo": nt.trpo_update}
 
 
 @functools.cache
@@ -246,7 +250,7 @@ def test_trpo_optimizer_matches_brute_force_line_search(seed, scale, max_kl, dam
     assert (expected < 1.0) == backtracks, (expected, _mean_kl(theta, theta + step, feats) / max_kl)
 
 
-# ----------------------------------------------------------------------------- (c) legacy rules, critic
+# ----------------------------------------------------------------------------- (c) core steps, critic
 
 def _gaussian_batch(policy, theta, key, obs_size=3, T=6, B=8):
     """A random [T, B] batch for a Gaussian policy: obs ~ N(0, 1), actions sampled at ``theta``."""
@@ -272,35 +276,46 @@ def _setups():
     return {"tabular": tab, "gaussian": (gpol, gparams, gtraj)}
 
 
+def _flat(x):
+    return x.reshape((-1,) + x.shape[2:])
+
+
 @pytest.mark.parametrize("setup", ["tabular", "gaussian"])
-def test_transforms_reproduce_legacy_rules_and_critic_takes_one_adam_step(setup):
+def test_transforms_equal_the_core_steps_and_critic_takes_one_adam_step(setup):
     policy, params, traj = _setups()[setup]
     hp = HParams(**HP, max_kl=0.02, damping=0.1)
 
     @jax.jit
     def run(params, traj):
-        out = {}
-        for method in ("npg", "trpo"):
-            cfg = _cfg(method, policy=policy)
-            adam = default_optimizer(hp, 1)
-            legacy = LEGACY[method](cfg)(params, adam.init(params), traj, hp, jax.random.PRNGKey(0), adam)
-            out[method] = (_one_step(cfg, params, traj, hp), legacy)
-        # the critic's reference: clip + Adam on the critic's gradient alone, the policy never seen
+        out = {method: _one_step(_cfg(method, policy=policy), params, traj, hp) for method in ("npg", "trpo")}
         cfg = _cfg("npg", policy=policy)
         extras = cfg.objective.prepare(policy, params, traj, hp)
+        # the policy's references: pgjax.core.natural on ∇ of the importance-weighted surrogate
+        theta, obs, actions = params["policy"], jax.tree.map(_flat, traj.obs), _flat(traj.action)
+        adv, old_lp = extras["advantages"].reshape(-1), traj.log_prob.reshape(-1)
+        log_prob = jax.vmap(policy.log_prob, in_axes=(None, 0, 0))
+        surrogate = lambda p: jnp.mean(jnp.exp(log_prob(p, obs, actions) - old_lp) * adv)
+        fvp = natural.gauss_newton_kl_fvp(policy.dist, theta, obs, damping=hp.damping)
+        kl = natural.mean_kl(policy.dist, theta, obs)
+        g = jax.grad(surrogate)(theta)
+        npg = optax.apply_updates(theta, natural.trust_region_step(g, fvp, hp.max_kl))
+        trpo, info = natural.trpo_step(surrogate, kl, theta, g, fvp, hp.max_kl)
+        refs = {"npg": (npg, {"kl": kl(npg)}),
+                "trpo": (trpo, {"kl": info.kl, "accepted": info.accepted, "step_fraction": info.fraction})}
+        # the critic's reference: clip + Adam on the critic's gradient alone, the policy never seen
         v_grad = jax.grad(lambda v: cfg.objective.loss(policy, dict(params, value=v), traj, extras, hp)[0])(
             params["value"])
         adam = default_optimizer(hp, 1)
         upd, _ = adam.update(v_grad, adam.init(params["value"]), params["value"])
-        return out, optax.apply_updates(params["value"], upd)
+        return out, refs, optax.apply_updates(params["value"], upd)
 
-    out, value_ref = run(params, traj)
-    for method, ((new, state, aux), (old, _, old_aux)) in out.items():
-        for a, b in zip(jax.tree.leaves(new), jax.tree.leaves(old)):
+    out, refs, value_ref = run(params, traj)
+    for method, (new, state, aux) in out.items():
+        ref, ref_aux = refs[method]
+        for a, b in zip(jax.tree.leaves(new["policy"]), jax.tree.leaves(ref)):
             np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6, err_msg=method)
-        for k in ("kl", "accepted", "step_fraction"):
-            if k in old_aux:
-                np.testing.assert_allclose(aux[k], old_aux[k], rtol=1e-4, atol=1e-7, err_msg=(method, k))
+        for k, v in ref_aux.items():
+            np.testing.assert_allclose(aux[k], v, rtol=1e-4, atol=1e-7, err_msg=(method, k))
         assert aux["kl"] > 0 and (method == "npg" or aux["accepted"] == 1.0)
         step = jax.tree.map(lambda a, b: a - b, new["policy"], params["policy"])
         assert float(optax.tree.norm(step)) > 1e-3, "the policy took a natural step"
@@ -477,3 +492,34 @@ def test_natural_optimizer_args_gives_no_surrogate_without_advantages():
     tx = nt.trust_region_policy_gradient(0.01)
     with pytest.raises(TypeError, match="'surrogate'"):
         tx.update(jnp.zeros(D), tx.init(params["policy"]), params["policy"], **args)
+
+
+# ----------------------------------------------------------------------------- (f) the experiment's arms
+
+def test_experiment_arm_optimizer_takes_each_methods_own_step():
+    """``arm_optimizer`` at ``method = i`` gives the params and metrics of ``OPTIMIZERS[i]`` alone
+    (one ``gradient_update`` step, extra args from ``natural_optimizer_args``), and ``step_kl`` is
+    the measured mean KL of the step taken, for every method."""
+    brax = load_experiment("natural_vs_vanilla_brax")
+    policy, params, traj = _setups()["gaussian"]
+    base = HParams(**HP, max_kl=0.02, damping=0.1)
+    arm_cfg = _cfg("npg", policy=policy, optimizer=brax.arm_optimizer)
+    obs = jax.tree.map(_flat, traj.obs)
+
+    @jax.jit
+    def run():
+        out = []
+        for i, (make_optimizer, optimizer_args) in enumerate(zip(brax.OPTIMIZERS, brax.OPTIMIZER_ARGS)):
+            own = _one_step(_cfg("npg", policy=policy, optimizer=make_optimizer, optimizer_args=optimizer_args),
+                            params, traj, base)
+            arm = _one_step(arm_cfg, params, traj, brax.ArmHParams(*base, method=i))
+            out.append((own, arm, natural.mean_kl(policy.dist, params["policy"], obs)(arm[0]["policy"])))
+        return out
+
+    for name, ((own, _, own_aux), (arm, _, arm_aux), kl) in zip(brax.METHODS, run()):
+        for a, b in zip(jax.tree.leaves(arm), jax.tree.leaves(own)):
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-7, err_msg=name)
+        for k in brax.METRIC_KEYS:
+            np.testing.assert_allclose(arm_aux[k], own_aux.get(k, 0.0), rtol=1e-6, atol=1e-8, err_msg=(name, k))
+        np.testing.assert_allclose(arm_aux["step_kl"], kl, rtol=1e-5, atol=1e-9, err_msg=name)
+        assert arm_aux["step_kl"] > 0, name

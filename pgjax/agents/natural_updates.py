@@ -36,13 +36,14 @@ its state (a ``metrics`` dict: ``kl`` — the measured mean KL(π_old‖π_new) 
 ``step_norm``; TRPO adds ``accepted`` and ``step_fraction``), and ``pgjax.agents.train.optimizer_metrics``
 copies every such dict into the iteration's metrics.
 
-KL convention: the ½ of TRPO App. C (the lecture's Eq. 11.10.9 omits it; ``pgjax.core.natural``). With
-δ > 0 the realised KL of the normalised step is below max_kl (measured figures: BUILD_NOTES.md).
+KL convention: the ½ of TRPO App. C (the lecture's Eq. 11.10.9 omits it; ``pgjax.core.natural``). The
+step is normalised on the damped quadratic ½Δθᵀ(F+δI)Δθ = max_kl, so with δ > 0 its undamped
+quadratic KL ½ΔθᵀFΔθ is below max_kl; the realised KL (``metrics["kl"]``) follows it to second order.
 """
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -356,66 +357,8 @@ def empirical_npg_optimizer_args(policy, params, traj, extras, hp) -> dict:
     return {"scores": scores, "kl": natural.mean_kl(policy.dist, theta, obs)}
 
 
-# ----------------------------------------------------------------------------- legacy update rules
-
-def _legacy_rule(policy_step: Callable[..., Any]):
-    """An update rule ``config -> update(params, opt_state, traj, hp, key, optimizer)`` (the shape of
-    ``gradient_update``): the critic takes one ``optimizer`` step with the policy's gradient zeroed;
-    the policy takes ``policy_step(config, params, traj, extras, grads, hp) -> (policy, metrics)``."""
-    def build(config):
-        obj, policy = config.objective, config.policy
-
-        def update(params, opt_state, traj, hp, key, optimizer):
-            extras = obj.prepare(policy, params, traj, hp)
-            (loss, aux), grads = jax.value_and_grad(obj.loss, argnums=1, has_aux=True)(
-                policy, params, traj, extras, hp)
-            value_grads = dict(grads, policy=jax.tree.map(jnp.zeros_like, grads["policy"]))
-            updates, opt_state = optimizer.update(value_grads, opt_state, params)
-            new_params = optax.apply_updates(params, updates)
-            new_policy, extra = policy_step(config, params, traj, extras, grads, hp)
-            return (dict(new_params, policy=new_policy), opt_state,
-                    dict(aux, loss=loss, grad_norm=optax.tree.norm(grads["policy"]), **extra))
-        return update
-    return build
-
-
-def _legacy_npg_step(config, params, traj, extras, grads, hp, cg_iters=10):
-    policy, obs = config.policy, _flat(traj.obs)
-    fvp = natural.gauss_newton_kl_fvp(policy.dist, params["policy"], obs, damping=hp.damping)
-    g = jax.tree.map(lambda x: -x, grads["policy"])
-    new = natural.trust_region_update(params["policy"], g, fvp, hp.max_kl, cg_iters)
-    return new, {"kl": natural.mean_kl(policy.dist, params["policy"], obs)(new)}
-
-
-def _legacy_trpo_step(config, params, traj, extras, grads, hp, cg_iters=10):
-    policy, obs = config.policy, _flat(traj.obs)
-    fvp = natural.gauss_newton_kl_fvp(policy.dist, params["policy"], obs, damping=hp.damping)
-    adv, old_lp = extras["advantages"].reshape(-1), traj.log_prob.reshape(-1)
-
-    def surrogate(p):
-        lp = log_probs(policy, dict(params, policy=p), traj).reshape(-1)
-        return jnp.mean(jnp.exp(lp - old_lp) * adv)
-    kl_fn = natural.mean_kl(policy.dist, params["policy"], obs)
-    g_surr = jax.grad(surrogate)(params["policy"])
-    new, info = natural.trpo_step(surrogate, kl_fn, params["policy"], g_surr, fvp, hp.max_kl, cg_iters)
-    return new, {"kl": jnp.where(info.accepted, info.kl, 0.0),
-                 "accepted": info.accepted.astype(jnp.float32), "step_fraction": info.fraction}
-
-
-npg_update = _legacy_rule(_legacy_npg_step)
-npg_update.__doc__ = ("Legacy update rule (the CLI's until it moves to ``npg_optimizer``): the same NPG "
-                      "step as ``natural_policy_gradient``, the critic by the passed optimiser with the "
-                      "policy gradient zeroed.")
-trpo_update = _legacy_rule(_legacy_trpo_step)
-trpo_update.__doc__ = ("Legacy update rule (the CLI's until it moves to ``trpo_optimizer``): the TRPO "
-                       "step on ∇ of the surrogate, critic as in ``npg_update``.")
-
-UPDATE_RULES = {"npg": npg_update, "trpo": trpo_update}
-"""Legacy: names of the update rules the current CLI maps ``--estimator npg|trpo`` to."""
-
 __all__ = [
     "DENSE_FISHER_MAX_PARAMS",
-    "UPDATE_RULES",
     "EmpiricalFisherState",
     "NaturalState",
     "StepRule",
@@ -429,10 +372,8 @@ __all__ = [
     "natural_optimizer_args",
     "natural_policy_gradient",
     "npg_optimizer",
-    "npg_update",
     "on_subtree",
     "trpo_optimizer",
-    "trpo_update",
     "trust_region_policy_gradient",
     "with_critic",
 ]
