@@ -1,7 +1,8 @@
-"""Library contracts: every public function of the pure-maths modules refuses bad input at the door.
+"""Library contracts: every public function of core/, lecture/ and agents/ refuses bad input at the door.
 
-Each case is (call, error type, argument name): the call must raise that type with a one-line
-message that names the function and the argument. Then: the same functions under ``jax.jit`` and
+Each case is (call, error type, function, argument name): the call must raise that type with the one
+wording of ``pgjax.core.checks``, a single line ``"{function}: {argument} must …"`` (``got …`` where a
+value is shown). Then: the same functions under ``jax.jit`` and
 ``jax.vmap`` (tracers skip the value checks, so compiled code is unaffected) and integer / list
 inputs promoted to floats.
 """
@@ -12,10 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from pgjax.agents import apg, rollout
+from pgjax.agents import natural_updates as nt
 from pgjax.core import estimators as est
-from pgjax.lecture import lqr
-from pgjax.core import natural
-from pgjax.core.policies import categorical, gaussian, gibbs, linear_gaussian
+from pgjax.core import natural, networks, normalize
+from pgjax.core.policies import categorical, gaussian, gibbs, gibbs_policy, linear_gaussian
+from pgjax.lecture import backprop, cpi, ddp, exact, lqr
 
 NAN = float("nan")
 T = 5
@@ -36,6 +39,13 @@ PROB = lqr.LQRProblem(A, B, Q, RR, 4)
 
 GRAD = {"w": jnp.array([1.0, 2.0])}
 IDENTITY = lambda v: v
+
+MDP = exact.random_mdp(KEY, 3, 2)
+PI = jnp.full((3, 2), 0.5)
+MIX = cpi.greedy_mixture_init(None, 4, 2)
+NPG = nt.natural_policy_gradient(0.01)
+EMPIRICAL = nt.empirical_natural_gradient(0.2, 1e-3, nt.lagrange(1.0))
+STATS = normalize.init(jnp.zeros(3))
 
 
 def _cat_logp(p, o, a):
@@ -306,6 +316,73 @@ CASES = {
                                     "rollout_policy_gradient", "key"),
     "rollout_policy_gradient/num_samples": (lambda: lqr.rollout_policy_gradient(PROB, K0, S0, KEY, 0),
                                             ValueError, "rollout_policy_gradient", "num_samples"),
+    # ------------------------------------------------------------------ more core doors
+    "normalize.init/example dict": (lambda: normalize.init({"x": jnp.zeros(3)}), TypeError, "normalize.init",
+                                    "example"),
+    "normalize.update/batch": (lambda: normalize.update(STATS, jnp.zeros((4, 2))), ValueError, "normalize.update",
+                               "batch"),
+    "mlp_init/sizes": (lambda: networks.mlp_init(KEY, [3]), ValueError, "mlp_init", "sizes"),
+    "batch_mean_baseline/returns N=1": (lambda: est.batch_mean_baseline(jnp.zeros((1, T)), leave_one_out=True),
+                                        ValueError, "batch_mean_baseline", "returns"),
+    "eligibility_trace_gradient/scores": (lambda: est.eligibility_trace_gradient(
+        {"w": jnp.zeros((T - 1, 2))}, R5, Z, 0.9), ValueError, "eligibility_trace_gradient", "scores['w']"),
+    "gaussian.log_prob/params keys": (lambda: gaussian.log_prob({"mean": GAU["mean"]}, jnp.zeros(3), jnp.zeros(2)),
+                                      ValueError, "gaussian.log_prob", "params"),
+    "linear_gaussian.log_prob/x": (lambda: linear_gaussian.log_prob(LIN, jnp.zeros(2), jnp.zeros(1)), ValueError,
+                                   "linear_gaussian.log_prob", "x"),
+    "linear_gaussian.init/sigma": (lambda: linear_gaussian.init(jnp.ones((2, 3)), jnp.ones(3)), ValueError,
+                                   "linear_gaussian.init", "sigma"),
+    "gibbs.log_prob/features width": (lambda: gibbs.log_prob(THETA, jnp.zeros((4, 3)), 0), ValueError,
+                                      "gibbs.log_prob", "features"),
+    "gibbs_policy/feature_scale": (lambda: gibbs_policy(2, feature_scale=[1.0, 2.0, 3.0]), ValueError,
+                                   "gibbs_policy", "feature_scale"),
+    # ------------------------------------------------------------------ more lecture doors
+    "table_values/pi": (lambda: exact.table_values(MDP, jnp.ones((2, 2)), 0.9), ValueError, "table_values", "pi"),
+    "policy_gradient_theorem/theta": (lambda: exact.policy_gradient_theorem(MDP, jnp.zeros((2, 2)), 0.9),
+                                      ValueError, "policy_gradient_theorem", "theta"),
+    "greedy_policy/q": (lambda: cpi.greedy_policy(jnp.ones(3)), ValueError, "greedy_policy", "q"),
+    "kl_mixture/pi_prime": (lambda: cpi.kl_mixture(PI, jnp.ones((3, 3)), 0.5), ValueError, "kl_mixture",
+                            "pi_prime"),
+    "mixture_update/convention": (lambda: cpi.mixture_update(PI, PI, 0.5, convention="nope"), ValueError,
+                                  "mixture_update", "convention"),
+    "run_cpi/pi0": (lambda: cpi.run_cpi(KEY, MDP, PI[:2], 0.5, 0.9, 5), ValueError, "run_cpi", "pi0"),
+    "run_cpi/q_estimator": (lambda: cpi.run_cpi(KEY, MDP, PI, 0.5, 0.9, 5, q_estimator=0.1), TypeError,
+                            "run_cpi", "q_estimator"),
+    "run_cpi/num_iters": (lambda: cpi.run_cpi(KEY, MDP, PI, 0.5, 0.9, 0), ValueError, "run_cpi", "num_iters"),
+    "greedy_mixture_init/max_components": (lambda: cpi.greedy_mixture_init(None, 4, 0), ValueError,
+                                           "greedy_mixture_init", "max_components"),
+    "add_greedy_component/w": (lambda: cpi.add_greedy_component(MIX, jnp.zeros(3), 0.5), ValueError,
+                               "add_greedy_component", "w"),
+    "fit_linear_q/targets": (lambda: cpi.fit_linear_q(jnp.zeros((10, 3)), jnp.zeros(9), jnp.ones(10)), ValueError,
+                             "fit_linear_q", "targets"),
+    "mlp_graph/num_layers": (lambda: backprop.mlp_graph(0), ValueError, "mlp_graph", "num_layers"),
+    "backward/output": (lambda: backprop.backward((), {"J": jnp.zeros(())}, "L"), ValueError, "backward", "output"),
+    "linear_regression_loss_and_grad/y": (lambda: backprop.linear_regression_loss_and_grad(
+        jnp.zeros(2), jnp.zeros((3, 2)), jnp.zeros(4)), ValueError, "linear_regression_loss_and_grad", "y"),
+    "fit_mlp/Y": (lambda: backprop.fit_mlp([], jnp.zeros((3, 2)), jnp.zeros((4, 1)), 0.1, 1), ValueError,
+                  "fit_mlp", "Y"),
+    "solve/x0": (lambda: ddp.solve(None, None, None, jnp.zeros((2, 1)), jnp.zeros((5, 1))), ValueError, "solve",
+                 "x0"),
+    "solve/u int": (lambda: ddp.solve(None, None, None, jnp.zeros(2), jnp.zeros((5, 1), jnp.int32)), TypeError,
+                    "solve", "u"),
+    "solve/mu0": (lambda: ddp.solve(None, None, None, jnp.zeros(2), jnp.zeros((5, 1)), mu0=-1.0), ValueError,
+                  "solve", "mu0"),
+    "solve/alphas": (lambda: ddp.solve(None, None, None, jnp.zeros(2), jnp.zeros((5, 1)), alphas=(0.5, 1.0)),
+                     ValueError, "solve", "alphas"),
+    # ------------------------------------------------------------------ agents doors
+    "reset/num_envs": (lambda: rollout.reset(None, KEY, 0), ValueError, "reset", "num_envs"),
+    "evaluate_episodes/max_steps": (lambda: rollout.evaluate_episodes(None, None, None, KEY, 2, 0), ValueError,
+                                    "evaluate_episodes", "max_steps"),
+    "apg_rewards/truncation_length": (lambda: apg.apg_rewards(None, None, None, KEY, 2, 3, 0.9,
+                                                              truncation_length=0),
+                                      ValueError, "apg_rewards", "truncation_length"),
+    "natural_policy_gradient.update/fvp": (lambda: NPG.update(GRAD, NPG.init(GRAD), GRAD), TypeError,
+                                           "natural_policy_gradient.update", "fvp"),
+    "empirical_natural_gradient.init/params": (lambda: EMPIRICAL.init({"w": jnp.zeros(5000)}), ValueError,
+                                               "empirical_natural_gradient.init", "params"),
+    "empirical_natural_gradient.update/scores": (lambda: EMPIRICAL.update(
+        GRAD, EMPIRICAL.init(GRAD), GRAD, scores={"w": jnp.zeros((4, 3))}, kl=lambda p: 0.0), ValueError,
+        "empirical_natural_gradient.update", "scores"),
 }
 
 
@@ -318,6 +395,7 @@ def test_bad_input_is_refused_naming_function_and_argument(case):
     assert "\n" not in msg, msg
     assert msg.startswith(f"{fn}: "), msg
     assert re.search(r"(^|\W)" + re.escape(arg) + r"(\W|$)", msg[len(fn) + 2:]), msg
+    assert " must " in msg, msg
 
 
 def test_b_shape_is_reported_as_b_not_a():

@@ -304,7 +304,7 @@ def test_fit_linear_q_is_weighted_ridge():
     w_ref = np.linalg.lstsq(Xa, ya, rcond=None)[0]
     w = cpi.fit_linear_q(jnp.asarray(X, jnp.float32), jnp.asarray(y, jnp.float32), jnp.asarray(u, jnp.float32), ridge)
     np.testing.assert_allclose(np.asarray(w), w_ref, rtol=1e-4, atol=1e-5)
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match="fit_linear_q: targets must be"):
         cpi.fit_linear_q(jnp.zeros((10, 3)), jnp.zeros((9,)), jnp.ones((10,)))
 
 

@@ -111,11 +111,11 @@ def test_the_pendulum_swing_up_converges_to_scipys_optimum():
 
 def test_bad_inputs_are_refused_and_an_indefinite_q_uu_is_reported():
     x0, u = jnp.zeros(2), jnp.zeros((5, 1))
-    with pytest.raises(AssertionError, match="x0 must be"):
+    with pytest.raises(ValueError, match="solve: x0 must have rank 1"):
         ddp.solve(lin, quad, quad_final, jnp.zeros((2, 1)), u)
-    with pytest.raises(AssertionError, match="u must be"):
+    with pytest.raises(ValueError, match="solve: u must have rank 2"):
         ddp.solve(lin, quad, quad_final, x0, jnp.zeros(5))
-    with pytest.raises(TypeError, match="floating point"):
+    with pytest.raises(TypeError, match="solve: u must be floating point"):
         ddp.solve(lin, quad, quad_final, x0, jnp.zeros((5, 1), jnp.int32))
     with pytest.raises(ValueError, match="num_iterations"):
         ddp.solve(lin, quad, quad_final, x0, u, num_iterations=0)

@@ -431,10 +431,12 @@ def test_empirical_npg_optimizer_in_the_loop_uses_the_gibbs_scores():
 
 def test_dense_fisher_size_bound_and_missing_extra_args_are_clear_errors():
     tx = nt.empirical_natural_gradient(0.2, 1e-3, nt.lagrange(1.0), max_params=10)
-    with pytest.raises(ValueError, match="dense P×P Fisher.*P = 11 > max_params = 10.*npg_optimizer"):
+    with pytest.raises(ValueError, match=r"empirical_natural_gradient.init: params must have at most "
+                                         r"max_params = 10 entries \(the state is a dense P×P Fisher.*"
+                                         r"npg_optimizer.*got P = 11"):
         tx.init({"w": jnp.zeros(11)})
     tx = nt.natural_policy_gradient(0.01)
-    with pytest.raises(TypeError, match="'fvp'.*natural_optimizer_args"):
+    with pytest.raises(TypeError, match="natural_policy_gradient.update: fvp must be passed .*natural_optimizer_args"):
         tx.update(jnp.zeros(3), tx.init(jnp.zeros(3)), jnp.zeros(3))
     for bad in ({"fisher_beta": 0.0}, {"fisher_beta": 1.5}, {"npg_lambda": 0.0}):
         with pytest.raises(ValueError, match=next(iter(bad))):
@@ -490,7 +492,7 @@ def test_natural_optimizer_args_gives_no_surrogate_without_advantages():
     args = nt.natural_optimizer_args(policy, params, traj, {}, HParams())
     assert set(args) == {"fvp", "kl"}
     tx = nt.trust_region_policy_gradient(0.01)
-    with pytest.raises(TypeError, match="'surrogate'"):
+    with pytest.raises(TypeError, match="trust_region_policy_gradient.update: surrogate must be passed"):
         tx.update(jnp.zeros(D), tx.init(params["policy"]), params["policy"], **args)
 
 

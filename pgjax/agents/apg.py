@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
+from pgjax.core import checks as ck
 from pgjax.envs import make, wrap_for_training
 from pgjax.envs.differentiable import check_differentiable, differentiable
 from pgjax.core.policies import entropy_estimate
@@ -47,26 +48,26 @@ def make_env(name: str, episode_length: int = 1000, backend: str = "mjx", **kw):
                              episode_length)
 
 
-def _check_options(num_envs, num_steps, truncation_length):
-    for name, v in (("num_envs", num_envs), ("num_steps", num_steps)):
-        if not isinstance(v, int) or isinstance(v, bool) or v <= 0:
-            raise ValueError(f"{name} must be a positive integer, got {v!r}")
-    if truncation_length is not None and (not isinstance(truncation_length, int)
-                                          or isinstance(truncation_length, bool)
-                                          or truncation_length <= 0):
-        raise ValueError(f"truncation_length must be None or a positive integer, got "
-                         f"{truncation_length!r}")
+def _check_options(fn, num_envs, num_steps, truncation_length):
+    ck.python_int(fn, "num_envs", num_envs)
+    ck.python_int(fn, "num_steps", num_steps)
+    if truncation_length is not None:
+        ck.python_int(fn, "truncation_length", truncation_length)
 
 
-def _check_policy(policy, env):
+def _check_continuous(fn, policy):
     if policy.discrete:
-        raise ValueError("APG needs a continuous, reparameterisable policy (a = mean + σ·ε); "
-                         "got a discrete policy: use a likelihood-ratio objective instead")
+        raise ValueError(f"{fn}: policy must be continuous and reparameterisable (a = mean + σ·ε), "
+                         "got a discrete policy (use a likelihood-ratio objective instead)")
+
+
+def _check_policy(fn, policy, env):
+    _check_continuous(fn, policy)
     obs = jax.eval_shape(lambda k: env.reset(k).obs, jax.random.PRNGKey(0))
     params = jax.eval_shape(policy.init, jax.random.PRNGKey(0))
     out = jax.eval_shape(policy.dist, params, obs)
     if not (isinstance(out, tuple) and len(out) == 2 and out[0].shape == out[1].shape):
-        raise ValueError("APG needs policy.dist(params, obs) -> (mean [m], log_std [m]) "
+        raise ValueError(f"{fn}: policy.dist(params, obs) must return (mean [m], log_std [m]) "
                          f"(a Gaussian policy), got {out}")
 
 
@@ -85,9 +86,8 @@ def apg_rewards(env, policy, policy_params, key: jax.Array, num_envs: int, num_s
     ``action_to_env`` is applied to the action the env receives. aux: ``entropy`` (mean H over
     the visited states), ``env_reward`` (mean env reward per step), ``done`` ``[T, B]``.
     """
-    _check_options(num_envs, num_steps, truncation_length)
-    if policy.discrete:
-        raise ValueError("APG needs a continuous, reparameterisable policy; got a discrete one")
+    _check_options("apg_rewards", num_envs, num_steps, truncation_length)
+    _check_continuous("apg_rewards", policy)
     check_differentiable(env)
     act = action_to_env or (lambda a: a)
     k_reset, k_noise = jax.random.split(key)
@@ -187,12 +187,12 @@ def apg_update(config, *, truncation_length: Optional[int] = None, deterministic
     ``env_reward``. ``config.normalize_obs`` is refused: the fresh rollout acts on raw
     observations and the rule receives no observation statistics.
     """
-    _check_options(config.num_envs, config.num_steps, truncation_length)
+    _check_options("apg_update", config.num_envs, config.num_steps, truncation_length)
     if getattr(config, "normalize_obs", False):
-        raise ValueError("apg re-simulates from reset and never reads the loop's normalised "
-                         "observations: normalize_obs is not supported with apg_update")
+        raise ValueError("apg_update: config.normalize_obs must be False (apg re-simulates from reset "
+                         "and never reads the loop's normalised observations), got True")
     check_differentiable(config.env)
-    _check_policy(config.policy, config.env)
+    _check_policy("apg_update", config.policy, config.env)
     env, policy = config.env, config.policy
 
     def loss_fn(params, key, hp):

@@ -50,6 +50,7 @@ import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
+from pgjax.core import checks as ck
 from pgjax.core import natural
 from pgjax.agents.objectives import log_probs
 from pgjax.agents.train import HParams, default_optimizer, minibatch_epochs, objective_step
@@ -89,11 +90,13 @@ def _ascent(grads):
 
 
 def _require(name, value, transform):
+    """A TypeError worded ``"{transform}.update: {name} must be …, got None"`` for a missing argument."""
     if value is None and name == "params":
-        raise TypeError(f"{transform}.update needs params (the KL and the step are taken at them)")
+        raise TypeError(f"{transform}.update: params must be passed (the KL and the step are taken at "
+                        "them), got None")
     if value is None:
-        raise TypeError(f"{transform}.update needs the extra arg {name!r} (see pgjax.agents.natural_updates: "
-                        f"natural_optimizer_args / empirical_npg_optimizer_args build it)")
+        raise TypeError(f"{transform}.update: {name} must be passed as an extra arg (natural_optimizer_args / "
+                        "empirical_npg_optimizer_args in pgjax.agents.natural_updates build it), got None")
 
 
 # ----------------------------------------------------------------------------- transforms (policy pytree)
@@ -178,11 +181,10 @@ def empirical_natural_gradient(beta, damping, step: StepRule,
     """
     def init(params):
         size = ravel_pytree(params)[0].size
-        if size > max_params:
-            raise ValueError(
-                f"empirical_natural_gradient keeps a dense P×P Fisher; this policy has P = {size} > "
-                f"max_params = {max_params} parameters. Use natural_policy_gradient / npg_optimizer "
-                "(matrix-free CG on the KL-Fisher), or raise max_params")
+        ck.value("empirical_natural_gradient.init", "params", size, lambda v: v <= max_params,
+                 f"have at most max_params = {max_params} entries (the state is a dense P×P Fisher; "
+                 "use natural_policy_gradient / npg_optimizer, matrix-free CG on the KL-Fisher, or raise "
+                 "max_params)", lambda v: f"P = {int(v)}")
         dt = _dtype(params)
         return EmpiricalFisherState(jnp.zeros((size, size), dt), jnp.zeros((), jnp.int32),
                                     _metrics(params, kl=0.0, step_norm=0.0))
@@ -192,9 +194,8 @@ def empirical_natural_gradient(beta, damping, step: StepRule,
             _require(name, v, "empirical_natural_gradient")
         g, unravel = ravel_pytree(_ascent(grads))
         s = jax.vmap(lambda t: ravel_pytree(t)[0])(scores)
-        if s.ndim != 2 or s.shape[1] != g.size:
-            raise ValueError(f"scores must be laid out like params with a leading batch axis "
-                             f"(flattened [N, {g.size}]), got {s.shape}")
+        ck.shape("empirical_natural_gradient.update", "scores", s, (None, g.size),
+                 f"laid out like params with a leading batch axis (flattened [N, {g.size}])")
         batch_fisher = (s.T @ s / s.shape[0]).astype(state.fisher.dtype)
         w = jnp.where(state.count == 0, 1.0, beta).astype(state.fisher.dtype)
         fisher = (1.0 - w) * state.fisher + w * batch_fisher

@@ -11,6 +11,7 @@ from typing import Any, Callable, NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 
+from pgjax.core import checks as ck
 from pgjax.core.policies import Policy, clip_to_box  # noqa: F401  (clip_to_box: re-exported, public name)
 
 
@@ -43,8 +44,7 @@ class Trajectory(NamedTuple):
 
 def reset(env, key: jax.Array, num_envs: int):
     """Reset ``num_envs`` copies of ``env`` with independent keys; returns the batched ``State``."""
-    if num_envs <= 0:
-        raise ValueError(f"num_envs must be positive, got {num_envs}")
+    ck.python_int("reset", "num_envs", num_envs)
     return jax.vmap(env.reset)(jax.random.split(key, num_envs))
 
 
@@ -152,8 +152,8 @@ def evaluate_episodes(env, policy: Policy, params, key: jax.Array, num_envs: int
     policy) cost no more than the longest one, rounded up to a chunk (so is ``max_steps``).
     Jittable; not differentiable (while_loop). Returns ``Episodes`` of ``[num_envs]`` arrays.
     """
-    if int(max_steps) < 1 or int(chunk) < 1:
-        raise ValueError(f"max_steps and chunk must be >= 1, got {max_steps}, {chunk}")
+    ck.python_int("evaluate_episodes", "max_steps", max_steps)
+    ck.python_int("evaluate_episodes", "chunk", chunk)
     act = action_to_env or (lambda a: a)
     carry, k_act = _eval_start(env, key, num_envs, deterministic)
     step = _eval_step(env, policy, params, act, deterministic, k_act)

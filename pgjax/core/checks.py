@@ -106,6 +106,21 @@ def same_structure(fn: str, name: str, tree, ref, ref_name: str = "params") -> N
                          f"got {tshapes} but {ref_name}: {rshapes}")
 
 
+def min_size(fn: str, name: str, x, axis: int, minimum: int, what: str) -> None:
+    """``x.shape[axis] >= minimum`` (``chex.assert_axis_dimension_gteq``); ``what`` describes the
+    requirement in the message (e.g. ``"hold at least 2 sequences [N >= 2, T]"``)."""
+    _chex(fn, name, what, f"shape {jnp.shape(x)}", chex.assert_axis_dimension_gteq, x, axis, minimum)
+
+
+def layout(fn: str, name: str, x, keys, what: str) -> dict:
+    """``x`` is a dict holding at least ``keys`` (a params layout such as ``{'K': [m, n], 'log_std': [m]}``,
+    described by ``what``); returns it."""
+    if not isinstance(x, dict) or any(k not in x for k in keys):
+        raise ValueError(f"{fn}: {name} must be {what}, got {type(x).__name__}"
+                         + (f" with keys {sorted(x)}" if isinstance(x, dict) else ""))
+    return x
+
+
 def batch_size(fn: str, **batched) -> int:
     """The common leading (batch) dimension N ≥ 1 of every leaf of the named pytrees."""
     sizes = {}
@@ -308,8 +323,7 @@ def mlp_input(fn: str, params, obs, params_name: str = "params") -> jax.Array:
     if isinstance(params, (list, tuple)) and params and all(
             isinstance(layer, dict) and jnp.ndim(layer.get("w")) == 2 for layer in params):
         n_in = jnp.shape(params[0]["w"])[0]
-        if obs.shape[0] != n_in:
-            raise ValueError(f"{fn}: obs has {obs.shape[0]} entries but the network takes {n_in} inputs")
+        shape(fn, "obs", obs, (n_in,), f"[{n_in}] (the network's inputs)")
     return obs
 
 

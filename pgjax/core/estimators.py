@@ -157,9 +157,8 @@ def batch_mean_baseline(returns: Array, leave_one_out: bool = True) -> Array:
     n = returns.shape[0]
     total = jnp.sum(returns, axis=0, keepdims=True)
     if leave_one_out:
-        if n < 2:
-            raise ValueError("batch_mean_baseline: returns must hold at least 2 sequences [N >= 2, T] "
-                             f"for leave_one_out, got shape {returns.shape}")
+        ck.min_size("batch_mean_baseline", "returns", returns, 0, 2,
+                    "hold at least 2 sequences [N >= 2, T] for leave_one_out")
         return (total - returns) / (n - 1)
     return jnp.broadcast_to(total / n, returns.shape)
 
@@ -211,9 +210,8 @@ def eligibility_trace_gradient(scores, rewards: Array, done: Array, gamma):
     gamma = ck.unit_interval(fn, "gamma", gamma)
     ck.float_tree(fn, "scores", scores)
     for path, s in jax.tree_util.tree_flatten_with_path(scores)[0]:
-        if jnp.ndim(s) < 1 or jnp.shape(s)[0] != rewards.shape[0]:
-            raise ValueError(f"{fn}: scores{jax.tree_util.keystr(path)} must have a leading axis "
-                             f"[T] = [{rewards.shape[0]}], got shape {jnp.shape(s)}")
+        ck.shape(fn, f"scores{jax.tree_util.keystr(path)}", s, (rewards.shape[0], ...),
+                 f"[T, ...] with T = {rewards.shape[0]} (a leading time axis)")
     zeros = jax.tree.map(lambda s: jnp.zeros_like(s[0]), scores)
     keep = _trace_discounts(done, gamma, rewards)
 

@@ -19,7 +19,7 @@ def mlp_init(key: jax.Array, sizes: Sequence[int], final_scale: float = 1.0) -> 
     (a small final scale makes the initial policy close to uniform / the initial value close to 0).
     """
     if len(sizes) < 2:
-        raise ValueError(f"sizes must name at least an input and an output width, got {sizes}")
+        raise ValueError(f"mlp_init: sizes must name at least an input and an output width, got {sizes}")
     keys = jax.random.split(key, len(sizes) - 1)
     layers = []
     for i, (k, n_in, n_out) in enumerate(zip(keys, sizes[:-1], sizes[1:])):

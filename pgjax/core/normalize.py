@@ -33,6 +33,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from pgjax.core import checks as ck
 from pgjax.core.policies import Policy
 
 EPS = 1e-8
@@ -50,10 +51,10 @@ def init(example) -> RunningStats:
     """Empty statistics (count 0) for samples shaped like ``example`` (an array or a
     ``jax.ShapeDtypeStruct`` of one observation, no batch axes)."""
     if isinstance(example, (dict, list, tuple)) or not hasattr(example, "shape"):
-        raise TypeError("observation normalisation applies to flat float array observations; got "
-                        f"{type(example).__name__} (dict observations are not normalised)")
+        raise TypeError("normalize.init: example must be a flat float array observation (observation "
+                        f"normalisation applies to those only), got {type(example).__name__}")
     if not jnp.issubdtype(example.dtype, jnp.floating):
-        raise TypeError(f"observation normalisation needs float observations, got {example.dtype}")
+        raise TypeError(f"normalize.init: example must be a float observation, got dtype {example.dtype}")
     zeros = jnp.zeros(example.shape, jnp.float32)
     return RunningStats(jnp.zeros((), jnp.float32), zeros, zeros)
 
@@ -85,9 +86,8 @@ def merge(a: RunningStats, b: RunningStats) -> RunningStats:
 def update(stats: RunningStats, batch: jax.Array) -> RunningStats:
     """``stats`` with the samples of ``batch`` (leading batch axes, e.g. ``[T, B, obs]``) merged in."""
     k = stats.mean.ndim
-    if batch.ndim < k or tuple(batch.shape[batch.ndim - k:]) != tuple(stats.mean.shape):
-        raise ValueError(f"batch of shape {batch.shape} does not end in the sample shape "
-                         f"{stats.mean.shape}")
+    ck.shape("normalize.update", "batch", batch, (...,) + tuple(stats.mean.shape),
+             f"[..., {', '.join(map(str, stats.mean.shape))}] (ending in the sample shape of stats)")
     return merge(stats, batch_stats(batch, k))
 
 

@@ -16,11 +16,11 @@ from __future__ import annotations
 
 from typing import Callable, Mapping, NamedTuple, Sequence
 
-import chex
 import jax
 import jax.numpy as jnp
 import optax
 
+from pgjax.core import checks as ck
 from pgjax.core.networks import Params
 
 
@@ -147,15 +147,17 @@ def check_graph(graph: Sequence[Node], input_names) -> None:
     for i, node in enumerate(graph):
         m = node.module
         if len(node.inputs) != m.num_inputs or len(node.outputs) != m.num_outputs:
-            raise ValueError(f"graph node {i} ({m.name}) takes {m.num_inputs} inputs and "
-                             f"{m.num_outputs} outputs, got {node.inputs} -> {node.outputs}")
+            raise ValueError(f"check_graph: graph node {i} must match its module's arity ({m.name} takes "
+                             f"{m.num_inputs} inputs and {m.num_outputs} outputs), got {node.inputs} -> "
+                             f"{node.outputs}")
         missing = [n for n in node.inputs if n not in defined]
         if missing:
-            raise ValueError(f"graph node {i} ({m.name}) reads {missing} before they are defined: "
-                             "the graph must be topologically ordered")
+            raise ValueError(f"check_graph: graph must be topologically ordered, got node {i} ({m.name}) "
+                             f"reading {missing} before they are defined")
         again = [n for n in node.outputs if n in defined]
         if again:
-            raise ValueError(f"graph node {i} ({m.name}) redefines {again}")
+            raise ValueError(f"check_graph: graph must define each variable once, got node {i} ({m.name}), "
+                             f"which redefines {again}")
         defined.update(node.outputs)
 
 
@@ -181,9 +183,8 @@ def backward(graph: Sequence[Node], values: Mapping[str, jax.Array], output: str
     of its outputs have been summed; its backward map turns them into contributions to its inputs.
     Variables J does not depend on are absent from the result.
     """
-    if output not in values:
-        raise ValueError(f"output {output!r} is not a variable of the graph")
-    chex.assert_rank(values[output], 0)
+    ck.one_of("backward", "output", output, values)
+    ck.rank("backward", f"values[{output!r}]", values[output], 0)
     grads = {output: jnp.ones_like(values[output])}
     for node in reversed(graph):
         if not any(name in grads for name in node.outputs):
@@ -208,7 +209,7 @@ def value_and_grad(graph: Sequence[Node], inputs: Mapping[str, jax.Array], outpu
     names = tuple(inputs) if wrt is None else tuple(wrt)
     unknown = [n for n in names if n not in inputs]
     if unknown:
-        raise ValueError(f"wrt names {unknown} are not graph inputs {tuple(inputs)}")
+        raise ValueError(f"value_and_grad: wrt must name graph inputs {tuple(inputs)}, got {unknown}")
     return values[output], {n: grads[n] if n in grads else jnp.zeros_like(inputs[n]) for n in names}
 
 
@@ -228,8 +229,10 @@ def linear_regression_loss_and_grad(w: jax.Array, X: jax.Array, y: jax.Array):
 
     ``w [d]``, ``X [N, d]``, ``y [N]``; per-example sweeps are vmapped and averaged.
     """
-    chex.assert_rank([w, X, y], [1, 2, 1])
-    chex.assert_equal_shape_prefix([X, y], 1)
+    fn = "linear_regression_loss_and_grad"
+    ck.rank(fn, "w", w, 1)
+    ck.rank(fn, "X", X, 2)
+    ck.shape(fn, "y", y, (X.shape[0],), f"[N] = [{X.shape[0]}] (one target per row of X)")
     per_example = jax.vmap(lambda x, t: value_and_grad(LINEAR_REGRESSION, {"w": w, "x": x, "y": t},
                                                        "J", wrt=("w",)))
     losses, grads = per_example(X, y)
@@ -243,7 +246,8 @@ def fit_linear_regression(X: jax.Array, y: jax.Array, learning_rate: float, num_
     ``X [N, d]``, ``y [N]``; returns ``(w [d], losses [num_steps])`` (the loss before each step).
     Converges to the least-squares solution for ``learning_rate < 2 / λ_max(XᵀX / N)``.
     """
-    chex.assert_rank([X, y], [2, 1])
+    ck.rank("fit_linear_regression", "X", X, 2)
+    ck.rank("fit_linear_regression", "y", y, 1)
     w0 = jnp.zeros(X.shape[1], X.dtype) if w0 is None else w0
     opt = optax.sgd(learning_rate)
 
@@ -264,8 +268,7 @@ def mlp_graph(num_layers: int) -> tuple:
     input is ``h0``, the target ``y``, the loss ``J``. Weights use pgjax.core.networks' layout
     ``w [n_in, n_out]`` (so the linear module's y = wᵀx is ``x @ w``).
     """
-    if num_layers < 1:
-        raise ValueError(f"num_layers must be >= 1, got {num_layers}")
+    ck.python_int("mlp_graph", "num_layers", num_layers)
     nodes = []
     for i in range(num_layers):
         last = i == num_layers - 1
@@ -284,7 +287,8 @@ def mlp_loss_and_grad(params: Params, x: jax.Array, y: jax.Array):
     with ReLU activations; ``x [n_in]``, ``y [n_out]``. Returns ``(loss, grads)`` with ``grads``
     in the layout of ``params``.
     """
-    chex.assert_rank([x, y], 1)
+    ck.rank("mlp_loss_and_grad", "x", x, 1)
+    ck.rank("mlp_loss_and_grad", "y", y, 1)
     graph = mlp_graph(len(params))
     inputs = {"h0": x, "y": y}
     for i, layer in enumerate(params):
@@ -299,8 +303,8 @@ def fit_mlp(params: Params, X: jax.Array, Y: jax.Array, learning_rate: float, nu
 
     ``X [N, n_in]``, ``Y [N, n_out]``; returns ``(params, losses [num_steps])`` (loss before each step).
     """
-    chex.assert_rank([X, Y], 2)
-    chex.assert_equal_shape_prefix([X, Y], 1)
+    ck.rank("fit_mlp", "X", X, 2)
+    ck.shape("fit_mlp", "Y", Y, (X.shape[0], None), f"[N, n_out] with N = {X.shape[0]} (one row per row of X)")
     opt = optax.sgd(learning_rate)
 
     def step(carry, _):

@@ -24,24 +24,21 @@ import functools
 from collections.abc import Callable
 from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 
+from pgjax.core import checks as ck
+from pgjax.core.policies import Policy
 from pgjax.lecture.exact import (
     TabularMDP,
+    check_policy_table,
     table_advantages,
     table_return,
     table_state_distribution,
     table_values,
 )
-from pgjax.lecture.exact import check_policy_table as _check_mdp_table
-from pgjax.core.policies import Policy
 
 
-def _check_table(name, pi):
-    if jnp.ndim(pi) != 2:
-        raise ValueError(f"{name} must be a [S, A] policy table, got shape {jnp.shape(pi)}")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -54,15 +51,15 @@ def greedy_policy(q: jax.Array) -> jax.Array:
 
     q: ``[S, A]``. Returns ``[S, A]`` with the dtype of ``q``.
     """
-    _check_table("q", q)
+    ck.rank("greedy_policy", "q", q, 2)
     return jax.nn.one_hot(jnp.argmax(q, axis=1), q.shape[1], dtype=q.dtype)
 
 
 @jax.jit
 def kl_mixture(pi: jax.Array, pi_prime: jax.Array, alpha_kl) -> jax.Array:
     """Kakade–Langford mixture (1−α′)·π + α′·π′ (their Eq. 4.1 update); ``pi, pi_prime [S, A]``."""
-    _check_table("pi", pi)
-    chex.assert_equal_shape([pi, pi_prime])
+    ck.rank("kl_mixture", "pi", pi, 2)
+    ck.same_shape("kl_mixture", pi=pi, pi_prime=pi_prime)
     return (1 - alpha_kl) * pi + alpha_kl * pi_prime
 
 
@@ -74,14 +71,10 @@ def mixture_update(pi: jax.Array, q_hat: jax.Array, alpha, convention: str = "le
     K&L's α′ (weight on the greedy policy), i.e. the result is (1−α′)·π + α′·greedy(q̂); α′ = 1 − α.
     Kakade & Langford (2002), Sec. 4.
     """
-    _check_table("pi", pi)
-    chex.assert_equal_shape([pi, q_hat])
-    if convention == "lecture":
-        alpha_kl = 1 - alpha
-    elif convention == "kakade_langford":
-        alpha_kl = alpha
-    else:
-        raise ValueError(f"convention must be 'lecture' or 'kakade_langford', got {convention!r}")
+    ck.rank("mixture_update", "pi", pi, 2)
+    ck.same_shape("mixture_update", pi=pi, q_hat=q_hat)
+    ck.one_of("mixture_update", "convention", convention, ("lecture", "kakade_langford"))
+    alpha_kl = 1 - alpha if convention == "lecture" else alpha
     return kl_mixture(pi, greedy_policy(q_hat), alpha_kl)
 
 
@@ -93,7 +86,7 @@ def mixture_update(pi: jax.Array, q_hat: jax.Array, alpha, convention: str = "le
 @jax.jit
 def policy_advantage(mdp: TabularMDP, pi: jax.Array, pi_new: jax.Array, gamma) -> jax.Array:
     """𝔸_π(π′) = E_{s~d_π}[Σ_a π′(a|s) A_π(s, a)] (K&L Def. 4.1, unnormalised A); scalar."""
-    _check_mdp_table(mdp, pi_new, "pi_new")
+    check_policy_table("policy_advantage", mdp, pi_new, "pi_new")
     a = jnp.sum(pi_new * table_advantages(mdp, pi, gamma), axis=1)
     return table_state_distribution(mdp, pi, gamma) @ a
 
@@ -122,8 +115,8 @@ def cpi_bound(mdp: TabularMDP, pi: jax.Array, pi_prime: jax.Array, alpha_kl, gam
 
     pi, pi_prime: ``[S, A]``; alpha_kl: K&L's α′ (weight on π′). Kakade & Langford (2002).
     """
-    _check_mdp_table(mdp, pi)
-    _check_mdp_table(mdp, pi_prime, "pi_prime")
+    check_policy_table("cpi_bound", mdp, pi)
+    check_policy_table("cpi_bound", mdp, pi_prime, "pi_prime")
     adv = table_advantages(mdp, pi, gamma)
     a_bar = jnp.sum(pi_prime * adv, axis=1)
     big_a = table_state_distribution(mdp, pi, gamma) @ a_bar
@@ -141,7 +134,7 @@ def mc_q_estimate(key, mdp: TabularMDP, pi: jax.Array, gamma, num_rollouts: int,
 
     The first action is a, then actions follow ``pi [S, A]``; returns ``[S, A]``. Bias ≤ γᴴ r_max/(1−γ).
     """
-    _check_mdp_table(mdp, pi)
+    check_policy_table("mc_q_estimate", mdp, pi)
     S, A = mdp.r.shape
     logp, logpi = jnp.log(mdp.P), jnp.log(pi)
 
@@ -207,12 +200,9 @@ def run_cpi(key, mdp: TabularMDP, pi0: jax.Array, alpha, gamma, num_iters: int,
     traced, so ``jax.vmap`` over α works. pi0: ``[S, A]``. Kakade & Langford (2002).
     Jitted; ``num_iters`` and ``q_estimator`` are static.
     """
-    _check_mdp_table(mdp, pi0, "pi0")
-    if not callable(q_estimator):
-        raise TypeError("q_estimator must be a function (key, mdp, pi, gamma, q) -> q_hat, e.g. "
-                         f"pgjax.lecture.cpi.noisy_q(0.3), got {q_estimator!r}")
-    if int(num_iters) < 1:
-        raise ValueError(f"num_iters must be >= 1, got {num_iters}")
+    check_policy_table("run_cpi", mdp, pi0, "pi0")
+    ck.function("run_cpi", "q_estimator", q_estimator, "(key, mdp, pi, gamma, q) -> q_hat, e.g. noisy_q(0.3)")
+    ck.python_int("run_cpi", "num_iters", num_iters)
     return _run_cpi(key, mdp, pi0, alpha, gamma, int(num_iters), q_estimator)
 
 
@@ -254,8 +244,8 @@ class GreedyMixture(NamedTuple):
 
 def greedy_mixture_init(base_params, num_features: int, max_components: int) -> GreedyMixture:
     """π₀ alone: room for ``max_components`` greedy components of ``num_features`` weights each."""
-    if int(max_components) < 1 or int(num_features) < 1:
-        raise ValueError(f"max_components and num_features must be >= 1, got {max_components}, {num_features}")
+    ck.python_int("greedy_mixture_init", "num_features", num_features)
+    ck.python_int("greedy_mixture_init", "max_components", max_components)
     coef = jnp.zeros((max_components + 1,), jnp.float32).at[0].set(1.0)
     return GreedyMixture(base_params, jnp.zeros((max_components, num_features), jnp.float32), coef,
                          jnp.zeros((), jnp.int32))
@@ -268,8 +258,8 @@ def add_greedy_component(mix: GreedyMixture, w: jax.Array, alpha) -> GreedyMixtu
     every earlier component. Requires a free slot (count < K); under jit a full mixture keeps its
     last slot overwritten, so size ``max_components`` to the number of updates.
     """
-    chex.assert_rank(w, 1)
-    chex.assert_equal_shape([w, mix.weights[0]])
+    d = mix.weights.shape[1]
+    ck.shape("add_greedy_component", "w", w, (d,), f"[d] = [{d}] (the mixture's weight width)")
     k = jnp.minimum(mix.count, mix.weights.shape[0] - 1)
     coef = (alpha * mix.coef).at[k + 1].add(1.0 - alpha)
     return GreedyMixture(mix.base, mix.weights.at[k].set(w.astype(mix.weights.dtype)), coef,
@@ -329,8 +319,11 @@ def fit_linear_q(features: jax.Array, targets: jax.Array, weights: jax.Array, ri
     features ``[N, d]`` (φ of the visited pairs), targets ``[N]`` (Monte-Carlo returns G),
     weights ``[N]`` (u_n ≥ 0, 0 excludes a sample); N_u = Σ u. Returns ``w [d]``.
     """
-    chex.assert_rank([features, targets, weights], [2, 1, 1])
-    chex.assert_equal_shape_prefix([features, targets, weights], 1)
+    fn = "fit_linear_q"
+    ck.rank(fn, "features", features, 2)
+    n = features.shape[0]
+    ck.shape(fn, "targets", targets, (n,), f"[N] = [{n}] (one per row of features)")
+    ck.shape(fn, "weights", weights, (n,), f"[N] = [{n}] (one per row of features)")
     n_u = jnp.maximum(jnp.sum(weights), 1.0)
     fw = features * weights[:, None]
     gram = fw.T @ features / n_u + ridge * jnp.eye(features.shape[1], dtype=features.dtype)

@@ -23,9 +23,11 @@ from __future__ import annotations
 import functools
 from typing import Callable, NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
+import numpy as np
+
+from pgjax.core import checks as ck
 
 Dynamics = Callable[[jax.Array, jax.Array], jax.Array]      # (x [n], u [m]) -> x' [n]
 StageCost = Callable[[jax.Array, jax.Array], jax.Array]     # (x, u) -> scalar
@@ -48,10 +50,12 @@ class Solution(NamedTuple):
 
 
 def _check(x0, u, fn):
-    chex.assert_rank(x0, 1, custom_message=f"{fn}: x0 must be [n]")
-    chex.assert_rank(u, 2, custom_message=f"{fn}: u must be [T, m]")
-    if not (jnp.issubdtype(x0.dtype, jnp.floating) and jnp.issubdtype(u.dtype, jnp.floating)):
-        raise TypeError(f"{fn}: x0 and u must be floating point, got {x0.dtype} and {u.dtype}")
+    """``x0 [n]`` and ``u [T, m]``, floating point (an integer array is refused, not promoted: the
+    solver's dtype follows them)."""
+    for name, x, rank in (("x0", x0, 1), ("u", u, 2)):
+        ck.rank(fn, name, x, rank)
+        if not jnp.issubdtype(x.dtype, jnp.floating):
+            raise TypeError(f"{fn}: {name} must be floating point, got dtype {x.dtype}")
 
 
 def rollout(dynamics: Dynamics, x0: jax.Array, u: jax.Array) -> jax.Array:
@@ -187,13 +191,12 @@ def solve(dynamics: Dynamics, stage_cost: StageCost, final_cost: FinalCost, x0: 
     μ = 0). ``dynamics``, ``stage_cost`` and ``final_cost`` must be hashable (module-level
     functions or ``functools.partial``): they are static arguments of the compiled solver."""
     _check(x0, u, "solve")
-    if isinstance(num_iterations, bool) or not isinstance(num_iterations, int) or num_iterations < 1:
-        raise ValueError(f"solve: num_iterations must be a positive integer, got {num_iterations!r}")
-    if not (mu0 >= 0):
-        raise ValueError(f"solve: mu0 must be >= 0, got {mu0}")
+    ck.python_int("solve", "num_iterations", num_iterations)
+    ck.positive("solve", "mu0", mu0, strict=False)
     alphas = tuple(float(v) for v in alphas)
-    if not alphas or any(not 0 < v <= 1 for v in alphas) or list(alphas) != sorted(alphas, reverse=True):
-        raise ValueError(f"solve: alphas must be decreasing values in (0, 1], got {alphas}")
+    ck.value("solve", "alphas", alphas,
+             lambda v: v.size > 0 and np.all((v > 0) & (v <= 1)) and np.all(np.diff(v) <= 0),
+             "be non-increasing values in (0, 1]")
     return _solve(dynamics, stage_cost, final_cost, x0, u, num_iterations, bool(second_order),
                   float(mu0), alphas)
 

@@ -18,10 +18,10 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 
+from pgjax.core import checks as ck
 from pgjax.core.policies import gibbs
 
 
@@ -47,12 +47,10 @@ def random_mdp(key, num_states: int = 4, num_actions: int = 3, num_features: int
     return TabularMDP(P, r, p0, features)
 
 
-def check_policy_table(mdp: TabularMDP, pi, name: str = "pi") -> None:
-    """Raise ``ValueError`` unless ``pi`` is an ``[S, A]`` table of ``mdp``'s shape (at trace time)."""
-    if jnp.ndim(pi) != 2:
-        raise ValueError(f"{name} must be a [S, A] policy table, got shape {jnp.shape(pi)}")
-    if tuple(jnp.shape(pi)) != tuple(mdp.r.shape):
-        raise ValueError(f"{name} has shape {jnp.shape(pi)} but the MDP has r of shape {mdp.r.shape}")
+def check_policy_table(fn: str, mdp: TabularMDP, pi, name: str = "pi") -> None:
+    """Raise ``ValueError`` worded ``"{fn}: {name} must …"`` unless ``pi`` is an ``[S, A]`` table of
+    ``mdp``'s shape (a shape check: at trace time)."""
+    ck.shape(fn, name, pi, tuple(mdp.r.shape), f"an [S, A] = {list(mdp.r.shape)} policy table (the MDP's r)")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -66,7 +64,7 @@ def _transition(mdp: TabularMDP, pi):
 @jax.jit
 def table_values(mdp: TabularMDP, pi: jax.Array, gamma):
     """``V [S]`` = (I − γP_π)⁻¹ r_π and ``Q [S, A]`` = r + γ P V for a policy table ``pi [S, A]``."""
-    check_policy_table(mdp, pi)
+    check_policy_table("table_values", mdp, pi)
     S = mdp.r.shape[0]
     v = jnp.linalg.solve(jnp.eye(S, dtype=pi.dtype) - gamma * _transition(mdp, pi),
                          jnp.sum(pi * mdp.r, axis=1))
@@ -83,7 +81,7 @@ def table_return(mdp: TabularMDP, pi: jax.Array, gamma) -> jax.Array:
 @jax.jit
 def table_state_distribution(mdp: TabularMDP, pi: jax.Array, gamma) -> jax.Array:
     """d_π(s) = (1−γ) Σ_t γᵗ Pr(s_t = s | p₀, π), ``[S]`` (sums to 1), by a linear solve."""
-    check_policy_table(mdp, pi)
+    check_policy_table("table_state_distribution", mdp, pi)
     S = mdp.r.shape[0]
     return (1 - gamma) * jnp.linalg.solve((jnp.eye(S, dtype=pi.dtype) - gamma * _transition(mdp, pi)).T,
                                           mdp.p0)
@@ -154,7 +152,7 @@ def discounted_state_distribution(mdp: TabularMDP, theta, gamma) -> jax.Array:
 
 def policy_gradient_theorem(mdp: TabularMDP, theta, gamma) -> jax.Array:
     """∇J_γ by the policy gradient theorem (Eq. 11.8.1) with exact Q and d_γ; ``theta [d]`` → ``[d]``."""
-    chex.assert_rank(theta, 1)
+    ck.rank("policy_gradient_theorem", "theta", theta, 1)
     pi = policy_table(mdp, theta)
     _, q = table_values(mdp, pi, gamma)
     d = table_state_distribution(mdp, pi, gamma)

@@ -16,6 +16,7 @@ from typing import Any, Callable, NamedTuple, Optional, Sequence
 import jax
 import jax.numpy as jnp
 
+from pgjax.core import checks as ck
 from pgjax.core.policies import categorical, gaussian, gibbs, linear_gaussian
 
 
@@ -74,9 +75,8 @@ def gibbs_policy(num_features: int, feature_scale=None) -> Policy:
     if feature_scale is None:
         f = lambda obs: obs["features"]
     else:
-        scale = jnp.asarray(feature_scale, jnp.float32)
-        if scale.shape != (num_features,):
-            raise ValueError(f"feature_scale must be a [{num_features}] vector, got shape {scale.shape}")
+        scale = ck.floating("gibbs_policy", "feature_scale", feature_scale,
+                            shape=(num_features,)).astype(jnp.float32)
         f = lambda obs: obs["features"] * scale
     return Policy(
         init=lambda key: gibbs.init(num_features),

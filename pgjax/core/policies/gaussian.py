@@ -20,10 +20,7 @@ _LOG_2PI = math.log(2.0 * math.pi)  # a Python float: importing pgjax must not s
 
 
 def _log_std(fn, params):
-    if not isinstance(params, dict) or "mean" not in params or "log_std" not in params:
-        raise ValueError(f"{fn}: params must be {{'mean': mlp_params, 'log_std': [m]}} (gaussian.init's), "
-                         f"got {type(params).__name__}"
-                         + (f" with keys {sorted(params)}" if isinstance(params, dict) else ""))
+    ck.layout(fn, "params", params, ("mean", "log_std"), "{'mean': mlp_params, 'log_std': [m]} (gaussian.init's)")
     return ck.floating(fn, "params['log_std']", params["log_std"], rank=1)
 
 
@@ -33,15 +30,13 @@ def _dist(fn, params, obs, bounded_mean):
     log_std = _log_std(fn, params)
     obs = ck.mlp_input(fn, params["mean"], obs, "params['mean']")
     mean = mlp_apply(params["mean"], obs)
-    if mean.shape != log_std.shape:
-        raise ValueError(f"{fn}: the mean network gives {mean.shape} but params['log_std'] is {log_std.shape}")
+    ck.shape(fn, "params['log_std']", log_std, mean.shape, f"[m] = {list(mean.shape)} (the mean network's output)")
     return (jnp.tanh(mean) if bool(bounded_mean) else mean), log_std
 
 
 def _action(fn, action, like):
     action = ck.floating(fn, "action", action, rank=1)
-    if action.shape != like.shape:
-        raise ValueError(f"{fn}: action must have shape {like.shape} (the action size), got {action.shape}")
+    ck.shape(fn, "action", action, like.shape, f"[m] = {list(like.shape)} (the action size)")
     return action
 
 

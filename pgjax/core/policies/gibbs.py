@@ -19,10 +19,7 @@ _NEG = -1e30  # finite stand-in for -inf: keeps softmax/log-softmax free of NaNs
 def _check(fn, theta, features, mask):
     theta = ck.floating(fn, "theta", theta, rank=1)
     features = ck.floating(fn, "features", features, rank=2)
-    if features.shape[-1] != theta.shape[-1]:
-        raise ValueError(
-            f"{fn}: features has {features.shape[-1]} columns but theta has {theta.shape[-1]} entries; "
-            "features must be [A, d] with d = len(theta)")
+    ck.shape(fn, "features", features, (None, theta.shape[0]), f"[A, d] with d = len(theta) = {theta.shape[0]}")
     if mask is not None:
         mask = ck.mask(fn, "mask", mask, features.shape[0])
     return theta, features, mask

@@ -13,10 +13,7 @@ from pgjax.core.policies.gaussian import _diag_log_prob
 
 
 def _params(fn, params):
-    if not isinstance(params, dict) or "K" not in params or "log_std" not in params:
-        raise ValueError(f"{fn}: params must be {{'K': [m, n], 'log_std': [m]}} (linear_gaussian.init's), "
-                         f"got {type(params).__name__}"
-                         + (f" with keys {sorted(params)}" if isinstance(params, dict) else ""))
+    ck.layout(fn, "params", params, ("K", "log_std"), "{'K': [m, n], 'log_std': [m]} (linear_gaussian.init's)")
     K = ck.floating(fn, "params['K']", params["K"], rank=2)
     log_std = ck.floating(fn, "params['log_std']", params["log_std"], shape=(K.shape[0],))
     return K, log_std
@@ -25,8 +22,7 @@ def _params(fn, params):
 def _dist(fn, params, x):
     K, log_std = _params(fn, params)
     x = ck.floating(fn, "x", x, rank=1)
-    if x.shape[0] != K.shape[1]:
-        raise ValueError(f"{fn}: x must be [n] = [{K.shape[1]}] (K is {K.shape}), got shape {x.shape}")
+    ck.shape(fn, "x", x, (K.shape[1],), f"[n] = [{K.shape[1]}] (K is {K.shape})")
     return K @ x, log_std
 
 
@@ -35,9 +31,8 @@ def init(K: jax.Array, sigma) -> dict:
     K = ck.floating("linear_gaussian.init", "K", K, rank=2)
     sigma = ck.positive("linear_gaussian.init", "sigma", sigma, rank=(0, 1))
     sigma = jnp.asarray(sigma, K.dtype)
-    if sigma.ndim == 1 and sigma.shape != (K.shape[0],):
-        raise ValueError(f"linear_gaussian.init: sigma must be a scalar or [m] = [{K.shape[0]}], "
-                         f"got shape {sigma.shape}")
+    if sigma.ndim == 1:
+        ck.shape("linear_gaussian.init", "sigma", sigma, (K.shape[0],), f"a scalar or [m] = [{K.shape[0]}]")
     log_std = jnp.broadcast_to(jnp.log(sigma), (K.shape[0],))
     return {"K": K, "log_std": log_std}
 
