@@ -112,10 +112,10 @@ def min_size(fn: str, name: str, x, axis: int, minimum: int, what: str) -> None:
     _chex(fn, name, what, f"shape {jnp.shape(x)}", chex.assert_axis_dimension_gteq, x, axis, minimum)
 
 
-def layout(fn: str, name: str, x, keys, what: str) -> dict:
-    """``x`` is a dict holding at least ``keys`` (a params layout such as ``{'K': [m, n], 'log_std': [m]}``,
-    described by ``what``); returns it."""
-    if not isinstance(x, dict) or any(k not in x for k in keys):
+def layout(fn: str, name: str, x, keys, what: str, exact: bool = False) -> dict:
+    """``x`` is a dict holding ``keys`` (at least, or with ``exact`` only those): a params layout such
+    as ``{'K': [m, n], 'log_std': [m]}``, described by ``what``. Returns ``x``."""
+    if not isinstance(x, dict) or any(k not in x for k in keys) or (exact and len(x) != len(keys)):
         raise ValueError(f"{fn}: {name} must be {what}, got {type(x).__name__}"
                          + (f" with keys {sorted(x)}" if isinstance(x, dict) else ""))
     return x

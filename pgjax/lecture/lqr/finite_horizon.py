@@ -157,9 +157,8 @@ def rollout_policy_gradient(problem: LQRProblem, K, sigma0, key: jax.Array, num_
 
 def _gaussian_args(fn, problem, params, sigma0, gamma):
     problem, n, m = pb.problem(fn, problem)
-    if not isinstance(params, dict) or set(params) != {"K", "log_std"}:
-        raise ValueError(f"{fn}: params must be {{'K': [m, n], 'log_std': [m]}} (linear_gaussian_policy's), "
-                         f"got {params if not isinstance(params, dict) else sorted(params)}")
+    ck.layout(fn, "params", params, ("K", "log_std"), "{'K': [m, n], 'log_std': [m]} (linear_gaussian_policy's)",
+              exact=True)
     log_std = pb.array(fn, "params['log_std']", params["log_std"])
     ck.shape(fn, "params['log_std']", log_std, (m,), f"[m] = [{m}]")
     params = {"K": pb.gain(fn, "params['K']", params["K"], n, m), "log_std": log_std}
