@@ -36,19 +36,21 @@ its state (a ``metrics`` dict: ``kl`` — the measured mean KL(π_old‖π_new) 
 ``step_norm``; TRPO adds ``accepted`` and ``step_fraction``), and ``pgjax.agents.train.optimizer_metrics``
 copies every such dict into the iteration's metrics.
 
-KL convention: the ½ of TRPO App. C (the lecture's Eq. 11.10.9 omits it; ``pgjax.core.natural``). With
-δ > 0 the realised KL of the normalised step is below max_kl (measured figures: BUILD_NOTES.md).
+KL convention: the ½ of TRPO App. C (the lecture's Eq. 11.10.9 omits it; ``pgjax.core.natural``). The
+step is normalised on the damped quadratic ½Δθᵀ(F+δI)Δθ = max_kl, so with δ > 0 its undamped
+quadratic KL ½ΔθᵀFΔθ is below max_kl; the realised KL (``metrics["kl"]``) follows it to second order.
 """
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import optax
 from jax.flatten_util import ravel_pytree
 
+from pgjax.core import checks as ck
 from pgjax.core import natural
 from pgjax.agents.objectives import log_probs
 from pgjax.agents.train import HParams, default_optimizer, minibatch_epochs, objective_step
@@ -88,11 +90,13 @@ def _ascent(grads):
 
 
 def _require(name, value, transform):
+    """A TypeError worded ``"{transform}.update: {name} must be …, got None"`` for a missing argument."""
     if value is None and name == "params":
-        raise TypeError(f"{transform}.update needs params (the KL and the step are taken at them)")
+        raise TypeError(f"{transform}.update: params must be passed (the KL and the step are taken at "
+                        "them), got None")
     if value is None:
-        raise TypeError(f"{transform}.update needs the extra arg {name!r} (see pgjax.agents.natural_updates: "
-                        f"natural_optimizer_args / empirical_npg_optimizer_args build it)")
+        raise TypeError(f"{transform}.update: {name} must be passed as an extra arg (natural_optimizer_args / "
+                        "empirical_npg_optimizer_args in pgjax.agents.natural_updates build it), got None")
 
 
 # ----------------------------------------------------------------------------- transforms (policy pytree)
@@ -177,11 +181,10 @@ def empirical_natural_gradient(beta, damping, step: StepRule,
     """
     def init(params):
         size = ravel_pytree(params)[0].size
-        if size > max_params:
-            raise ValueError(
-                f"empirical_natural_gradient keeps a dense P×P Fisher; this policy has P = {size} > "
-                f"max_params = {max_params} parameters. Use natural_policy_gradient / npg_optimizer "
-                "(matrix-free CG on the KL-Fisher), or raise max_params")
+        ck.value("empirical_natural_gradient.init", "params", size, lambda v: v <= max_params,
+                 f"have at most max_params = {max_params} entries (the state is a dense P×P Fisher; "
+                 "use natural_policy_gradient / npg_optimizer, matrix-free CG on the KL-Fisher, or raise "
+                 "max_params)", lambda v: f"P = {int(v)}")
         dt = _dtype(params)
         return EmpiricalFisherState(jnp.zeros((size, size), dt), jnp.zeros((), jnp.int32),
                                     _metrics(params, kl=0.0, step_norm=0.0))
@@ -191,9 +194,8 @@ def empirical_natural_gradient(beta, damping, step: StepRule,
             _require(name, v, "empirical_natural_gradient")
         g, unravel = ravel_pytree(_ascent(grads))
         s = jax.vmap(lambda t: ravel_pytree(t)[0])(scores)
-        if s.ndim != 2 or s.shape[1] != g.size:
-            raise ValueError(f"scores must be laid out like params with a leading batch axis "
-                             f"(flattened [N, {g.size}]), got {s.shape}")
+        ck.shape("empirical_natural_gradient.update", "scores", s, (None, g.size),
+                 f"laid out like params with a leading batch axis (flattened [N, {g.size}])")
         batch_fisher = (s.T @ s / s.shape[0]).astype(state.fisher.dtype)
         w = jnp.where(state.count == 0, 1.0, beta).astype(state.fisher.dtype)
         fisher = (1.0 - w) * state.fisher + w * batch_fisher
@@ -356,66 +358,8 @@ def empirical_npg_optimizer_args(policy, params, traj, extras, hp) -> dict:
     return {"scores": scores, "kl": natural.mean_kl(policy.dist, theta, obs)}
 
 
-# ----------------------------------------------------------------------------- legacy update rules
-
-def _legacy_rule(policy_step: Callable[..., Any]):
-    """An update rule ``config -> update(params, opt_state, traj, hp, key, optimizer)`` (the shape of
-    ``gradient_update``): the critic takes one ``optimizer`` step with the policy's gradient zeroed;
-    the policy takes ``policy_step(config, params, traj, extras, grads, hp) -> (policy, metrics)``."""
-    def build(config):
-        obj, policy = config.objective, config.policy
-
-        def update(params, opt_state, traj, hp, key, optimizer):
-            extras = obj.prepare(policy, params, traj, hp)
-            (loss, aux), grads = jax.value_and_grad(obj.loss, argnums=1, has_aux=True)(
-                policy, params, traj, extras, hp)
-            value_grads = dict(grads, policy=jax.tree.map(jnp.zeros_like, grads["policy"]))
-            updates, opt_state = optimizer.update(value_grads, opt_state, params)
-            new_params = optax.apply_updates(params, updates)
-            new_policy, extra = policy_step(config, params, traj, extras, grads, hp)
-            return (dict(new_params, policy=new_policy), opt_state,
-                    dict(aux, loss=loss, grad_norm=optax.tree.norm(grads["policy"]), **extra))
-        return update
-    return build
-
-
-def _legacy_npg_step(config, params, traj, extras, grads, hp, cg_iters=10):
-    policy, obs = config.policy, _flat(traj.obs)
-    fvp = natural.gauss_newton_kl_fvp(policy.dist, params["policy"], obs, damping=hp.damping)
-    g = jax.tree.map(lambda x: -x, grads["policy"])
-    new = natural.trust_region_update(params["policy"], g, fvp, hp.max_kl, cg_iters)
-    return new, {"kl": natural.mean_kl(policy.dist, params["policy"], obs)(new)}
-
-
-def _legacy_trpo_step(config, params, traj, extras, grads, hp, cg_iters=10):
-    policy, obs = config.policy, _flat(traj.obs)
-    fvp = natural.gauss_newton_kl_fvp(policy.dist, params["policy"], obs, damping=hp.damping)
-    adv, old_lp = extras["advantages"].reshape(-1), traj.log_prob.reshape(-1)
-
-    def surrogate(p):
-        lp = log_probs(policy, dict(params, policy=p), traj).reshape(-1)
-        return jnp.mean(jnp.exp(lp - old_lp) * adv)
-    kl_fn = natural.mean_kl(policy.dist, params["policy"], obs)
-    g_surr = jax.grad(surrogate)(params["policy"])
-    new, info = natural.trpo_step(surrogate, kl_fn, params["policy"], g_surr, fvp, hp.max_kl, cg_iters)
-    return new, {"kl": jnp.where(info.accepted, info.kl, 0.0),
-                 "accepted": info.accepted.astype(jnp.float32), "step_fraction": info.fraction}
-
-
-npg_update = _legacy_rule(_legacy_npg_step)
-npg_update.__doc__ = ("Legacy update rule (the CLI's until it moves to ``npg_optimizer``): the same NPG "
-                      "step as ``natural_policy_gradient``, the critic by the passed optimiser with the "
-                      "policy gradient zeroed.")
-trpo_update = _legacy_rule(_legacy_trpo_step)
-trpo_update.__doc__ = ("Legacy update rule (the CLI's until it moves to ``trpo_optimizer``): the TRPO "
-                       "step on ∇ of the surrogate, critic as in ``npg_update``.")
-
-UPDATE_RULES = {"npg": npg_update, "trpo": trpo_update}
-"""Legacy: names of the update rules the current CLI maps ``--estimator npg|trpo`` to."""
-
 __all__ = [
     "DENSE_FISHER_MAX_PARAMS",
-    "UPDATE_RULES",
     "EmpiricalFisherState",
     "NaturalState",
     "StepRule",
@@ -429,10 +373,8 @@ __all__ = [
     "natural_optimizer_args",
     "natural_policy_gradient",
     "npg_optimizer",
-    "npg_update",
     "on_subtree",
     "trpo_optimizer",
-    "trpo_update",
     "trust_region_policy_gradient",
     "with_critic",
 ]
