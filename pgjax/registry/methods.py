@@ -15,7 +15,7 @@ from __future__ import annotations
 from typing import Callable, Dict, FrozenSet, NamedTuple, Optional, Tuple
 
 from pgjax import envs
-from pgjax.agents import natural_updates as natural_train
+from pgjax.agents import natural_updates
 from pgjax.agents.apg import apg_update
 from pgjax.agents.objectives import OBJECTIVES, Objective
 from pgjax.agents.train import default_optimizer, gradient_update
@@ -125,25 +125,25 @@ METHODS: Dict[str, Method] = {
         "`objectives.q_values`, `action_input`", SGD | LOOP_OBS | CRITIC_LOSS | W | {"q_baseline"}),
     "npg": Method(
         OBJECTIVES["gae"], "natural policy gradient on GAE advantages, KL-normalised step",
-        "Eqs. 11.10.7–11.10.12", "`natural_train.natural_policy_gradient`, "
+        "Eqs. 11.10.7–11.10.12", "`natural_updates.natural_policy_gradient`, "
         "`natural.gauss_newton_kl_fvp`, `natural_gradient`, `trust_region_step`, `natural_update`",
-        SGD | STEPS | CRITIC_LOSS | CRITIC_FIT | NATURAL | W | {"lam"}, optimizer=natural_train.npg_optimizer,
-        optimizer_args=natural_train.natural_optimizer_args, update=natural_train.natural_update,
+        SGD | STEPS | CRITIC_LOSS | CRITIC_FIT | NATURAL | W | {"lam"}, optimizer=natural_updates.npg_optimizer,
+        optimizer_args=natural_updates.natural_optimizer_args, update=natural_updates.natural_update,
         epochs_from=("critic_epochs", "critic_minibatches"), not_diagnosed=_NATURAL_NOT_DIAGNOSED),
     "trpo": Method(
         OBJECTIVES["gae"], "TRPO: natural step + backtracking line search on surrogate and KL",
-        "§11.10 + Schulman et al. 2015", "`natural_train.trust_region_policy_gradient`, "
-        "`natural.trpo_step`, `mean_kl`, `natural_train.natural_update`",
+        "§11.10 + Schulman et al. 2015", "`natural_updates.trust_region_policy_gradient`, "
+        "`natural.trpo_step`, `mean_kl`, `natural_updates.natural_update`",
         SGD | STEPS | CRITIC_LOSS | CRITIC_FIT | NATURAL | W | {"lam"},
-        optimizer=natural_train.trpo_optimizer, optimizer_args=natural_train.natural_optimizer_args,
-        update=natural_train.natural_update, epochs_from=("critic_epochs", "critic_minibatches"),
+        optimizer=natural_updates.trpo_optimizer, optimizer_args=natural_updates.natural_optimizer_args,
+        update=natural_updates.natural_update, epochs_from=("critic_epochs", "critic_minibatches"),
         not_diagnosed=_NATURAL_NOT_DIAGNOSED),
     "npg_empirical": Method(
         OBJECTIVES["time_baseline"], "the lecture's NPG: running-average empirical Fisher, "
         "KL-normalised step, on baselined reward-to-go", "Eqs. 11.10.11–11.10.12",
-        "`natural_train.empirical_natural_gradient`, `empirical_npg_optimizer`",
-        SGD | LOOP_OBS | NATURAL | W | {"fisher_beta"}, optimizer=natural_train.empirical_npg_optimizer,
-        optimizer_args=natural_train.empirical_npg_optimizer_args, min_envs=2),
+        "`natural_updates.empirical_natural_gradient`, `empirical_npg_optimizer`",
+        SGD | LOOP_OBS | NATURAL | W | {"fisher_beta"}, optimizer=natural_updates.empirical_npg_optimizer,
+        optimizer_args=natural_updates.empirical_npg_optimizer_args, min_envs=2),
     "apg": Method(  # the objective only shapes the loop's own rollout (metrics); apg re-simulates
         OBJECTIVES["gae"], "analytic policy gradient through the differentiable env",
         "§11.3 (back-propagation through the dynamics)", "`apg.apg_update`, `apg_loss`", SGD | STEPS | CRITIC,
