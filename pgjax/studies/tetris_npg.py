@@ -134,9 +134,8 @@ def train(name: str, optimizer, optimizer_args, args, env, policy, theta0, eval_
     return np.asarray(marks), np.asarray(curve), np.asarray(theta), time.perf_counter() - t0, metrics
 
 
-def main(argv=None, header=None):
-    """Run the study from command-line arguments ``argv``; ``header(fast)`` returns a line printed first
-    (the scripts' hardware record)."""
+def _parser() -> argparse.ArgumentParser:
+    """The study's flags; ``None`` defaults are filled by ``_arguments`` (fast or full)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--fast", action="store_true", help="tiny run (well under a minute), for tests")
     parser.add_argument("--width", type=int, default=10)
@@ -166,16 +165,87 @@ def main(argv=None, header=None):
     parser.add_argument("--final-eval-games", type=int, default=0,
                         help="after training, evaluate the final θ on this many fresh games (0 = skip)")
     parser.add_argument("--out", default=os.path.join("experiments", "out"))
-    args = parser.parse_args(argv)
+    return parser
+
+
+def _arguments(argv) -> argparse.Namespace:
+    """Parsed ``argv`` with the fast/full defaults filled in."""
+    args = _parser().parse_args(argv)
     fast = args.fast
     if args.max_pieces is None:
         args.max_pieces = 100 if fast else 1000
-    uncapped = args.max_pieces == 0
     args.updates = args.updates if args.updates is not None else (6 if fast else 150)
     args.envs = args.envs or (16 if fast else 64)
     args.steps = args.steps or (20 if fast else 100)
     args.eval_games = args.eval_games or (8 if fast else 32)
     args.eval_every = args.eval_every or (3 if fast else 15)
+    return args
+
+
+def _final_eval(play, theta, method: str, args) -> dict:
+    """The final θ over ``args.final_eval_games`` fresh games (keys apart from training's), printed."""
+    t = time.perf_counter()
+    ep = jax.device_get(jax.jit(play, static_argnums=2)(
+        jnp.asarray(theta), jax.random.PRNGKey(10_000 + args.seed), args.final_eval_games))
+    lines = np.asarray(ep.returns)
+    fe = dict(
+        games=int(lines.size), mean=float(lines.mean()), se=float(lines.std(ddof=1) / np.sqrt(lines.size)),
+        median=float(np.median(lines)), max=float(lines.max()), cut=int(np.sum(1 - ep.ended)),
+        wall_s=time.perf_counter() - t)
+    print(f"  {method}: final θ over {fe['games']} fresh games: {fe['mean']:.1f} ± {fe['se']:.1f} "
+          f"(SE) lines/game, median {fe['median']:.0f}, max {fe['max']:.0f}, "
+          f"{fe['cut']} cut at the limit ({fe['wall_s']:.0f}s)", flush=True)
+    return fe
+
+
+def _print_summary(results: dict, args, uncapped: bool) -> str:
+    """Print the learning-curve table and each method's final/best line; the cap's wording."""
+    cap_text = "uncapped" if uncapped else f"≤ {args.max_pieces} pieces each"
+    print(f"\nmean greedy lines per game ({args.eval_games} games, {cap_text})")
+    marks = next(iter(results.values()))["updates"]
+    print(f"{'update':<10}" + "".join(f"{m:>9d}" for m in marks))
+    for method, r in results.items():
+        print(f"{method:<10}" + "".join(f"{v:>9.1f}" for v in r["lines"]))
+    for method, r in results.items():
+        best = int(np.argmax(r["lines"]))
+        print(f"{method}: final {r['lines'][-1]:.1f}, best {r['lines'][best]:.1f} at update "
+              f"{r['updates'][best]}, wall {r['wall']:.0f}s; θ(max height, holes) = "
+              f"({r['theta'][2 * args.width - 1]:.2f}, {r['theta'][2 * args.width]:.2f})")
+    return cap_text
+
+
+def _save(results: dict, args, cap_text: str, t_start: float) -> str:
+    """Write ``tetris_pg.png`` and ``tetris_pg.json`` under ``args.out``; the figure's path."""
+    os.makedirs(args.out, exist_ok=True)
+    import matplotlib  # deferred: matplotlib is heavy and only the figure needs it
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # deferred with matplotlib, after choosing the Agg backend
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for method, r in results.items():
+        ax.plot(r["updates"], r["lines"], "o-", ms=3, label=f"{method} policy gradient")
+    ax.set_xlabel(f"update ({args.envs * args.steps} placements each)")
+    ax.set_ylabel(f"greedy lines/game ({cap_text})")
+    ax.set_title(f"Tetris {args.width}x{args.height}, Gibbs policy, Bertsekas features", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path = os.path.join(args.out, "tetris_pg.png")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    results["figure"] = path
+    results["wall"] = time.perf_counter() - t_start
+    with open(os.path.join(args.out, "tetris_pg.json"), "w") as f:
+        json.dump({"args": vars(args), "wall_s": results["wall"],
+                   **{m: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()}
+                      for m, r in results.items() if isinstance(r, dict)}}, f, indent=1)
+    return path
+
+
+def main(argv=None, header=None):
+    """Run the study from command-line arguments ``argv``; ``header(fast)`` returns a line printed first
+    (the scripts' hardware record)."""
+    args = _arguments(argv)
+    fast = args.fast
+    uncapped = args.max_pieces == 0
     if header is not None:
         print(header(fast), flush=True)
     t_start = time.perf_counter()
@@ -212,51 +282,9 @@ def main(argv=None, header=None):
                                **{f"iter_{k}": v for k, v in metrics.items()
                                   if k in ("grad_norm", "kl", "step_norm", "train_return")})
         if args.final_eval_games:
-            t = time.perf_counter()
-            ep = jax.device_get(jax.jit(play, static_argnums=2)(
-                jnp.asarray(theta), jax.random.PRNGKey(10_000 + args.seed), args.final_eval_games))
-            lines = np.asarray(ep.returns)
-            results[method]["final_eval"] = dict(
-                games=int(lines.size), mean=float(lines.mean()), se=float(lines.std(ddof=1) / np.sqrt(lines.size)),
-                median=float(np.median(lines)), max=float(lines.max()), cut=int(np.sum(1 - ep.ended)),
-                wall_s=time.perf_counter() - t)
-            fe = results[method]["final_eval"]
-            print(f"  {method}: final θ over {fe['games']} fresh games: {fe['mean']:.1f} ± {fe['se']:.1f} "
-                  f"(SE) lines/game, median {fe['median']:.0f}, max {fe['max']:.0f}, "
-                  f"{fe['cut']} cut at the limit ({fe['wall_s']:.0f}s)", flush=True)
+            results[method]["final_eval"] = _final_eval(play, theta, method, args)
 
-    cap_text = "uncapped" if uncapped else f"≤ {args.max_pieces} pieces each"
-    print(f"\nmean greedy lines per game ({args.eval_games} games, {cap_text})")
-    marks = next(iter(results.values()))["updates"]
-    print(f"{'update':<10}" + "".join(f"{m:>9d}" for m in marks))
-    for method, r in results.items():
-        print(f"{method:<10}" + "".join(f"{v:>9.1f}" for v in r["lines"]))
-    for method, r in results.items():
-        best = int(np.argmax(r["lines"]))
-        print(f"{method}: final {r['lines'][-1]:.1f}, best {r['lines'][best]:.1f} at update "
-              f"{r['updates'][best]}, wall {r['wall']:.0f}s; θ(max height, holes) = "
-              f"({r['theta'][2 * args.width - 1]:.2f}, {r['theta'][2 * args.width]:.2f})")
-
-    os.makedirs(args.out, exist_ok=True)
-    import matplotlib  # deferred: matplotlib is heavy and only the figure needs it
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt  # deferred with matplotlib, after choosing the Agg backend
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for method, r in results.items():
-        ax.plot(r["updates"], r["lines"], "o-", ms=3, label=f"{method} policy gradient")
-    ax.set_xlabel(f"update ({args.envs * args.steps} placements each)")
-    ax.set_ylabel(f"greedy lines/game ({cap_text})")
-    ax.set_title(f"Tetris {args.width}x{args.height}, Gibbs policy, Bertsekas features", fontsize=10)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = os.path.join(args.out, "tetris_pg.png")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    results["figure"] = path
-    results["wall"] = time.perf_counter() - t_start
-    with open(os.path.join(args.out, "tetris_pg.json"), "w") as f:
-        json.dump({"args": vars(args), "wall_s": results["wall"],
-                   **{m: {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items()}
-                      for m, r in results.items() if isinstance(r, dict)}}, f, indent=1)
+    cap_text = _print_summary(results, args, uncapped)
+    path = _save(results, args, cap_text, t_start)
     print(f"\nfigure: {path}   (total {results['wall']:.0f}s)")
     return results
