@@ -3,7 +3,8 @@
 Per env, on this machine, one process after the other:
   * pgjax: ``pgjax.registry.presets.make_config(env, method, total_steps=budget)`` — the preset ``pgjax
     train`` runs — with 16 deterministic eval envs and a chunk (eval interval) of ≈ 1% of the
-    budget; each seed is its own run (``pgjax.runner.sweep.run_sweep`` over one key, seed s =
+    budget; each seed is its own run (``pgjax.runner.sweep.run_sweep`` — the one driver, recording
+    in memory — over one key, seed s =
     ``seed_keys(0, S)[s]``, as ``pgjax train --seeds S`` trains it), timed per chunk (training and
     eval apart);
   * Brax: ``brax.training.agents.ppo.train`` in ``benchmarks/.venv-brax`` (jax 0.9.2;
@@ -35,6 +36,12 @@ import sys
 import time
 
 import common
+import jax
+
+from pgjax import envs
+from pgjax.agents.train import seed_keys
+from pgjax.registry import methods, presets
+from pgjax.runner import sweep
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -94,7 +101,6 @@ def _write(path, obj):
 # --- pgjax side ---------------------------------------------------------------------------------
 
 def pgjax_config(env, method, budget, fast):
-    from pgjax.registry import presets
     over = dict(eval_envs=4 if fast else EVAL_ENVS)
     if fast:
         over.update(num_envs=8, num_steps=8, episode_length=FAST["episode_length"], hidden=(16,))
@@ -107,9 +113,6 @@ def pgjax_config(env, method, budget, fast):
 
 
 def run_pgjax(a, env, method, seed, budget):
-    import jax
-    from pgjax.runner import sweep
-    from pgjax.agents.train import seed_keys
     cfg = pgjax_config(env, method, budget, a.fast)
     keys = seed_keys(0, a.seeds)[seed:seed + 1]
     hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
@@ -271,8 +274,6 @@ def _figure(env, sides, folder):
 
 def main(argv=None):
     a = parse_args(argv)
-    from pgjax import envs
-    from pgjax.registry import methods
     for env in a.envs.split(","):
         if env not in envs.BRAX_ENVS or envs.spec(env).unavailable:
             raise SystemExit(f"error: --envs: {env!r} is not a runnable Brax env; valid: "
@@ -286,7 +287,6 @@ def main(argv=None):
         a.out = os.path.join(HERE, "out", "locomotion-fast") if a.out == DEFAULT_OUT else a.out
     if not a.summary:
         common.use_compilation_cache(a.cache)
-        from pgjax.registry import presets
         for env in a.envs.split(","):
             budget = a.steps or (FAST["steps"] if a.fast else BUDGET.get(env, 3_000_000))
             for s in range(a.seeds):

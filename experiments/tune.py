@@ -53,10 +53,10 @@ def main(argv=None):
     overrides = _pairs(a.set)
     try:
         cfg = presets.make_config(a.env, a.method, total_steps=a.steps, **overrides)
-        points = sweep.grid(**_pairs(a.grid, numeric=True)) if a.grid else [{}]
+        points = sweep.expand(_pairs(a.grid, numeric=True))
+        keys, hps = sweep.run_axis(cfg.hparams, points, a.seeds, a.seed)
     except ValueError as err:
         raise SystemExit(f"error: {err}")
-    keys, hps = sweep.run_axis(cfg.hparams, points, a.seeds, a.seed)
     hw = common.hardware_record()
     print(common.hardware_line(hw), file=sys.stderr)
     print(f"{a.env}/{a.method}: {len(points)} points × {a.seeds} seeds, "

@@ -18,7 +18,7 @@ TINY = dict(num_envs=8, num_iterations=4, eval_every=2, eval_envs=2)
 
 
 def test_grid_is_the_cartesian_product_and_the_run_axis_is_point_major():
-    pts = sweep.grid(lr=[0.1, 0.2], gamma=[0.9, 0.95, 1.0])
+    pts = sweep.expand({"lr": [0.1, 0.2], "gamma": [0.9, 0.95, 1.0]})
     assert len(pts) == 6 and pts[0] == {"lr": 0.1, "gamma": 0.9} and pts[1] == {"lr": 0.1, "gamma": 0.95}
     keys, hp = sweep.run_axis(HParams(), pts, num_seeds=2, seed=5)
     assert keys.shape == (12, 2) and hp.lr.shape == (12,)
@@ -26,9 +26,9 @@ def test_grid_is_the_cartesian_product_and_the_run_axis_is_point_major():
     np.testing.assert_array_equal(keys[3], seed_keys(5, 2)[1])      # run 3 = point 1, seed 1
     np.testing.assert_allclose(hp.clip_eps, HParams().clip_eps)      # unswept leaves: the base
     with pytest.raises(ValueError, match="not an HParams field"):
-        sweep.grid(num_envs=[1, 2])
+        sweep.run_axis(HParams(), sweep.expand({"num_envs": [1, 2]}), num_seeds=1)
     with pytest.raises(ValueError, match="no values"):
-        sweep.grid(lr=[])
+        sweep.expand({"lr": []})
 
 
 def test_a_sweep_equals_each_run_alone_and_a_diverged_point_scores_nan():

@@ -281,6 +281,12 @@ def _completed_returns(episode_return, reward, done):
     return ret, jnp.sum(s), jnp.sum(n)
 
 
+def eval_key(runner: Runner) -> jax.Array:
+    """The key of the evaluation of ``runner``: the one rule behind every evaluation a run reports
+    (each chunk's and the one before training), whichever driver runs it."""
+    return jax.random.fold_in(runner.key, 7)
+
+
 def make_stages(config: TrainConfig):
     """``(init(key, hp) -> Runner, train_chunk(runner, hp) -> (runner, iter_metrics),
     evaluate_runner(runner, key=None) -> [eval_envs] returns)``, all jittable."""
@@ -338,8 +344,8 @@ def make_stages(config: TrainConfig):
         return jax.lax.scan(lambda r, _: iteration(r, hp), runner, None, length=config.eval_every)
 
     def evaluate_runner(runner: Runner, key=None):
-        """``[eval_envs]`` returns of the runner's deterministic policy (key: from its own key)."""
-        k_eval = jax.random.fold_in(runner.key, 7) if key is None else key
+        """``[eval_envs]`` returns of the runner's deterministic policy (key: ``eval_key(runner)``)."""
+        k_eval = eval_key(runner) if key is None else key
         return evaluate(env, normalize.normalized_policy(policy, runner.obs_stats),
                         runner.params["policy"], k_eval, config.eval_envs, config.eval_steps,
                         config.action_to_env)

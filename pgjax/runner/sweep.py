@@ -1,10 +1,10 @@
 """Hyperparameter × seed sweeps as vmapped programs: grids of settings on a run axis.
 
-In memory: a sweep point is a dict of ``HParams`` field -> number. ``grid`` expands axes to
-points, ``run_axis`` flattens points × seeds into one run axis (point-major: run r is point
-r // S, seed r % S, with seed s's key ``seed_keys(seed, S)[s]`` — the key ``pgjax train --seeds S``
-gives seed s), and ``run_sweep`` trains every run of the axis in one jitted, vmapped program,
-chunk by chunk, evaluating after each chunk.
+In memory: a sweep point is a dict of setting -> value. ``expand`` is the one cartesian product
+(points from axes, last axis fastest), ``run_axis`` flattens ``HParams`` points × seeds into one run
+axis (point-major: run r is point r // S, seed r % S, with seed s's key ``seed_keys(seed, S)[s]`` —
+the key ``pgjax train --seeds S`` gives seed s), and ``run_sweep`` trains every run of the axis
+with the one driver (``pgjax.runner.driver``), recording in memory.
 
 On disk (``pgjax sweep``): ``plan`` resolves every point of a grid (any setting of
 ``pgjax.registry.presets.SETTINGS``) for each method before anything compiles, and splits the configs
@@ -20,9 +20,14 @@ checkpoints, exact resume). ``pgjax.runner.stats.summarise_sweep`` merges the di
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 import json
 import os
+import queue
+import subprocess
+import sys
+import threading
 import time
 from typing import Any, Callable, Dict, List, Mapping, NamedTuple, Optional, Sequence, Tuple
 
@@ -31,8 +36,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax.agents.train import HParams, TrainConfig, make_stages, seed_keys
+from pgjax.registry import presets
+from pgjax.registry.presets import SETTINGS, ConfigError
+from pgjax.runner import io, runs
+from pgjax.runner.driver import Driver, RunState, drive, finite_runs, mask_runs
+from pgjax.runner.recorders import History
 from pgjax.runner.xla_cpu import warn_if_sweep_may_hang
 
+try:
+    import tomllib
+except ImportError:   # Python 3.10: sweep files in JSON only
+    tomllib = None
 
 
 def sweep_seeds(train, seed: int, num_seeds: int, hparams: Optional[HParams] = None,
@@ -59,23 +73,16 @@ def sweep_seeds(train, seed: int, num_seeds: int, hparams: Optional[HParams] = N
     return jax.tree.map(lambda *xs: jnp.concatenate(xs), *groups)
 
 
-def grid(**axes: Sequence[float]) -> List[Dict[str, float]]:
-    """The cartesian product of ``axes`` (``HParams`` field -> values), last axis fastest."""
-    unknown = sorted(set(axes) - set(HParams._fields))
-    if unknown:
-        raise ValueError(f"{unknown[0]!r} is not an HParams field; sweepable: {', '.join(HParams._fields)}")
-    for k, vs in axes.items():
-        if len(vs) == 0:
-            raise ValueError(f"sweep axis {k!r} has no values")
-    names = list(axes)
-    return [dict(zip(names, vals)) for vals in itertools.product(*(axes[k] for k in names))]
-
-
 def run_axis(base: HParams, points: Sequence[Mapping[str, float]], num_seeds: int,
              seed: int = 0) -> Tuple[jax.Array, HParams]:
-    """``(keys [P·S, 2], hparams with leaves [P·S])`` for ``points`` × ``num_seeds`` seeds."""
+    """``(keys [P·S, 2], hparams with leaves [P·S])`` for ``points`` (``HParams`` field -> value; a
+    point's missing fields: ``base``) × ``num_seeds`` seeds; a name that is not an ``HParams`` field
+    is refused (a structural setting needs its own program: ``plan``)."""
     if not points:
         raise ValueError("a sweep needs at least one point")
+    unknown = sorted({k for p in points for k in p} - set(HParams._fields))
+    if unknown:
+        raise ValueError(f"{unknown[0]!r} is not an HParams field; sweepable: {', '.join(HParams._fields)}")
     keys = jnp.tile(seed_keys(seed, num_seeds), (len(points), 1))
     cols = {f: np.repeat(np.asarray([p.get(f, getattr(base, f)) for p in points], np.float32), num_seeds)
             for f in HParams._fields}
@@ -84,46 +91,26 @@ def run_axis(base: HParams, points: Sequence[Mapping[str, float]], num_seeds: in
 
 def run_sweep(config: TrainConfig, keys: jax.Array, hparams: HParams,
               on_chunk: Optional[Callable[[int, dict], None]] = None) -> dict:
-    """Train every run of the axis (``keys [R]``, ``hparams`` leaves ``[R]``) vmapped, chunk by chunk.
+    """Train every run of the axis (``keys [R]``, ``hparams`` leaves ``[R]``) with the one driver,
+    chunk by chunk, recording in memory (nothing on disk, no signal handling).
 
     Returns numpy arrays: ``eval_return [C+1, R]`` (mean over eval envs, chunk 0 = before
     training; NaN where the run's params or loss are non-finite — a diverged run scores NaN,
     never a number), ``env_steps [C+1]`` (per run), ``finite [R]`` (params and every metric
-    finite throughout), ``iter`` (per-iteration metrics ``[num_iterations, R]``), and
-    ``compile_s``/``run_s``. ``on_chunk(c, row)`` is called after each chunk with the chunk's
-    ``eval_return [R]`` and ``env_steps``.
+    finite throughout), ``iter`` (per-iteration metrics ``[num_iterations, R]``), ``wall_s [C+1]``,
+    ``train_s``/``eval_s [C]`` and ``compile_s``/``run_s``. ``on_chunk(c, row)`` is called after
+    each chunk with the chunk's ``eval_return [R]`` and ``env_steps``.
     """
-    init, train_chunk, evaluate_runner = make_stages(config)
-    r = keys.shape[0]
     t0 = time.perf_counter()
-    init_v = jax.jit(jax.vmap(init))
-    chunk_v = jax.jit(jax.vmap(train_chunk)).lower(jax.eval_shape(init_v, keys, hparams), hparams).compile()
-    eval_v = jax.jit(jax.vmap(lambda run: jnp.mean(evaluate_runner(run))))
-    from pgjax.runner.runs import diverged_runs, finite_runs
-    runner = jax.block_until_ready(init_v(keys, hparams))
-    finite = finite_runs(runner.params)
-    evals = [np.where(finite, np.asarray(eval_v(runner)), np.nan)]
-    compile_s = time.perf_counter() - t0      # init + chunk compile + first eval (its compile too)
-    wall, train_s, eval_s = [compile_s], [], []
-    steps_per_chunk = config.num_envs * config.num_steps * config.eval_every
-    iters = []
-    for c in range(config.num_iterations // config.eval_every):
-        t1 = time.perf_counter()
-        runner, m = jax.block_until_ready(chunk_v(runner, hparams))
-        t2 = time.perf_counter()
-        finite &= ~diverged_runs(runner.params, runner.opt_state, m)   # the rule pgjax.runner.runs applies
-        evals.append(np.where(finite, np.asarray(eval_v(runner)), np.nan))
-        t3 = time.perf_counter()
-        train_s.append(t2 - t1)
-        eval_s.append(t3 - t2)
-        wall.append(wall[-1] + t3 - t1)
-        iters.append(jax.tree.map(np.asarray, m))
-        if on_chunk is not None:
-            on_chunk(c + 1, {"eval_return": evals[-1], "env_steps": (c + 1) * steps_per_chunk})
-    it = jax.tree.map(lambda *xs: np.concatenate([np.swapaxes(x, 0, 1) for x in xs]), *iters) if iters else {}
-    return {"eval_return": np.stack(evals), "env_steps": np.arange(len(evals)) * steps_per_chunk,
-            "wall_s": np.asarray(wall), "train_s": np.asarray(train_s), "eval_s": np.asarray(eval_s),
-            "finite": finite, "iter": it, "compile_s": compile_s, "run_s": wall[-1] - compile_s, "runs": r}
+    driver = Driver(config, keys, hparams)
+    state = RunState(config, range(int(keys.shape[0])), {"run": list(range(int(keys.shape[0])))}, masked=True)
+    state.diverged = ~finite_runs(driver.params())
+    t_initial = time.perf_counter()
+    state.initial = np.where(state.diverged, np.nan, driver.evaluate().mean(-1))
+    state.compiled(t0, t_initial)     # init + chunk compile + the step-0 evaluation (its compile too)
+    history = History(on_chunk)
+    drive(driver, state, [history], mask_runs)
+    return history.result(state)
 
 
 # --- sweeps on disk: plan, batching rule, execution -------------------------------------------
@@ -160,7 +147,6 @@ def parse_grid(items: Sequence[str]) -> Dict[str, list]:
 
     Values are typed by ``presets.SETTINGS`` (layer sizes written ``64x64``; booleans
     ``true``/``false``); raises ``presets.ConfigError`` with one line naming the item."""
-    from pgjax.registry.presets import SETTINGS, ConfigError
     axes: Dict[str, list] = {}
     for item in items:
         name, eq, text = item.partition("=")
@@ -198,17 +184,12 @@ def parse_grid(items: Sequence[str]) -> Dict[str, list]:
 def read_sweep_file(path: str) -> Dict[str, Any]:
     """A sweep file (JSON, or TOML on Python ≥ 3.11): ``{"env", "methods" | "method", "grid": {name:
     [values]} | "points": [{name: value}], "seeds", "seed", "settings": {name: value}, "steps", "batch"}``."""
-    from pgjax.registry.presets import ConfigError
+    if path.endswith(".toml") and tomllib is None:
+        raise ConfigError(f"--sweep-file {path}: TOML needs Python ≥ 3.11; write it as JSON")
     try:
         with open(path, "rb") as f:
             raw = f.read()
-        if path.endswith(".toml"):
-            import tomllib
-            spec = tomllib.loads(raw.decode())
-        else:
-            spec = json.loads(raw)
-    except ImportError:
-        raise ConfigError(f"--sweep-file {path}: TOML needs Python ≥ 3.11; write it as JSON") from None
+        spec = tomllib.loads(raw.decode()) if path.endswith(".toml") else json.loads(raw)
     except (OSError, ValueError) as e:
         raise ConfigError(f"--sweep-file {path}: cannot read it ({e})") from None
     known = {"env", "method", "methods", "grid", "points", "seeds", "seed", "settings", "steps", "batch"}
@@ -223,12 +204,14 @@ def expand(grid_axes: Optional[Mapping[str, Sequence]] = None,
     """The points of a sweep: the cartesian product of ``grid_axes`` (last axis fastest), or the
     list ``points`` as given, or one empty point (the preset itself)."""
     if grid_axes and points:
-        from pgjax.registry.presets import ConfigError
         raise ConfigError("give a grid or a list of points, not both")
     if points:
         return [dict(p) for p in points]
     if not grid_axes:
         return [{}]
+    for k, vs in grid_axes.items():
+        if len(vs) == 0:
+            raise ConfigError(f"sweep axis {k!r} has no values")
     names = list(grid_axes)
     return [dict(zip(names, vals)) for vals in itertools.product(*(grid_axes[k] for k in names))]
 
@@ -237,8 +220,6 @@ def plan(env: str, methods: Sequence[str], points: Sequence[Mapping[str, Any]], 
          seed: int = 0, total_steps: Optional[int] = None, **fixed) -> Plan:
     """Resolve every (method, point) with ``presets.resolve`` (one-line ``ConfigError`` on the first
     bad one, before anything compiles) and group the configs into programs."""
-    from pgjax.registry import presets
-    from pgjax.registry.presets import ConfigError
     if not methods:
         raise ConfigError("a sweep needs at least one method")
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
@@ -286,15 +267,14 @@ def share(all_units: Sequence[Tuple[int, int, int]], process_id: int, num_proces
 def program_axis(p: Plan, prog: Program, spans: Sequence[Tuple[int, int]]):
     """``pgjax.runner.runs.RunAxis`` of the runs ``[a, b)`` of ``prog`` for each span: keys, ``HParams``
     rows and the ``config``/``seed`` labels (run r of the program = config r // S, seed r % S)."""
-    from pgjax.runner.runs import RunAxis
     keys_all = seed_keys(p.seed, p.seeds)
-    runs = [r for a, b in spans for r in range(a, b)]
-    cfgs = [p.configs[prog.configs[r // p.seeds]] for r in runs]
-    seeds = [r % p.seeds for r in runs]
+    members = [r for a, b in spans for r in range(a, b)]
+    cfgs = [p.configs[prog.configs[r // p.seeds]] for r in members]
+    seeds = [r % p.seeds for r in members]
     hp = HParams(**{f: jnp.asarray(np.asarray([c.settings.get(f, getattr(HParams(), f)) for c in cfgs],
                                               np.float32)) for f in HParams._fields})
-    return RunAxis(keys=keys_all[np.asarray(seeds)], hparams=hp,
-                   labels={"config": [c.id for c in cfgs], "seed": seeds})
+    return runs.RunAxis(keys=keys_all[np.asarray(seeds)], hparams=hp,
+                        labels={"config": [c.id for c in cfgs], "seed": seeds})
 
 
 def run_dir(out: str, prog: Program, process_id: int = 0, num_processes: int = 1) -> str:
@@ -310,7 +290,6 @@ def probe_costs(cfg: TrainConfig, batches: Sequence[int], repeats: int = 2) -> D
     of ``b`` runs vmapped together, for each ``b`` of ``batches``: the best of ``repeats`` calls
     after a warm-up call, divided by b. One compile per b (what makes the probe cost tens of
     seconds on MJX; ``choose_batch`` remembers the result)."""
-    import dataclasses
     one = dataclasses.replace(cfg, num_iterations=1, eval_every=1)
     init, train_chunk, _ = make_stages(one)
     out = {}
@@ -351,13 +330,10 @@ class ProbeHung(RuntimeError):
 def probe_costs_isolated(cfg: TrainConfig, batches: Sequence[int], timeout_s: float = 300.0,
                          command: Optional[Sequence[str]] = None) -> Dict[int, float]:
     """``probe_costs`` in a child process that is killed when one batch takes over ``timeout_s``
-    (compile included): the seed-vmapped MJX programs have deadlocked XLA:CPU (BUILD_NOTES, "Seed
-    sweep"), a probe once hung 25 minutes, and a hung thread cannot be stopped from inside. Needs
-    ``cfg.recipe`` (the child rebuilds the config from it); raises ``ProbeHung``."""
-    import queue
-    import subprocess
-    import sys
-    import threading
+    (compile included): the seed-vmapped MJX programs have deadlocked XLA:CPU
+    (``benchmarks/sweep_hang_repro.py``), a probe once hung 25 minutes, and a hung thread cannot be
+    stopped from inside. Needs ``cfg.recipe`` (the child rebuilds the config from it); raises
+    ``ProbeHung``."""
     if cfg.recipe is None:
         raise ValueError("probe_costs_isolated needs a config built by pgjax.registry.presets (its recipe)")
     cmd = list(command) if command else [sys.executable, "-c", _PROBE_CHILD]
@@ -439,9 +415,9 @@ def choose_batch(cfg: TrainConfig, num_runs: int, key: str, cache_path: Optional
 def plan_record(p: Plan, swept: Sequence[str], batch: Mapping[int, int], **extra) -> dict:
     """What ``sweep.json`` holds: the configs (id, method, swept point, resolved settings, program),
     the programs, the seeds and the batch per program — enough to resume and to merge."""
-    from pgjax.registry.presets import _jsonable
     return dict(env=p.env, methods=list(p.methods), swept=list(swept), seeds=p.seeds, seed=p.seed,
-                configs=[dict(id=c.id, method=c.method, point=_jsonable(c.point), settings=_jsonable(c.settings),
+                configs=[dict(id=c.id, method=c.method, point=presets._jsonable(c.point),
+                              settings=presets._jsonable(c.settings),
                               program=c.program) for c in p.configs],
                 programs=[dict(index=g.index, method=g.method, structure=g.structure, configs=list(g.configs))
                           for g in p.programs],
@@ -477,8 +453,7 @@ def resolved_again(record: Mapping) -> dict:
     setting added since from the recorded ones (``presets.completed``: ``critic_hidden`` = the
     recorded ``hidden``), so a sweep from before it still continues. Any other setting the record lacks stays
     missing, and so differs: a preset's value today need not be what the sweep ran with."""
-    from pgjax.registry.presets import completed
-    return dict(record, configs=[dict(c, settings=completed(record.get("env"), c.get("method"),
+    return dict(record, configs=[dict(c, settings=presets.completed(record.get("env"), c.get("method"),
                                                              c.get("settings") or {}))
                                  for c in record.get("configs") or []])
 
@@ -503,7 +478,6 @@ def plan_from_record(record: Mapping) -> Plan:
     """The ``Plan`` a ``sweep.json`` recorded, each config's settings as recorded (``presets.resolve``
     only checks and types them: every setting is given), so a sweep begun before a preset moved
     finishes as it began."""
-    from pgjax.registry import presets
     configs = tuple(SweepConfig(int(c["id"]), c["method"], dict(c["point"]),
                                 presets.resolve(record["env"], c["method"], **presets.completed(
                                     record["env"], c["method"], c["settings"])), int(c["program"]))
@@ -537,9 +511,6 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
     """Train this process's share of the sweep, program after program, one run directory each
     (``run_dir``); a finished directory is skipped, an interrupted one resumed exactly. Returns 0,
     or the exit status of an interrupted run (130/143: rerun the same command to continue)."""
-    from pgjax.runner import io
-    from pgjax.registry import presets
-    from pgjax.runner import runs
     mine = share(units(p, batch), process_id, num_processes)
     for prog in p.programs:
         spans = [(a, b) for k, a, b in mine if k == prog.index]
@@ -570,7 +541,7 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
     return 0
 
 
-__all__ = ["grid", "run_axis", "run_sweep", "parse_grid", "plan_record", "sweep_difference",
+__all__ = ["run_axis", "run_sweep", "parse_grid", "plan_record", "sweep_difference",
            "resolved_again", "only_unstated_moved", "plan_from_record", "execute",
            "read_sweep_file", "expand", "plan", "units", "share", "program_axis", "run_dir", "probe_costs",
            "probe_costs_isolated", "ProbeHung", "batch_from_costs", "choose_batch", "SweepConfig", "Program", "Plan"]
