@@ -13,9 +13,11 @@ import json
 import math
 import os
 import platform
+import time
 from importlib import metadata
 from typing import Any, Dict, Mapping, Optional, Sequence
 
+import jax
 import numpy as np
 
 PACKAGES = ("pgjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "numpy",
@@ -116,9 +118,9 @@ def plot_learning_curve(path: str, eval_returns: np.ndarray, steps_per_chunk: in
     """Evaluation return vs env steps (per seed): mean over seeds, ± 1 std band when there are
     several seeds, markers when there are few points; ``initial [S]`` adds the point at step 0;
     ``diverged_at`` (a chunk index) marks where the run became non-finite."""
-    import matplotlib
+    import matplotlib   # deferred: slow to import, and only the end of a run draws
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt   # after the backend is chosen
 
     per_seed = np.asarray(eval_returns, float).mean(axis=-1)          # [S, C]
     x = steps_per_chunk * np.arange(1, per_seed.shape[1] + 1)
@@ -153,8 +155,7 @@ def _manager(run_dir: str, max_to_keep: int = 2):
     """An orbax manager of this process's own run directory. Under ``jax.distributed`` (a sweep
     over several processes) each process checkpoints a different directory, so orbax's
     cross-process barriers are turned off: the process is its own primary host."""
-    import jax
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp   # deferred: slow to import; commands that never checkpoint skip it
     me = jax.process_index()
     return ocp.CheckpointManager(
         os.path.abspath(os.path.join(run_dir, CHECKPOINTS)),
@@ -166,15 +167,13 @@ def _manager(run_dir: str, max_to_keep: int = 2):
 def _nonempty(tree) -> dict:
     """The leaves of ``tree`` that hold data, keyed by their flat index (orbax cannot store
     zero-size arrays, e.g. MJX's ``act`` of a model without activations)."""
-    import jax
     return {str(i): x for i, x in enumerate(jax.tree.leaves(tree)) if int(np.prod(np.shape(x))) > 0}
 
 
 def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     """Save the run state pytree and its JSON metadata as checkpoint ``step`` (atomic; the two
     newest are kept). Zero-size leaves are not stored; ``restore_state`` recreates them."""
-    import orbax.checkpoint as ocp
-    import jax
+    import orbax.checkpoint as ocp   # deferred: see _manager
     mgr = _manager(run_dir)
     # host numpy copies: orbax refuses process-local jax.Arrays once jax.distributed is up (a sweep
     # over several processes), and a run's state is small
@@ -199,8 +198,7 @@ def restore_state(run_dir: str, like: Any, step: Optional[int] = None):
     """``(state, meta)`` of checkpoint ``step`` (default: the newest) into the structure of ``like``
     (a pytree of arrays or ``jax.ShapeDtypeStruct``, e.g. ``jax.eval_shape`` of the init); the
     leaves come back as host numpy arrays."""
-    import jax
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp   # deferred: see _manager
     mgr = _manager(run_dir)
     try:
         step = mgr.latest_step() if step is None else step
@@ -224,7 +222,6 @@ def file_barrier(directory: str, name: str, process: int, num_processes: int, po
     ``directory/name.<process>`` and polls for the others' files (the processes of a sweep share its
     output directory, so no collective — and no timeout shorter than the slowest share — is
     involved). ``TimeoutError`` after ``timeout_s``."""
-    import time
     os.makedirs(directory, exist_ok=True)
     with open(os.path.join(directory, f"{name}.{process}"), "w") as f:
         f.write(str(os.getpid()))

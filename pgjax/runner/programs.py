@@ -4,7 +4,7 @@
 is taken from, or written to, ``directory`` as a ``jax.export`` artefact (StableHLO plus the
 output tree). On a hit nothing of ``fn`` is traced: the artefact is deserialised and compiled, and
 XLA's persistent compilation cache then finds the compiled executable too. Tracing the MJX
-step dominates a warm start otherwise (BUILD_NOTES, "Compile time").
+step dominates a warm start otherwise (``benchmarks/compile_time.py`` measures it).
 
 An artefact is found only under the same key: the program's label and ``recipe`` (the run's
 resolved settings), the input tree and avals, the versions of jax, jaxlib, brax, mujoco,

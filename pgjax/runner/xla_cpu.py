@@ -4,9 +4,9 @@ On jaxlib 0.10.2's CPU runtime, the whole-run program of 16 seeds vmapped over M
 (``jax.jit(jax.vmap(train))``, what ``pgjax.runner.sweep.sweep_seeds`` and ``pgjax train --seeds N``
 run) hung in ``block_until_ready`` — every thread parked, one worker in
 ``CpuPjRtRawLoadedExecutable::Execute -> BlockUntilReady`` — unless XLA's concurrency-optimised
-thunk scheduler is turned off (``benchmarks/sweep_hang_repro.py``; counts in BUILD_NOTES.md,
-"Seed sweep"). The flag slows single-seed programs (``benchmarks/xla_flag_cost.py``; figures in
-BUILD_NOTES.md), so pgjax sets it only where the hang was seen: runs of more than one seed. XLA
+thunk scheduler is turned off (``benchmarks/sweep_hang_repro.py`` reproduces it). The flag slows
+single-seed programs (``benchmarks/xla_flag_cost.py`` measures how much), so pgjax sets it only
+where the hang was seen: runs of more than one seed. XLA
 reads ``XLA_FLAGS`` once, when JAX creates its first backend, so the flag must be set before the
 first computation.
 """
@@ -14,6 +14,15 @@ from __future__ import annotations
 
 import os
 import warnings
+
+import jax
+
+from pgjax import envs
+
+try:   # private, hence guarded: the check is advisory only
+    from jax._src import xla_bridge
+except ImportError:
+    xla_bridge = None
 
 SWEEP_HANG_FLAG = "--xla_cpu_enable_concurrency_optimized_scheduler=false"
 
@@ -25,7 +34,6 @@ def sweep_hang_workaround_enabled() -> bool:
 
 
 def _backends_initialized() -> bool:
-    from jax._src import xla_bridge  # private, hence guarded: the check is advisory only
     return bool(getattr(xla_bridge, "backends_are_initialized", lambda: False)())
 
 
@@ -49,7 +57,6 @@ def warn_if_sweep_may_hang(num_seeds: int) -> None:
     """Warn once per call site when ``num_seeds > 1`` seeds run vmapped on XLA:CPU without the flag."""
     if num_seeds <= 1 or sweep_hang_workaround_enabled():
         return
-    import jax
     if jax.default_backend() != "cpu":
         return
     warnings.warn(f"{num_seeds} seeds vmapped on XLA:CPU without {SWEEP_HANG_FLAG} in XLA_FLAGS: such "
@@ -60,15 +67,13 @@ def warn_if_sweep_may_hang(num_seeds: int) -> None:
 
 CPU_DEVICES_HANG = ("splitting the run axis over several XLA:CPU devices (--xla_force_host_platform_device_count) "
                     "deadlocks on Brax physics under jaxlib 0.10.2, with or without " + SWEEP_HANG_FLAG
-                    + " (BUILD_NOTES, 'Sweeps'); run on one CPU device, on GPUs, or as several processes "
+                    + "; run on one CPU device, on GPUs, or as several processes "
                     "(--num-processes)")
 
 
 def multi_device_refusal(env_name: str) -> "str | None":
     """Why this process's devices cannot share a run axis for ``env_name``, or None: several
     XLA:CPU devices with a Brax env deadlocked (every thread parked); pgjax's own envs run."""
-    import jax
-    from pgjax import envs
     devices = jax.local_devices()
     if len(devices) > 1 and devices[0].platform == "cpu" and envs.spec(env_name).backends:
         return f"{env_name}: {CPU_DEVICES_HANG}"
