@@ -192,19 +192,20 @@ class History(Recorder):
     ``pgjax.runner.sweep.run_sweep``'s return value."""
 
     def __init__(self, progress: Optional[Callable[[int, dict], None]] = None):
-        self.progress, self.iters, self.train_s, self.eval_s = progress, [], [], []
+        self.progress, self.evals, self.iters, self.train_s, self.eval_s = progress, [], [], [], []
 
     def chunk(self, state):
         ch = state.chunk
+        self.evals.append(np.mean(ch.eval_return, -1))   # in the evaluation's own dtype (float32)
         self.iters.append(ch.iter)
         self.train_s.append(ch.train_s)
         self.eval_s.append(ch.eval_s)
         if self.progress is not None:
-            self.progress(ch.index, {"eval_return": state.evals[-1].mean(-1),
+            self.progress(ch.index, {"eval_return": self.evals[-1],
                                      "env_steps": ch.index * state.steps_per_chunk})
 
     def result(self, state) -> dict:
-        evals = [state.initial] + [e.mean(-1) for e in state.evals]
+        evals = [state.initial] + self.evals
         wall = np.cumsum([state.compile_s] + [a + b for a, b in zip(self.train_s, self.eval_s)])
         it = {k: np.concatenate([np.swapaxes(m[k], 0, 1) for m in self.iters]) for k in self.iters[0]} \
             if self.iters else {}
