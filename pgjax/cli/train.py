@@ -12,8 +12,8 @@ from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_s
                                overrides, set_cache)
 from pgjax.registry import methods, presets
 from pgjax.registry.presets import SETTINGS
-from pgjax.runner import io, runs
-from pgjax.runner.xla_cpu import enable_sweep_hang_workaround, multi_device_refusal
+from pgjax.runner import io, runs, xla_cpu
+from pgjax.runner.xla_cpu import multi_device_refusal
 
 DEMO = dict(env="inverted_pendulum", method="gae", seeds=8, out="runs/demo")
 
@@ -67,7 +67,8 @@ def build(a: argparse.Namespace, record=None):
     raises ``UsageError``.
 
     Order: settings validated (no env built), then the output directory checked, then the env and
-    config built — all before anything compiles."""
+    config built — all before anything compiles. ``record`` None: the one ``--resume``/``--config`` names."""
+    record = _record(a) if record is None else record
     stated = overrides(a)
     if a.total_steps is not None and "num_iterations" in stated:
         raise UsageError("give --steps or --iterations (num_iterations), not both: --steps sets the iterations")
@@ -150,7 +151,7 @@ def run(a: argparse.Namespace) -> int:
     pick = lambda k: getattr(a, k) if getattr(a, k, None) is not None else run_rec.get(k)
     seeds = 1 if pick("seed_index") is not None else (pick("seeds") or getattr(a, "demo_seeds", 1))
     if (pick("seed_batch") or seeds) > 1:  # before JAX's first computation
-        enable_sweep_hang_workaround()
+        xla_cpu.enable_sweep_hang_workaround()   # through the module: tests replace it there
     cfg, opts = build(a, record)
     per_seed = cfg.num_iterations * cfg.num_envs * cfg.num_steps
     if a.total_steps is not None and per_seed != a.total_steps and not a.quiet:
