@@ -238,8 +238,6 @@ def test_public_names_are_the_packages_all():
         assert not any(isinstance(getattr(mod, n), types.ModuleType) for n in names), package
 
 
-@pytest.mark.xfail(strict=False, reason="docstrings citing BUILD_NOTES are being removed on other branches; "
-                                        "drop this mark after merging them")
 def test_no_docstring_cites_build_notes():
     sources = {str(p.relative_to(ROOT)): p.read_text() for p in sorted((ROOT / "pgjax").rglob("*.py"))}
     found = build_notes_citations(sources)

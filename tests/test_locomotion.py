@@ -276,13 +276,13 @@ def test_critic_hidden_sizes_the_critics_alone_and_defaults_to_hidden_also_for_o
 
 def test_critic_epochs_and_minibatches_shape_the_natural_methods_critic_fit_alone():
     """npg / trpo read ``critic_epochs`` × ``critic_minibatches`` (the critic's minibatch steps after
-    the policy's one step, ``natural_train.natural_update``), 1 × 1 by default — also for a recipe
+    the policy's one step, ``natural_updates.natural_update``), 1 × 1 by default — also for a recipe
     recorded before the settings existed, which rebuilds to the single combined step it ran; other
     methods refuse them; the minibatches must divide the envs."""
-    from pgjax.agents import natural_updates as natural_train
+    from pgjax.agents import natural_updates
     for method in ("npg", "trpo"):
         cfg = presets.make_config("hopper", method, critic_epochs=3, critic_minibatches=4, **TINY)
-        assert (cfg.num_epochs, cfg.num_minibatches) == (3, 4) and cfg.update is natural_train.natural_update
+        assert (cfg.num_epochs, cfg.num_minibatches) == (3, 4) and cfg.update is natural_updates.natural_update
         assert {"critic_epochs", "critic_minibatches"} <= set(presets.applicable("hopper", method))
         assert "num_epochs" not in presets.applicable("hopper", method)
     old = presets.make_config("tabular", "trpo")

@@ -118,7 +118,7 @@ class TrainConfig:
     num_iterations    updates in the run; eval_every: iterations per chunk (one eval per chunk)
     episodic          reset all envs at the start of every rollout (Monte Carlo estimators)
     num_epochs, num_minibatches: passes and minibatches (split over envs) per rollout of the update's
-                      steps (``gradient_update``: of the whole loss; ``natural_train.natural_update``:
+                      steps (``gradient_update``: of the whole loss; ``natural_updates.natural_update``:
                       of the critic, after the policy's one step)
     optimizer         ``(hp, total_updates, anneal_lr) -> optax.GradientTransformation`` (one
                       optimiser for all params; ``pgjax.agents.natural_updates`` builds natural-gradient ones)
