@@ -23,3 +23,11 @@ markdown_table = _impl.markdown_table
 pyplot = _impl.pyplot
 use_compilation_cache = _impl.use_compilation_cache
 setting_value = _impl.setting_value
+
+# ``benchmarks/results.provenance`` (the command line and git commit a JSON record carries), loaded
+# the same way so that experiments and benchmarks record it field for field.
+_rspec = importlib.util.spec_from_file_location(
+    "pgjax_benchmarks_results", _PATH.with_name("results.py"))
+_results = importlib.util.module_from_spec(_rspec)
+_rspec.loader.exec_module(_results)
+provenance = _results.provenance

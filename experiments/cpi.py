@@ -13,10 +13,8 @@ Tetris is not covered.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
-import pathlib
 import time
 
 import common
@@ -27,15 +25,6 @@ import numpy as np
 from pgjax.lecture import cpi
 from pgjax.lecture.exact import random_mdp
 
-
-def _provenance(argv):
-    """``benchmarks/results.provenance``: the command line and git commit the JSON records (loaded by
-    path, as ``common.py`` loads its sibling: the experiments are not a package)."""
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "results.py"
-    spec = importlib.util.spec_from_file_location("pgjax_benchmarks_results", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.provenance(__file__, argv)
 
 
 def _optimal_return(mdp, gamma, iters=2000):
@@ -119,8 +108,8 @@ def main(argv=None):
         J_final_over_J_star=float(J_mc[:, -1].mean()), frac_dJ_negative=float(np.mean(dJ_mc < -1e-12)),
         frac_dJ_above_bound=float(np.mean(dJ_mc >= np.asarray(res_mc.bound) - 1e-9)))
     with open(os.path.join(args.out, "cpi.json"), "w") as f:
-        json.dump({**_provenance(argv), "args": vars(args), "seeds": args.seeds, "columns": cols, "rows": record,
-                   "monte_carlo": monte_carlo, "hardware": hw}, f, indent=1)
+        json.dump({**common.provenance(__file__, argv), "args": vars(args), "seeds": args.seeds,
+                   "columns": cols, "rows": record, "monte_carlo": monte_carlo, "hardware": hw}, f, indent=1)
 
     plt = common.pyplot()
     fig, ax = plt.subplots(1, 2, figsize=(10, 4))

@@ -27,10 +27,8 @@ from __future__ import annotations
 
 import argparse
 import functools
-import importlib.util
 import json
 import os
-import pathlib
 import time
 
 import common
@@ -45,15 +43,6 @@ from pgjax.envs import tetris
 from pgjax.core.policies import gibbs_policy
 from pgjax.agents.rollout import evaluate_episodes, reset, rollout
 
-
-def _provenance(argv):
-    """``benchmarks/results.provenance``: the command line and git commit the JSON records (loaded by
-    path, as ``common.py`` loads its sibling: the experiments are not a package)."""
-    path = pathlib.Path(__file__).resolve().parents[1] / "benchmarks" / "results.py"
-    spec = importlib.util.spec_from_file_location("pgjax_benchmarks_results", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.provenance(__file__, argv)
 
 UNCAPPED = 10_000_000
 
@@ -181,8 +170,8 @@ def main(argv=None):
     fig_path = os.path.join(a.out, "cpi_tetris.png")
     fig.savefig(fig_path, dpi=120)
     plt.close(fig)
-    res = dict(**_provenance(argv), alphas=alphas.tolist(), J=J.tolist(), evals=evals, wall_s=wall, args=vars(a),
-               hardware=hw)
+    res = dict(**common.provenance(__file__, argv), alphas=alphas.tolist(), J=J.tolist(), evals=evals,
+               wall_s=wall, args=vars(a), hardware=hw)
     with open(os.path.join(a.out, "cpi_tetris.json"), "w") as f:
         json.dump(res, f)
     print(f"figure: {fig_path}")

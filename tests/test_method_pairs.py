@@ -8,7 +8,8 @@ import pytest
 from pgjax import envs
 from pgjax.registry import methods
 from pgjax.registry import presets
-from pgjax.cli import list_text, main
+from pgjax.cli import main
+from pgjax.cli.listing import list_text
 
 ALL_PAIRS = os.environ.get("PGJAX_ALL_PAIRS") == "1"  # every Brax pair too (slow: each compiles a Brax env)
 OWN_ENVS = [n for n, e in envs.ENVS.items() if not e.backends]

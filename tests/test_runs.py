@@ -102,12 +102,13 @@ def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, t
 def test_a_method_without_a_critic_is_not_refused_on_resume(tmp_path):
     """reinforce on a Brax env reads ``hidden`` but no ``critic_hidden``: its record has none, and the
     resume check must not invent one (it did, and refused every such run, in a first version)."""
-    from pgjax import cli
+    from pgjax.cli import parser
+    from pgjax.cli.train import build
     from pgjax.registry import presets
     cfg = presets.make_config("inverted_pendulum", "reinforce")
     assert "hidden" in cfg.recipe["settings"] and "critic_hidden" not in cfg.recipe["settings"]
     (tmp_path / "config.json").write_text(json.dumps(dict(cfg.recipe, run={"seed": 0, "seeds": 1})))
-    again, _ = cli.build(cli.parser().parse_args(["train", "--resume", str(tmp_path)]))
+    again, _ = build(parser().parse_args(["train", "--resume", str(tmp_path)]))
     assert again.recipe["settings"] == cfg.recipe["settings"]
 
 

@@ -5,6 +5,5 @@ argv → overrides → ``pgjax.registry.presets``: the CLI holds no defaults and
 of its own; bad names and values fail before anything compiles, with one line and exit status 2.
 """
 from pgjax.cli.command import console, main, parser
-from pgjax.cli.train import build
 
-__all__ = ["main", "console", "parser", "build"]
+__all__ = ["main", "console", "parser"]
