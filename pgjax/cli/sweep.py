@@ -124,16 +124,7 @@ def run(a) -> int:
     plan = spec["plan"]
     out = a.out or os.path.join("runs", f"sweep-{plan.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
     record_path = os.path.join(out, "sweep.json")
-    if os.path.exists(out) and not os.path.isdir(out):
-        raise UsageError(f"--out {out} is a file, not a directory")
-    old = io.read_json(record_path) if os.path.exists(record_path) else None
-    if old is None and runs.holds_run(out):
-        raise UsageError(f"--out {out} holds a pgjax train run, not a sweep; choose another --out")
-    if a.overwrite and old is not None and pid == 0:
-        for name in ("runs", "figures", "sweep.csv", "sweep.json"):
-            path = os.path.join(out, name)
-            shutil.rmtree(path) if os.path.isdir(path) else os.path.exists(path) and os.remove(path)
-        old = None
+    old = _recorded_sweep(out, record_path, a.overwrite and pid == 0)
     n_runs = len(plan.configs) * plan.seeds
     say = lambda m: print(m, file=sys.stderr, flush=True)
     writable_dir("--out", out)
@@ -156,25 +147,9 @@ def run(a) -> int:
         if nproc > 1:                        # every process must cut the same groups: process 0's batches
             vec = multihost_utils.broadcast_one_to_all(np.asarray([batch[g.index] for g in plan.programs]))
             batch = {g.index: int(v) for g, v in zip(plan.programs, vec)}
-        record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
-                                   total_steps=spec["steps"], versions=io.package_versions(), argv=sys.argv[1:])
-        old_now = None if old is None else sweep.resolved_again(old)
-        moved = None if old is None else sweep.sweep_difference(old_now, record)
-        if moved and sweep.only_unstated_moved(old_now, record, list(spec["fixed"]) + list(spec["swept"])):
-            say(f"sweep: a preset moved since this sweep began ({moved}); it continues with the "
-                "settings sweep.json recorded")
-            try:
-                plan = sweep.plan_from_record(old)
-            except presets.ConfigError as e:   # a recorded setting no longer applies or validates
-                raise UsageError(f"--out {out} holds a sweep that no longer rebuilds ({e}); pass --overwrite "
-                                 "to replace it or choose another --out") from None
-            record = sweep.plan_record(plan, spec["swept"], batch, num_processes=nproc, fixed=spec["fixed"],
-                                       total_steps=spec["steps"], versions=io.package_versions(),
-                                       argv=sys.argv[1:])
-            moved = sweep.sweep_difference(old_now, record)
-        if moved:   # what the command states differs from the recorded sweep
-            raise UsageError(f"--out {out} holds a different sweep ({moved}); pass --overwrite to replace "
-                             "it or choose another --out")
+        plan, record = sweep.reconcile(old, plan, spec["swept"], spec["fixed"], batch, out, say,
+                                       num_processes=nproc, fixed=spec["fixed"], total_steps=spec["steps"],
+                                       versions=io.package_versions(), argv=sys.argv[1:])
         if pid == 0 and old is None:
             io.write_json(record_path, record)
         say(f"sweep: {len(plan.configs)} configs × {plan.seeds} seeds = {n_runs} runs in {len(plan.programs)} "
@@ -194,6 +169,22 @@ def run(a) -> int:
         return 0
     except runs.RunError as e:
         raise UsageError(str(e)) from None
+
+
+def _recorded_sweep(out: str, record_path: str, overwrite: bool):
+    """The ``sweep.json`` already in ``out`` (None: a new sweep), after ``--overwrite`` (process 0)
+    removed what an earlier sweep wrote; a file or a ``pgjax train`` run at ``out`` is refused."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise UsageError(f"--out {out} is a file, not a directory")
+    old = io.read_json(record_path) if os.path.exists(record_path) else None
+    if old is None and runs.holds_run(out):
+        raise UsageError(f"--out {out} holds a pgjax train run, not a sweep; choose another --out")
+    if overwrite and old is not None:
+        for name in ("runs", "figures", "sweep.csv", "sweep.json"):
+            path = os.path.join(out, name)
+            shutil.rmtree(path) if os.path.isdir(path) else os.path.exists(path) and os.remove(path)
+        old = None
+    return old
 
 
 def _sweep_batches(plan, batch, devices: int, cache_dir: str, say) -> dict:

@@ -488,6 +488,34 @@ def plan_from_record(record: Mapping) -> Plan:
                 int(record["seed"]))
 
 
+def reconcile(old: Optional[Mapping], p: Plan, swept: Sequence[str], stated: Sequence[str],
+              batch: Mapping[int, int], out: str, say: Callable[[str], None], **extra) -> Tuple[Plan, dict]:
+    """``(plan, sweep.json record)`` the command runs: its own when ``old`` (the record already in
+    ``out``, or None) describes the same runs; the recorded plan when only settings the command did
+    not state moved (``stated``: the settings it fixed or swept; a preset changed since the sweep
+    began: it finishes as it began, said once);
+    ``RunError`` naming the first difference otherwise. ``extra`` goes into the record."""
+    record = plan_record(p, swept, batch, **extra)
+    if old is None:
+        return p, record
+    old_now = resolved_again(old)
+    moved = sweep_difference(old_now, record)
+    if moved and only_unstated_moved(old_now, record, list(stated) + list(swept)):
+        say(f"sweep: a preset moved since this sweep began ({moved}); it continues with the "
+            "settings sweep.json recorded")
+        try:
+            p = plan_from_record(old)
+        except ConfigError as e:   # a recorded setting no longer applies or validates
+            raise runs.RunError(f"--out {out} holds a sweep that no longer rebuilds ({e}); pass --overwrite "
+                                "to replace it or choose another --out") from None
+        record = plan_record(p, swept, batch, **extra)
+        moved = sweep_difference(old_now, record)
+    if moved:
+        raise runs.RunError(f"--out {out} holds a different sweep ({moved}); pass --overwrite to replace "
+                            "it or choose another --out")
+    return p, record
+
+
 @contextlib.contextmanager
 def _local_devices_only(on: bool):
     """While building an env under ``jax.distributed``: ``jax.devices()`` answers this process's
