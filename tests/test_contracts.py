@@ -52,6 +52,23 @@ def _cat_logp(p, o, a):
     return categorical.log_prob(p, o, a)
 
 
+
+def _lqr_env(**kw):
+    from pgjax.envs.lqr import LQREnv
+    args = dict(A=jnp.eye(2), B=jnp.ones((2, 1)), Q=jnp.eye(2), R=jnp.eye(1), sigma0=jnp.eye(2))
+    return LQREnv(**{**args, **kw})
+
+
+def _bandit(**kw):
+    from pgjax.envs.bandit import TwoActionBandit
+    return TwoActionBandit(**kw)
+
+
+def _tetris():
+    from pgjax.envs import tetris
+    return tetris
+
+
 CASES = {
     # ------------------------------------------------------------------ estimators
     "reward_to_go/discount>1": (lambda: est.reward_to_go(R5, 1.5), ValueError, "reward_to_go", "discount"),
@@ -369,6 +386,19 @@ CASES = {
                   "solve", "mu0"),
     "solve/alphas": (lambda: ddp.solve(None, None, None, jnp.zeros(2), jnp.zeros((5, 1)), alphas=(0.5, 1.0)),
                      ValueError, "solve", "alphas"),
+    # ------------------------------------------------------------------ envs doors
+    "LQREnv/B": (lambda: _lqr_env(B=jnp.ones(2)), ValueError, "LQREnv", "B"),
+    "LQREnv/Q": (lambda: _lqr_env(Q=jnp.eye(3)), ValueError, "LQREnv", "Q"),
+    "LQREnv/sigma0": (lambda: _lqr_env(sigma0=-jnp.eye(2)), ValueError, "LQREnv", "sigma0"),
+    "LQREnv.step/action": (lambda: _lqr_env().step(_lqr_env().reset(KEY), jnp.zeros(3)), ValueError,
+                           "LQREnv.step", "action"),
+    "TwoActionBandit/rewards": (lambda: _bandit(rewards=(1.0, 2.0, 3.0)), ValueError, "TwoActionBandit",
+                                "rewards"),
+    "afterstate_features/board": (lambda: _tetris().afterstate_features(jnp.zeros((10,), bool), jnp.int32(0)),
+                                  ValueError, "afterstate_features", "board"),
+    "Tetris.step/action": (lambda: _tetris().Tetris(width=4, height=4).step(
+        _tetris().Tetris(width=4, height=4).reset(KEY), jnp.zeros(2, jnp.int32)), ValueError, "Tetris.step",
+        "action"),
     # ------------------------------------------------------------------ agents doors
     "reset/num_envs": (lambda: rollout.reset(None, KEY, 0), ValueError, "reset", "num_envs"),
     "evaluate_episodes/max_steps": (lambda: rollout.evaluate_episodes(None, None, None, KEY, 2, 0), ValueError,

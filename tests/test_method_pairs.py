@@ -80,7 +80,12 @@ def test_methods_of_each_code_path_train_one_iteration_on_the_tabular_mdp(tmp_pa
             _trace("tabular", m)
 
 
-@pytest.mark.parametrize("env", [e for e in OWN_ENVS if e != "tabular"] + ["inverted_pendulum"])
+# tetris and the Brax pendulum cost about 40 s each on 2 cores from a cold cache: `make test-long`.
+_SLOW_TO_TRACE = {"tetris", "inverted_pendulum"}
+
+
+@pytest.mark.parametrize("env", [pytest.param(e, marks=pytest.mark.long) if e in _SLOW_TO_TRACE else e
+                                 for e in [e for e in OWN_ENVS if e != "tabular"] + ["inverted_pendulum"]])
 def test_every_method_traces_on_the_other_envs_and_one_trains(env, tmp_path):
     """Every accepted method traces its whole chunk program; on pgjax's envs gae (a critic method)
     compiles and trains one iteration through the CLI (every pair: PGJAX_ALL_PAIRS=1, minutes).

@@ -320,7 +320,7 @@ def test_misuse_fails_with_clear_errors():
         Tetris(height=40)
     with pytest.raises(ValueError, match="feature_set"):
         afterstate_features(jnp.zeros((20, 10), bool), jnp.int32(0), "bertsekas2")
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match=r"afterstate_features: board must have rank 2"):
         afterstate_features(jnp.zeros((10,), bool), jnp.int32(0))
-    with pytest.raises(AssertionError):
+    with pytest.raises(ValueError, match=r"afterstate_features_batch: pieces must be \[B\] = \[3\]"):
         afterstate_features_batch(jnp.zeros((3, 20, 10), bool), jnp.zeros((4,), jnp.int32))

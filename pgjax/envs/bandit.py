@@ -8,6 +8,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 from brax.envs.base import Env, State
 
+from pgjax.core import checks
+
 
 class TwoActionBandit(Env):
     """One state, two actions with features ``features [2, 1]`` and deterministic rewards ``q [2]``."""
@@ -15,8 +17,9 @@ class TwoActionBandit(Env):
     def __init__(self, features=((3.0,), (1.0,)), rewards=(1.0, 100.0)):
         self.features = jnp.asarray(features, jnp.float32)
         self.rewards = jnp.asarray(rewards, jnp.float32)
-        if self.features.ndim != 2 or self.rewards.shape != (self.features.shape[0],):
-            raise ValueError("features must be [A, d] and rewards [A]")
+        checks.rank("TwoActionBandit", "features", self.features, 2)
+        checks.shape("TwoActionBandit", "rewards", self.rewards, (self.features.shape[0],),
+                     f"[A] = [{self.features.shape[0]}] (one per action)")
 
     def _obs(self):
         A = self.features.shape[0]

@@ -20,20 +20,19 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
+from pgjax.core import checks
 from pgjax.lecture.lqr import double_integrator
 
 
 def _matrix(name, X, shape):
     X = np.asarray(X, np.float64)
-    if X.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {X.shape}")
+    checks.shape("LQREnv", name, X, shape)
     return X
 
 
 def _psd_sqrt(name, S):
+    checks.symmetric("LQREnv", name, S, "psd")
     lam, U = np.linalg.eigh(0.5 * (S + S.T))
-    if lam.min() < -1e-9 * max(1.0, abs(lam).max()):
-        raise ValueError(f"{name} must be positive semi-definite (min eigenvalue {lam.min():.3g})")
     return (U * np.sqrt(np.clip(lam, 0.0, None))) @ U.T
 
 
@@ -54,8 +53,7 @@ class LQREnv(Env):
             Q, R, sigma0 = (d.Q if Q is None else Q), (d.R if R is None else R), \
                 (d.sigma0 if sigma0 is None else sigma0)
         B = np.asarray(B, np.float64)
-        if B.ndim != 2:
-            raise ValueError(f"B must be a matrix [n, m], got shape {B.shape}")
+        checks.rank("LQREnv", "B", B, 2)
         n, m = B.shape
         A = _matrix("A", A, (n, n))
         Q = _matrix("Q", np.eye(n) if Q is None else Q, (n, n))
@@ -80,8 +78,7 @@ class LQREnv(Env):
 
     def step(self, state: State, action: jax.Array) -> State:
         x, u = state.pipeline_state, jnp.asarray(action, jnp.float32)
-        if u.shape != (self.action_size,):
-            raise ValueError(f"action must have shape ({self.action_size},), got {u.shape}")
+        checks.shape("LQREnv.step", "action", u, (self.action_size,))
         cost = x @ self.Q @ x + u @ self.R @ u
         x_next = self.A @ x + self.B @ u
         info = dict(state.info)

@@ -68,11 +68,12 @@ from __future__ import annotations
 import functools
 from typing import NamedTuple
 
-import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
+
+from pgjax.core import checks
 
 PIECE_NAMES = ("I", "O", "T", "S", "Z", "J", "L")
 NUM_PIECES = len(PIECE_NAMES)
@@ -304,8 +305,8 @@ def afterstate_features(board: jax.Array, piece, feature_set: str = "dellacherie
     Features: Bertsekas & Ioffe (1996) or Dellacherie's (Thiery & Scherrer 2009), see the module doc.
     """
     _check_feature_set(feature_set)
-    chex.assert_rank(board, 2)
-    chex.assert_rank(piece, 0)
+    checks.rank("afterstate_features", "board", board, 2)
+    checks.rank("afterstate_features", "piece", piece, 0)
     _check_size(*board.shape)
     return _afterstates(board, piece, feature_set)
 
@@ -322,9 +323,10 @@ def afterstate_features_batch(boards: jax.Array, pieces: jax.Array,
                               feature_set: str = "dellacherie") -> Afterstates:
     """``afterstate_features`` vmapped over ``boards [B, height, width]`` and ``pieces [B]``; fields get a leading B."""
     _check_feature_set(feature_set)
-    chex.assert_rank(boards, 3)
-    chex.assert_rank(pieces, 1)
-    chex.assert_equal_shape_prefix([boards, pieces], 1)
+    checks.rank("afterstate_features_batch", "boards", boards, 3)
+    checks.rank("afterstate_features_batch", "pieces", pieces, 1)
+    checks.shape("afterstate_features_batch", "pieces", pieces, (jnp.shape(boards)[0],),
+                 f"[B] = [{jnp.shape(boards)[0]}] (one piece per board)")
     return jax.vmap(lambda b, p: afterstate_features(b, p, feature_set))(boards, pieces)
 
 
@@ -335,7 +337,7 @@ def random_boards(key: jax.Array, num: int, height: int = 20, width: int = 10,
     Column heights are uniform in 0..height; cells below a column's top are filled with
     probability ``fill`` (the rest are holes); one random cell of each full row is then emptied.
     """
-    chex.assert_shape(key, (2,))
+    checks.shape("random_boards", "key", key, (2,), "a legacy uint32[2] PRNG key")
     _check_size(height, width)
     return _random_boards(key, num, height, width, fill)
 
@@ -388,7 +390,7 @@ class Tetris(Env):
         """Empty board and a first piece drawn from ``rng`` (legacy uint32[2] key).
 
         The rest of the key goes to ``info["rng"]``."""
-        chex.assert_shape(rng, (2,))
+        checks.shape("Tetris.reset", "rng", rng, (2,), "a legacy uint32[2] PRNG key")
         k_piece, k_next = jax.random.split(rng)
         piece = jax.random.randint(k_piece, (), 0, NUM_PIECES)
         board = jnp.zeros((self.height, self.width), bool)
@@ -399,7 +401,7 @@ class Tetris(Env):
     def step(self, state: State, action: jax.Array) -> State:
         """Place the current piece by ``action`` (int scalar, a = rotation·width + column), clear rows,
         draw the next piece from info["rng"]; reward = rows cleared, done per the module's game-over rule."""
-        chex.assert_rank(action, 0)
+        checks.rank("Tetris.step", "action", action, 0)
         t = _tables(self.width)
         a = jnp.clip(action, 0, self.action_size - 1)
         board, piece = state.pipeline_state
