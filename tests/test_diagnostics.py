@@ -27,15 +27,40 @@ def test_summary_statistics_match_numpy_and_the_bonferroni_bound():
     assert s["var_trace"] == pytest.approx(np.trace(np.cov(g.T)))
     cos = g @ exact / (np.linalg.norm(g, axis=1) * np.linalg.norm(exact))
     assert s["cosine"] == pytest.approx(cos.mean())
-    from scipy.stats import norm
-    assert diagnostics.z_bound(3, 0.01) == pytest.approx(norm.ppf(1 - 0.01 / 6))
-    assert s["unbiased"] == (np.max(np.abs(z)) < diagnostics.z_bound(3))
+    from scipy.stats import norm, t
+    assert diagnostics.z_bound(3, 400, 0.01) == pytest.approx(t.ppf(1 - 0.01 / 6, 399))
+    assert diagnostics.z_bound(3, 10, 0.01) > norm.ppf(1 - 0.01 / 6) + 1.0   # t(9) has heavy tails
+    assert s["unbiased"] == (np.max(np.abs(z)) < diagnostics.z_bound(3, 400))
     assert not diagnostics.summarise(g + 0.3, exact)["unbiased"]          # a shift of 0.3 ≫ 2/20
-    # calibration: unbiased samples are flagged at about the stated level α = 0.01 (binomial,
-    # 1,000 datasets: ≤ 25 flagged fails with probability < 1e-5 if the true rate is 0.01)
-    flagged = sum(not diagnostics.summarise(exact + rng.normal(size=(100, 3)), exact)["unbiased"]
-                  for _ in range(1000))
-    assert 0 < flagged <= 25, flagged
+    assert s["components"] == 3 and s["batches"] == 400
+
+
+@pytest.mark.parametrize("batches", [10, 20, 200])
+def test_unbiased_samples_are_flagged_at_the_stated_rate_even_at_small_m(batches):
+    """Calibration: with no bias, a row is flagged at rate α = 0.01 (exact under Normal samples: the
+    statistic is Student's t(M − 1)). 3,000 rows; the two-sided binomial(3000, 0.01) interval at
+    level 1e-4 is [11, 53]. The Normal quantile flagged ≈ 0.099 at M = 10 and 0.04 at M = 20:
+    ≈ 300 and 120 rows here, far outside it."""
+    from scipy.stats import binom
+    rng = np.random.default_rng(batches)
+    exact = np.array([1.0, -2.0, 0.5])
+    trials = 3000
+    flagged = sum(not diagnostics.summarise(exact + rng.normal(size=(batches, 3)), exact)["unbiased"]
+                  for _ in range(trials))
+    lo, hi = binom.ppf(0.5e-4, trials, 0.01), binom.ppf(1 - 0.5e-4, trials, 0.01)
+    assert lo <= flagged <= hi, (batches, flagged, lo, hi)
+
+
+def test_family_flags_correct_over_every_row_tested_together():
+    """A row just past its own bound is flagged alone but not among 20 rows; a large bias is
+    flagged either way (Bonferroni over P × rows)."""
+    row = lambda z: dict(components=3, batches=100, bias_max_z=z)
+    own, family = diagnostics.z_bound(3, 100), diagnostics.z_bound(60, 100)
+    assert own < family
+    mid = (own + family) / 2
+    assert diagnostics.family_flags([row(mid)]) == [row(mid)]
+    assert diagnostics.family_flags([row(mid)] + [row(0.0)] * 19) == []
+    assert diagnostics.family_flags([row(family + 1)] + [row(0.0)] * 19) == [row(family + 1)]
 
 
 def test_samples_for_cosine_interpolates_log_linearly():
@@ -124,4 +149,4 @@ def test_pgjax_diagnose_writes_rows_json_and_figure(tmp_path, capsys):
     assert all(np.isfinite(r["var_trace"]) and -1 <= r["cosine"] <= 1 for r in rec["rows"])
     assert (out / "diagnostics.png").stat().st_size > 10_000
     assert len((out / "diagnostics.csv").read_text().splitlines()) == 3
-    assert "bias beyond the Bonferroni bound" in capsys.readouterr().out
+    assert "bias rejected at α = 0.01 over all" in capsys.readouterr().out

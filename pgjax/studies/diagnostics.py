@@ -9,9 +9,10 @@ the exact ∇J of J = E Σ_{t<T} γᵗ r_t (§11.4) at the same params:
   Σ_t form), the entropy bonus off. Methods that rescale the estimate (PPO's advantage
   normalisation) or use a critic at its initial weights show that as bias: the diagnostics measure
   what the update receives, not what the estimator could be;
-* bias: per-component z = (mean ĝ − ∇J) / (sd ĝ / √M) over M independent batches; a method is
-  called unbiased at N when max |z| stays below the two-sided Bonferroni bound at level ``alpha``
-  over the P components;
+* bias: per-component t = (mean ĝ − ∇J) / (sd ĝ / √M) over M independent batches, Student's t
+  with M − 1 degrees of freedom under "no bias"; a row reports "unbiased" when max |t| stays below
+  the two-sided Bonferroni bound at level ``alpha`` over its P components — "not rejected at α",
+  not a proof of zero bias. ``family_flags`` corrects over every row flagged together (P × rows);
 * variance: tr Cov ĝ (N·tr Cov is flat when the variance falls as 1/N);
 * cosine: the mean over batches of cos(ĝ, ∇J), and the N at which it first reaches a target
   (log-linear interpolation on the N grid; NaN if never).
@@ -24,13 +25,13 @@ Nota & Thomas 2020, "Is the policy gradient a gradient?").
 from __future__ import annotations
 
 import math
-from statistics import NormalDist
 from typing import Dict, List, Optional, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
+from scipy import stats as scipy_stats
 
 from pgjax import envs
 from pgjax.registry import methods
@@ -38,7 +39,7 @@ from pgjax.registry import presets
 from pgjax.agents.rollout import reset, rollout
 from pgjax.agents.train import make_stages
 
-COLUMNS = ("method", "weighting", "N", "batches", "bias_rel", "bias_max_z", "z_bound", "unbiased",
+COLUMNS = ("method", "weighting", "N", "batches", "components", "bias_rel", "bias_max_z", "z_bound", "unbiased",
            "var_trace", "n_var_trace", "cosine", "cosine_se", "mse", "exact_norm", "n_for_cosine")
 
 
@@ -46,13 +47,23 @@ class DiagnosticsError(ValueError):
     """A bad request (one line; the CLI prints it and exits 2)."""
 
 
-def _normal_quantile(p: float) -> float:
-    return NormalDist().inv_cdf(p)
+def z_bound(num_components: int, num_batches: int, alpha: float = 0.01) -> float:
+    """Two-sided Bonferroni bound on max |t| over ``num_components`` t-statistics of ``num_batches``
+    samples each, at family-wise level ``alpha``: Student's t quantile with ``num_batches − 1``
+    degrees of freedom (the Normal quantile under-covers at small M: at M = 10 it flags ≈ 10× too
+    often)."""
+    if num_batches < 2:
+        raise ValueError(f"z_bound: num_batches must be >= 2, got {num_batches}")
+    return float(scipy_stats.t.ppf(1.0 - alpha / (2.0 * num_components), num_batches - 1))
 
 
-def z_bound(num_components: int, alpha: float = 0.01) -> float:
-    """Two-sided Bonferroni bound on max |z| over ``num_components`` z-scores at level ``alpha``."""
-    return _normal_quantile(1.0 - alpha / (2.0 * num_components))
+def family_flags(rows: Sequence[dict], alpha: float = 0.01) -> List[dict]:
+    """The rows whose bias is rejected when all ``rows`` are tested together: the Bonferroni bound
+    over every component of every row (P × len(rows) tests) at family-wise level ``alpha``."""
+    if not rows:
+        return []
+    tests = sum(int(r["components"]) for r in rows)
+    return [r for r in rows if r["bias_max_z"] >= z_bound(tests, int(r["batches"]), alpha)]
 
 
 def _config(env: str, method: str, n: int, horizon: int, gamma: float, weighting: float, overrides):
@@ -97,8 +108,8 @@ def summarise(estimates, exact_grad, alpha: float = 0.01) -> Dict[str, float]:
     z = (mean - e) / np.maximum(sd / math.sqrt(M), 1e-300)
     z = np.where((sd == 0) & (mean == e), 0.0, z)
     cos = g @ e / np.maximum(np.linalg.norm(g, axis=1) * np.linalg.norm(e), 1e-300)
-    bound = z_bound(P, alpha)
-    return {"batches": M, "bias_rel": float(np.linalg.norm(mean - e) / np.linalg.norm(e)),
+    bound = z_bound(P, M, alpha)
+    return {"batches": M, "components": P, "bias_rel": float(np.linalg.norm(mean - e) / np.linalg.norm(e)),
             "bias_max_z": float(np.max(np.abs(z))), "z_bound": bound,
             "unbiased": bool(np.max(np.abs(z)) < bound),
             "var_trace": float(np.trace(np.atleast_2d(np.cov(g.T)))),
