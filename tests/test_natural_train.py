@@ -496,6 +496,25 @@ def test_natural_optimizer_args_gives_no_surrogate_without_advantages():
         tx.update(jnp.zeros(D), tx.init(params["policy"]), params["policy"], **args)
 
 
+@pytest.mark.parametrize("weighting", [0.0, 1.0])
+def test_trpo_surrogate_ascends_the_objective_the_step_ascends(weighting):
+    """At θ_old, ∇ of the line search's surrogate equals −∇ of the objective's policy loss (the
+    direction the natural step preconditions), with and without γᵗ-weighting: a surrogate that
+    ignored ``discount_weighting`` would score another objective than the step ascends."""
+    policy, params, traj = _setups()["tabular"]
+    hp = HParams(**dict(HP, gamma=0.9, discount_weighting=weighting, ent_coef=0.0))
+    obj = _cfg("trpo", policy=policy).objective
+    extras = obj.prepare(policy, params, traj, hp)
+    surrogate = nt.natural_optimizer_args(policy, params, traj, extras, hp)["surrogate"]
+    g_sur = jax.grad(surrogate)(params["policy"])
+    g_loss = jax.grad(lambda th: obj.loss(policy, dict(params, policy=th), traj, extras, hp)[1]["policy_loss"])(
+        params["policy"])
+    np.testing.assert_allclose(g_sur, -g_loss, rtol=1e-4, atol=1e-6)
+    if weighting:   # the weights matter here: the unweighted surrogate's gradient is another vector
+        flat = nt.natural_optimizer_args(policy, params, traj, extras, hp._replace(discount_weighting=0.0))
+        assert not np.allclose(jax.grad(flat["surrogate"])(params["policy"]), -g_loss, rtol=1e-3, atol=1e-5)
+
+
 # ----------------------------------------------------------------------------- (f) the experiment's arms
 
 def test_experiment_arm_optimizer_takes_each_methods_own_step():

@@ -52,7 +52,7 @@ from jax.flatten_util import ravel_pytree
 
 from pgjax.core import checks as ck
 from pgjax.core import natural
-from pgjax.agents.objectives import log_probs
+from pgjax.agents.objectives import discount_weights, log_probs
 from pgjax.agents.train import HParams, default_optimizer, minibatch_epochs, objective_step
 
 StepRule = Callable[[jax.Array, jax.Array], jax.Array]
@@ -334,14 +334,16 @@ def natural_optimizer_args(policy, params, traj, extras, hp) -> dict:
 
     ``fvp`` — ``gauss_newton_kl_fvp`` over the batch's states with damping ``hp.damping`` (the Hessian
     of the mean KL, actions integrated out exactly; ~1.7× cheaper than ``kl_fvp``); ``kl`` —
-    ``mean_kl`` over those states; ``surrogate`` — (1/N) Σ exp(log π_θ − log π_old) Â, only when
-    ``extras`` holds ``"advantages"`` (π_old = ``traj.log_prob``).
+    ``mean_kl`` over those states; ``surrogate`` — (1/N) Σ exp(log π_θ − log π_old) γ^(t·w) Â, only
+    when ``extras`` holds ``"advantages"`` (π_old = ``traj.log_prob``; γ^(t·w) the step weights of
+    ``objectives.discount_weights``, so the line search scores the objective the step ascends).
     """
     theta, obs = params["policy"], _flat(traj.obs)
     args = {"fvp": natural.gauss_newton_kl_fvp(policy.dist, theta, obs, damping=hp.damping),
             "kl": natural.mean_kl(policy.dist, theta, obs)}
     if "advantages" in extras:
-        adv, old_lp = extras["advantages"].reshape(-1), traj.log_prob.reshape(-1)
+        adv = (extras["advantages"] * discount_weights(traj, hp)).reshape(-1)
+        old_lp = traj.log_prob.reshape(-1)
 
         def surrogate(p):
             lp = log_probs(policy, dict(params, policy=p), traj).reshape(-1)
