@@ -87,3 +87,39 @@ def test_q_baseline_is_a_checked_hyperparameter():
         presets.make_config("tabular", "q_actor_critic", q_baseline=1.5)
     with pytest.raises(presets.ConfigError, match="q_baseline is not used by gae"):
         presets.make_config("tabular", "gae", q_baseline=0.5)
+
+
+@pytest.mark.parametrize("method", ["q_actor_critic", "q_actor_critic_mc"])
+def test_the_policy_weights_come_from_the_critics_that_collected_the_rollout(method):
+    """``prepare`` fixes ψ = Q_φ − q_baseline·V_φ once per rollout: the policy's gradient of the loss
+    does not move when the critics do (between epochs and minibatches they fit this sample's own
+    actions, and ψ recomputed from them would make the baseline depend on the action)."""
+    cfg = presets.make_config("tabular", method, gamma=0.9, q_baseline=1.0, num_envs=8, episode_length=10)
+    init, _, _ = make_stages(cfg)
+    runner = jax.jit(init)(jax.random.PRNGKey(0), cfg.hparams)
+    from pgjax.agents.rollout import rollout
+    _, traj = rollout(cfg.env, cfg.policy, runner.params["policy"], runner.env_state, jax.random.PRNGKey(1),
+                      cfg.num_steps, cfg.action_to_env)
+    obj, hp, params = cfg.objective, cfg.hparams, runner.params
+    extras = obj.prepare(cfg.policy, params, traj, hp)
+    moved = dict(params, q=jax.tree.map(lambda x: x + 0.5, params["q"]),
+                 value=jax.tree.map(lambda x: x - 0.5, params["value"]))
+    grad = lambda p: jax.grad(lambda th: obj.loss(cfg.policy, dict(p, policy=th), traj, extras, hp)[0])(
+        p["policy"])
+    np.testing.assert_allclose(grad(moved), grad(params), rtol=1e-6, atol=1e-7)
+    # and the weights are the critics' at the old params
+    w = q_values(params, traj.obs, traj.action) - values(params, traj.obs)
+    np.testing.assert_allclose(extras["weights"], w, rtol=1e-6, atol=1e-6)
+
+
+def test_several_epochs_and_minibatches_of_the_q_critic_train_and_locomotion_takes_one_epoch():
+    cfg = presets.make_config("tabular", "q_actor_critic", gamma=0.9, num_iterations=100, eval_every=100,
+                              lr=0.05, num_epochs=3, num_minibatches=4)
+    assert (cfg.num_epochs, cfg.num_minibatches) == (3, 4)
+    init, chunk, _ = make_stages(cfg)
+    r0 = jax.jit(init)(jax.random.PRNGKey(1), cfg.hparams)
+    r1, _ = jax.jit(chunk)(r0, cfg.hparams)
+    mdp = cfg.env.unwrapped.mdp
+    J = lambda th: float(exact.discounted_return(mdp, th, 0.9))
+    assert J(r1.params["policy"]) > J(r0.params["policy"]) + 0.5
+    assert presets.defaults("hopper", "q_actor_critic")["num_epochs"] == 1

@@ -223,21 +223,28 @@ def _q_td_prepare(policy, params, traj, hp):
     next state, also at a time limit): E[y | s, a] = Q^π(s, a) when V_φ = V^π, so Q_φ and V_φ both
     regress on y (V_φ's is the TD(0) target of ``actor_critic``)."""
     nv = values(params, traj.next_obs)
-    return {"targets": traj.reward + hp.gamma * (1.0 - traj.terminated) * nv}
+    return {"targets": traj.reward + hp.gamma * (1.0 - traj.terminated) * nv,
+            "weights": _q_weights(params, traj, hp)}
 
 
 def _q_mc_prepare(policy, params, traj, hp):
     """Monte Carlo targets: the discounted reward-to-go G_t of each (whole) episode."""
-    return {"targets": _returns_to_go(traj, hp)}
+    return {"targets": _returns_to_go(traj, hp), "weights": _q_weights(params, traj, hp)}
+
+
+def _q_weights(params, traj, hp):
+    """ψ_t = Q_φ(s_t, a_t) − q_baseline·V_φ(s_t) from the critics that collected the rollout, fixed
+    for all its epochs and minibatches: recomputed after the critics have fitted this sample's own
+    actions, the baseline would depend on the action (as GAE's advantages, once per rollout)."""
+    q = q_values(params, traj.obs, traj.action)
+    return jax.lax.stop_gradient(q - hp.q_baseline * values(params, traj.obs))
 
 
 def _q_loss(policy, params, traj, extras, hp):
-    """Policy weights ψ_t = Q_φ(s_t, a_t) − q_baseline·V_φ(s_t) (held fixed), plus both critics'
+    """Policy weights ``extras["weights"]`` (``_q_weights`` at the old params), plus both critics'
     regressions on the targets, each weighted by vf_coef."""
     q = q_values(params, traj.obs, traj.action)
-    v = values(params, traj.obs)
-    w = jax.lax.stop_gradient(q - hp.q_baseline * v)
-    loss, aux = _weighted(policy, params, traj, w, hp, value_targets=extras["targets"])
+    loss, aux = _weighted(policy, params, traj, extras["weights"], hp, value_targets=extras["targets"])
     ql = jnp.mean(_seq(est.value_loss, q, extras["targets"])) / q.shape[0]
     aux["q_loss"] = ql
     return loss + hp.vf_coef * ql, aux

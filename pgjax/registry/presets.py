@@ -36,6 +36,8 @@ _LOCOMOTION: Dict[str, Any] = dict(
     normalize_obs=True, squash="tanh", num_envs=64, num_steps=64, num_epochs=10, num_minibatches=16,
     num_iterations=760, eval_every=20, lr=1e-3, gamma=0.995, lam=0.95, max_grad_norm=1.0, hidden=(64, 64),
     by_method={"gae": dict(num_epochs=1, num_minibatches=4),
+               # a plain surrogate has no importance ratio: one pass, as gae (ppo's clip earns 10)
+               "q_actor_critic": dict(num_epochs=1, num_minibatches=4),
                "trpo": dict(num_steps=256, num_iterations=190, eval_every=5, max_kl=0.02, lr=1e-3,
                             critic_epochs=10, critic_minibatches=16)})
 """The locomotion presets' shared settings (tuned on hopper with ppo, and trpo's own row); each env
