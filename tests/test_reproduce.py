@@ -40,3 +40,17 @@ def test_a_failing_claim_is_reported_as_an_error_row_and_the_others_go_on(monkey
     monkeypatch.setitem(reproduce.CLAIMS, "broken", reproduce.Claim("§0", "none", "a broken row", broken))
     out = reproduce.run(["broken", "riccati"], fast=True, progress=None)
     assert [r["verdict"] for r in out] == ["error", "holds"] and "boom" in out[0]["measured"]
+
+
+# --- each row can fail: a defect planted in the code it checks turns its verdict ----------------
+
+def test_kl_quadratic_is_an_erratum_and_fails_when_the_kl_or_the_fvp_is_wrong(monkeypatch):
+    from pgjax.core import natural
+    assert reproduce.kl_quadratic(True)["verdict"] == reproduce.ERRATUM
+    mean_kl = natural.mean_kl
+    monkeypatch.setattr(natural, "mean_kl", lambda *a, **k: (lambda th: 2.0 * mean_kl(*a, **k)(th)))
+    assert reproduce.kl_quadratic(True)["verdict"] == reproduce.FAILS        # a KL off by 2
+    monkeypatch.setattr(natural, "mean_kl", mean_kl)
+    kl_fvp = natural.kl_fvp
+    monkeypatch.setattr(natural, "kl_fvp", lambda *a, **k: (lambda v: 1.01 * kl_fvp(*a, **k)(v)))
+    assert reproduce.kl_quadratic(True)["verdict"] == reproduce.FAILS        # an FVP off by 1 %

@@ -229,22 +229,41 @@ def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
 # §11.10: the KL's quadratic model
 # ---------------------------------------------------------------------------------------------
 
+def _enumerated_fisher(theta, feats):
+    """F = mean_s Σ_a π(a|s) ∇log π(a|s) ∇log π(a|s)ᵀ of a Gibbs policy, by enumerating actions
+    (score by ``jax.grad`` of each action's log-softmax): independent of pgjax's KL and FVP code."""
+    def one_state(f):
+        logp = lambda th, a: jax.nn.log_softmax(f @ th)[a]
+        pi = jax.nn.softmax(f @ theta)
+        scores = jax.vmap(lambda a: jax.grad(logp)(theta, a))(jnp.arange(f.shape[0]))
+        return jnp.einsum("a,ai,aj->ij", pi, scores, scores)
+    return jnp.mean(jax.vmap(one_state)(feats), axis=0)
+
+
 def kl_quadratic(fast: bool, out: str = "") -> dict:
-    """KL(π_θ ‖ π_{θ+Δθ}) ≈ ½ΔθᵀFΔθ (the lecture's Eq. 11.10.9 omits the ½)."""
-    key = jax.random.PRNGKey(0)
-    feats = jax.random.normal(key, (64, 5, 6))
-    theta = 0.5 * jax.random.normal(jax.random.fold_in(key, 1), (6,))
-    d = jax.random.normal(jax.random.fold_in(key, 2), (6,))
-    dist = lambda th, f: f @ th          # Gibbs logits θᵀf(s, a) of each state's 5 actions
-    fvp = natural.kl_fvp(dist, theta, feats)
-    ratios = []
-    for eps in (1e-1, 1e-2):
-        kl = natural.mean_kl(dist, theta, feats)(theta + eps * d)
-        ratios.append(float(kl / (0.5 * eps ** 2 * d @ fvp(d))))
-    return dict(reference="second-order expansion: KL ≈ ½ΔθᵀFΔθ (TRPO, App. C); the lecture writes ΔθᵀFΔθ",
-                measured=f"KL / (½ΔθᵀFΔθ) = {ratios[0]:.4f} at ‖Δθ‖ ∝ 0.1, {ratios[1]:.5f} at 0.01",
-                verdict=ERRATUM if abs(ratios[1] - 1) < 1e-2 and abs(ratios[1] - 1) < abs(ratios[0] - 1) else FAILS,
-                note="With the lecture's ΔθᵀFΔθ the ratio would tend to ½; pgjax's trust-region steps use ½ΔθᵀFΔθ = ε.")
+    """KL(π_θ ‖ π_{θ+Δθ}) ≈ ½ΔθᵀFΔθ (the lecture's Eq. 11.10.9 omits the ½), F the Fisher by
+    enumeration. Two checks: the corrected model holds (else the KL code is wrong: fails) and the
+    printed one does not (else there is no erratum: holds)."""
+    with jax.enable_x64(True):
+        key = jax.random.PRNGKey(0)
+        feats = jax.random.normal(key, (64, 5, 6), jnp.float64)
+        theta = 0.5 * jax.random.normal(jax.random.fold_in(key, 1), (6,), jnp.float64)
+        d = jax.random.normal(jax.random.fold_in(key, 2), (6,), jnp.float64)
+        dist = lambda th, f: f @ th          # Gibbs logits θᵀf(s, a) of each state's 5 actions
+        F = _enumerated_fisher(theta, feats)
+        fvp_err = float(jnp.linalg.norm(natural.kl_fvp(dist, theta, feats)(d) - F @ d) / jnp.linalg.norm(F @ d))
+        eps = 1e-3
+        kl = float(natural.mean_kl(dist, theta, feats)(theta + eps * d))
+        quad = float(eps ** 2 * d @ F @ d)
+    corrected, printed = kl / (0.5 * quad), kl / quad
+    right = abs(corrected - 1) < 1e-2 and fvp_err < 1e-8
+    as_printed = abs(printed - 1) < 1e-2
+    return dict(reference="F = E_π[∇log π ∇log πᵀ] by enumerating actions (not pgjax's KL code); "
+                          "second-order model KL ≈ ½ΔθᵀFΔθ; the lecture writes ΔθᵀFΔθ",
+                measured=f"at ‖Δθ‖ ∝ {eps:g}: KL / (½ΔθᵀFΔθ) = {corrected:.5f}, KL / (ΔθᵀFΔθ) = {printed:.5f}; "
+                         f"pgjax's kl_fvp vs the enumerated F: relative error {fvp_err:.1e}",
+                verdict=FAILS if not right else (HOLDS if as_printed else ERRATUM),
+                note="pgjax's trust-region steps use ½ΔθᵀFΔθ = ε.")
 
 
 # ---------------------------------------------------------------------------------------------
