@@ -320,6 +320,21 @@ def _upright(x):
     return 100.0 * ((x[0] - jnp.pi) ** 2 + x[1] ** 2)
 
 
+def _model_ratios(x0, u0, second_order: bool, iterates=(3, 5, 8), steps=(0.1, 0.01)) -> dict:
+    """``{α: [actual / predicted cost change of a step α from each iterate]}``: the backward pass's
+    model ΔJ(α) = α·dV₀ + α²·dV₁ (μ = 0) against the forward pass's cost, a check that can fail."""
+    out = {a: [] for a in steps}
+    for its in iterates:
+        u = ddp.solve(_pendulum, _effort, _upright, x0, u0, num_iterations=its, second_order=second_order).u
+        x = ddp.rollout(_pendulum, x0, u)
+        J = ddp.trajectory_cost(_effort, _upright, x, u)
+        k, K, dv, _ = ddp.backward_pass(_pendulum, _effort, _upright, x, u, 0.0, second_order)
+        for a in steps:
+            xs, us = ddp.forward_pass(_pendulum, x, u, k, K, a)
+            out[a].append(float((ddp.trajectory_cost(_effort, _upright, xs, us) - J) / (a * dv[0] + a * a * dv[1])))
+    return out
+
+
 def ddp_pendulum(fast: bool, out: str = "") -> dict:
     """iLQR and DDP swing a pendulum up and reach the optimum of an independent solver."""
     from scipy.optimize import minimize  # deferred: scipy is heavy and only the independent references need it
@@ -335,10 +350,14 @@ def ddp_pendulum(fast: bool, out: str = "") -> dict:
             sol = ddp.solve(_pendulum, _effort, _upright, x0, u0, num_iterations=60, second_order=so)
             c = np.asarray(sol.cost)
             curves["DDP" if so else "iLQR"] = c
-            res["DDP" if so else "iLQR"] = (float(c[-1]), int(np.argmax(c <= c[-1] * 1.001)),
-                                            bool(np.all(np.diff(c) <= 1e-12)), float(c[0]))
+            res["DDP" if so else "iLQR"] = (float(c[-1]), int(np.argmax(c <= c[-1] * 1.001)), float(c[0]))
+        model = {so: _model_ratios(x0, u0, so) for so in (False, True)}
     best = float(ref.fun)
-    ok = all(abs(c - best) < 1e-4 * best and mono for c, _, mono, _ in res.values())
+    # DDP's second-order model is exact to O(α³): predicted ≈ actual at α = 0.1; iLQR's
+    # Gauss–Newton one only to first order, so it is held to α = 0.01 (a wrong dV fails both)
+    model_ok = (max(abs(r - 1) for r in model[True][0.1]) < 0.01
+                and max(abs(r - 1) for r in model[False][0.01]) < 0.05)
+    ok = all(abs(c - best) < 1e-4 * best for c, _, _ in res.values()) and model_ok
     figure = None
     if out:
         figure = "ddp_pendulum.png"
@@ -352,9 +371,12 @@ def ddp_pendulum(fast: bool, out: str = "") -> dict:
         fig.savefig(os.path.join(out, figure), dpi=110)
         plt.close(fig)
     return dict(reference=f"scipy L-BFGS-B on the open-loop controls (jax.grad): cost {best:.4f}",
-                measured=f"from {res['iLQR'][3]:.0f} (hanging): " + "; ".join(
-                    f"{k} {c:.4f}, monotone {mono}, within 0.1% after {i} iterations"
-                    for k, (c, i, mono, _) in res.items()) + " (T = 100)",
+                measured=f"from {res['iLQR'][2]:.0f} (hanging): " + "; ".join(
+                    f"{k} {c:.4f}, within 0.1% after {i} iterations" for k, (c, i, _) in res.items())
+                + " (T = 100); actual / predicted cost change from iterates 3, 5, 8: DDP at α = 0.1 "
+                + ", ".join(f"{r:.4f}" for r in model[True][0.1]) + "; iLQR at α = 0.1 "
+                + ", ".join(f"{r:.4f}" for r in model[False][0.1]) + ", at α = 0.01 "
+                + ", ".join(f"{r:.4f}" for r in model[False][0.01]),
                 verdict=_verdict(ok), figure=figure)
 
 
