@@ -77,3 +77,13 @@ def test_ddp_pendulum_s_model_check_fails_on_a_wrong_second_order_term(monkeypat
         monkeypatch.setattr(ddp, "backward_pass", wrong)
         bad = reproduce._model_ratios(x0, u0, True, iterates=(5,), steps=(0.1,))[0.1]
     assert abs(good[0] - 1) < 0.01 and abs(bad[0] - 1) > 0.01, (good, bad)
+
+
+def test_fazel_lqr_holds_and_fails_when_gauss_newton_is_not_gauss_newton(monkeypatch):
+    """With m = 2 the Gauss–Newton direction differs from the natural gradient, so the row's
+    "Gauss–Newton fastest" can fail: planted as the natural direction at η = ½, it does."""
+    from pgjax.lecture import lqr
+    assert reproduce.fazel_lqr(True)["verdict"] == reproduce.HOLDS
+    natural = lqr.natural_policy_gradient
+    monkeypatch.setattr(lqr, "gauss_newton_step", lambda *a: natural(*a))
+    assert reproduce.fazel_lqr(True)["verdict"] == reproduce.FAILS

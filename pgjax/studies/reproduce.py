@@ -514,20 +514,27 @@ def cg_early_stopping(fast: bool, out: str = "") -> dict:
 
 
 def fazel_lqr(fast: bool, out: str = "") -> dict:
-    """Fazel et al. (2018): exact natural gradient and Gauss–Newton (policy iteration) converge to K*."""
+    """Fazel et al. (2018): gradient descent, the natural gradient and Gauss–Newton all converge to
+    K*, Gauss–Newton fastest. On a system with m = 2 inputs (with m = 1 the natural step at
+    η = 1/(λmin+λmax) is policy iteration, so natural and Gauss–Newton could not differ), with
+    Fazel et al.'s constant natural step and their Gauss–Newton step ½."""
     with jax.enable_x64(True):
-        s = lqr.double_integrator()
+        s = lqr.random_stable_system(0, 3, 2)
         A, B, Q, R, S0, K0 = (jnp.asarray(x) for x in (s.A, s.B, s.Q, s.R, s.sigma0, s.K0))
         K_star, _ = lqr.infinite_horizon(A, B, Q, R)
+        eta = lqr.fazel_natural_step_size(A, B, Q, R, K0, S0)
         it = {}
-        for name, direction, step, n in (("gradient", lqr.policy_gradient, lqr.gradient_step_size, 3000),
-                                          ("natural", lqr.natural_policy_gradient, lqr.natural_step_size, 300),
-                                          ("Gauss-Newton", lqr.gauss_newton_step, 1.0, 30)):
+        for name, direction, step, n in (
+                ("gradient (η = 1/(2‖R + BᵀPB‖‖Σ_K‖))", lqr.policy_gradient, lqr.gradient_step_size, 2000),
+                (f"natural (Fazel et al.'s η = {float(eta):.4f})", lqr.natural_policy_gradient, eta, 2000),
+                ("natural (η = 1/(λmin + λmax))", lqr.natural_policy_gradient, lqr.natural_step_size, 2000),
+                ("Gauss-Newton (η = ½)", lqr.gauss_newton_step, 1.0, 50)):
             _, errs = lqr.optimise_policy(direction, A, B, Q, R, K0, S0, step, n, K_star)
             it[name] = lqr.iterations_to_tolerance(np.asarray(errs), 1e-8)
-    ok = all(v > 0 for v in it.values()) and it["Gauss-Newton"] <= it["natural"] < it["gradient"]
+    gn = it["Gauss-Newton (η = ½)"]
+    ok = all(v > 0 for v in it.values()) and all(gn < v for k, v in it.items() if not k.startswith("Gauss"))
     return dict(reference="K* of the DARE (pgjax.lecture.lqr.infinite_horizon, checked against scipy in `riccati`)",
-                measured="iterations to ‖K − K*‖/‖K*‖ ≤ 1e-8 from K0 (double integrator): "
+                measured=f"iterations to ‖K − K*‖/‖K*‖ ≤ 1e-8 from K0 ({s.name}, m = 2): "
                          + ", ".join(f"{k} {v}" for k, v in it.items()),
                 verdict=_verdict(ok))
 
