@@ -46,7 +46,7 @@ def run(a) -> int:
     writable_dir("--out", a.out)
     set_cache(a.cache)
     done = []
-    print(f"{'method':24s} {'N':>5s} {'max|z|':>7s} {'tr Cov':>10s} {'N·trCov':>10s} {'cos':>6s}", flush=True)
+    print(f"{'method':24s} {'N':>5s} {'max|t|':>7s} {'tr Cov':>10s} {'N·trCov':>10s} {'cos':>6s}", flush=True)
 
     def progress(row):
         done.append(row)
