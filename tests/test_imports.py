@@ -18,6 +18,10 @@ DEFERRABLE = {"matplotlib", "tensorboardX", "tqdm", "orbax", "brax", "mujoco", "
 """Top-level modules a function may import: heavy to import and needed only by some paths (figures,
 TensorBoard, progress bars, checkpoints, Brax/MJX envs, independent references)."""
 
+STANDALONE = {"pgjax/runner/machine.py": {"jax", "pgjax"}}
+"""Modules loaded by file path from venvs without pgjax (the Brax-PPO worker): standard library only
+at module level, so jax (and pgjax's quiet MJX import) are deferred to the functions that use them."""
+
 _DIRECTIVE = re.compile(r"(noqa(:\s*[A-Z]+\d+(,\s*[A-Z]+\d+)*)?|type:\s*ignore(\[[^\]]*\])?|pragma:[^#]*)")
 
 
@@ -64,9 +68,10 @@ def _rel(path: pathlib.Path) -> str:
 
 @pytest.mark.parametrize("path", SOURCES, ids=_rel)
 def test_function_local_imports_defer_a_heavy_optional_dependency_and_say_so(path):
-    bad = [f"{_rel(path)}:{line}: {top}" + ("" if top in DEFERRABLE else " (not a heavy optional dependency)")
+    allowed = DEFERRABLE | STANDALONE.get(_rel(path), set())
+    bad = [f"{_rel(path)}:{line}: {top}" + ("" if top in allowed else " (not a heavy optional dependency)")
            + ("" if ok else " (no comment giving the reason)")
-           for line, top, ok in function_local_imports(path) if top not in DEFERRABLE or not ok]
+           for line, top, ok in function_local_imports(path) if top not in allowed or not ok]
     assert not bad, "function-local imports to hoist to module level or explain:\n" + "\n".join(bad)
 
 

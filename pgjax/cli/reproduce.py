@@ -4,8 +4,9 @@ from __future__ import annotations
 import sys
 
 from pgjax.cli._common import UsageError, add_cache_flag, set_cache, writable_dir
-from pgjax.runner import io, runs
+from pgjax.runner import runs
 from pgjax.studies import reproduce
+from pgjax.studies.reproduce import provenance
 
 
 def add_parsers(sub) -> None:
@@ -21,6 +22,11 @@ def add_parsers(sub) -> None:
     rp.set_defaults(run=run)
 
 
+def argv_of(a) -> list:
+    """The flags that reproduce this run (``--cache`` only changes where compiled programs live)."""
+    return [*(["--fast"] if a.fast else []), *(["--only", a.only] if a.only else []), "--out", a.out]
+
+
 def run(a) -> int:
     """REPORT.md rewritten after every claim (an interrupted run keeps its rows)."""
     try:
@@ -29,16 +35,13 @@ def run(a) -> int:
         raise UsageError(str(e)) from None
     writable_dir("--out", a.out)
     set_cache(a.cache)
-    v = io.package_versions()
-    header = (f"Written by `pgjax reproduce{' --fast' if a.fast else ''}` "
-              f"(pgjax {v.get('pgjax')}, jax {v.get('jax')}). "
-              "Verdicts: **holds**; **does not hold**; **erratum** — the lecture's statement as printed is "
-              "wrong and the row says what is measured instead.")
+    rec = provenance.record(argv_of(a), a.fast)
+    header = provenance.header(rec)
     done = []
 
     def finished(results):            # after every claim: the report so far
         done[:] = results
-        reproduce.write(a.out, results, a.fast, header)
+        reproduce.write(a.out, results, a.fast, header, rec)
     try:
         reproduce.run(names, a.fast, out=a.out, progress=lambda line: print(line, flush=True),
                       on_result=finished)

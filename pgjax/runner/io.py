@@ -12,30 +12,15 @@ from __future__ import annotations
 import json
 import math
 import os
-import platform
 import time
-from importlib import metadata
 from typing import Any, Dict, Mapping, Optional, Sequence
 
 import jax
 import numpy as np
 
-PACKAGES = ("pgjax", "jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "numpy",
-            "flax", "orbax-checkpoint", "scipy", "matplotlib")
-"""The libraries whose versions a run records (``config.json``) and ``pgjax --version`` prints."""
+from pgjax.runner.machine import PACKAGES, package_versions  # noqa: F401  (re-exported: runs record them)
 
 CHECKPOINTS = "checkpoints"
-
-
-def package_versions() -> dict:
-    """``{"python": ..., name: version or None}`` for pgjax and the libraries in ``PACKAGES``."""
-    out = {"python": platform.python_version()}
-    for name in PACKAGES:
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
 
 
 def _finite_or_none(x):

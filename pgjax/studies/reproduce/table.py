@@ -5,6 +5,8 @@ import os
 import time
 from typing import Dict
 
+from pgjax.runner.io import write_json
+
 
 from pgjax.studies.reproduce.common import Claim
 from pgjax.studies.reproduce.errata_rows import backprop_lqr_errata, notation_errata, pgt_finite_horizon
@@ -134,12 +136,15 @@ def report(results, fast: bool, header: str = "") -> str:
     return "\n".join(lines)
 
 
-def write(out_dir: str, results, fast: bool, header: str = "") -> str:
+def write(out_dir: str, results, fast: bool, header: str = "", record=None) -> str:
+    """OUT/REPORT.md and, with a provenance ``record``, OUT/REPORT.json (the record and the rows as
+    data), each written atomically; returns the REPORT.md path."""
     os.makedirs(out_dir, exist_ok=True)
     path = os.path.join(out_dir, "REPORT.md")
     tmp = path + ".tmp"
     with open(tmp, "w") as f:
         f.write(report(results, fast, header))
     os.replace(tmp, path)
+    if record is not None:
+        write_json(os.path.join(out_dir, "REPORT.json"), dict(record, fast=fast, rows=results))
     return path
-
