@@ -33,6 +33,24 @@ def _verdict(ok: bool) -> str:
     return HOLDS if ok else FAILS
 
 
+def erratum_verdict(corrected_ok: bool, printed_holds: bool) -> str:
+    """The verdict of one erratum from its two independent checks: FAILS when the corrected
+    statement does not hold (the code that checks it is wrong, whatever the lecture says), else
+    HOLDS when the printed statement holds too (there is no erratum), else ERRATUM."""
+    if not corrected_ok:
+        return FAILS
+    return HOLDS if printed_holds else ERRATUM
+
+
+def errata_verdict(verdicts) -> str:
+    """A row that bundles several slips: FAILS if any slip fails, ERRATUM only if every slip is one,
+    else HOLDS (some printed statement held, so the row's list of slips is not what was measured)."""
+    verdicts = list(verdicts)
+    if not verdicts or FAILS in verdicts:
+        return FAILS
+    return ERRATUM if all(v == ERRATUM for v in verdicts) else HOLDS
+
+
 def _rows(env, methods, ns, batches, **kw):
     return {(diagnostics.label(r), r["N"]): r for r in diagnostics.diagnose(env, methods, ns, batches, **kw)}
 

@@ -6,8 +6,9 @@ import time
 from typing import Dict
 
 
-from pgjax.studies.reproduce.common import Claim
-from pgjax.studies.reproduce.errata_rows import backprop_lqr_errata, notation_errata, pgt_finite_horizon
+from pgjax.studies.reproduce.common import ERRATUM, FAILS, HOLDS, Claim
+from pgjax.studies.reproduce.errata_rows import (POSSIBLE_TRANSCRIPTION_ARTEFACTS, backprop_lqr_errata,
+    notation_errata, pgt_finite_horizon)
 from pgjax.studies.reproduce.estimator_rows import (discounted_reward_to_go_bias, eligibility_trace_scale,
     exact_critics_unbiased, unbiased_estimators, variance_ordering, worked_example)
 from pgjax.studies.reproduce.lqr_rows import (backprop_modules, ddp_linear_is_riccati, ddp_pendulum, fazel_lqr,
@@ -39,7 +40,8 @@ CLAIMS: Dict[str, Claim] = {
     "ddp_pendulum": Claim("§11.3", "DDP / iLQR (Tassa et al. 2012)",
                           "DDP and iLQR solve a nonlinear swing-up", ddp_pendulum),
     "pgt_finite_horizon": Claim("§11.8", "Eqs. 11.8.1–11.8.2",
-                                "∇J = E_{s~d, a~π}[∇log π · Q] with d = (1/T) Σ_t p(s, t)", pgt_finite_horizon),
+                                "one slip: ∇J = E_{s~d, a~π}[∇log π · Q] with d = (1/T) Σ_t p(s, t) lacks a factor T",
+                                pgt_finite_horizon),
     "exact_critics": Claim("§11.8", "Eqs. 11.8.2–11.8.8, GAE (Schulman et al. 2016)",
                            "GAE(λ = 1) and actor-critic with exact critics are unbiased", exact_critics_unbiased),
     "correlated_features": Claim("§11.9–11.10", "Eqs. 11.10.7–11.10.10",
@@ -53,10 +55,12 @@ CLAIMS: Dict[str, Claim] = {
                        "natural gradient and Gauss–Newton converge to the LQR optimum", fazel_lqr),
     "cpi_bound": Claim("§11.11", "Kakade & Langford 2002, Thm 4.1",
                        "CPI's steps improve J by at least the bound", cpi_bound),
-    "backprop_lqr_errata": Claim("§11.1–11.3", "Eqs. 11.1.6, 11.1.12, 11.3.5 (the x_(T−2) step), 11.3.12",
-                                 "four slips in the back-propagation and LQR derivations", backprop_lqr_errata),
-    "notation": Claim("§11.6, §11.8", "the §11.6 expansion; §11.8 softmax; Eqs. 11.8.2–11.8.7",
-                      "three notational slips, each checked against the lecture's own numbers", notation_errata),
+    "backprop_lqr_errata": Claim("§11.3", "Eq. 11.3.11 (the x_(T−2) step; Eq. 11.3.5 has it right)",
+                                 "one slip in the LQR derivation: the spurious 2 in 2Aᵀ∇_(x_(T−1))J",
+                                 backprop_lqr_errata),
+    "notation": Claim("§11.6, §11.8", "the §11.6 expansion; the §11.8 softmax",
+                      "two notational slips: the last reward r(s_T, a_T) and the denominator's f(s, a)",
+                      notation_errata),
     "tetris_npg": Claim("§11.10", "Eqs. 11.10.11–11.10.12 (Kakade 2001)",
                         "the natural gradient learns Tetris far faster than the vanilla gradient",
                         tetris_natural_gradient),
@@ -108,7 +112,8 @@ def _cell(text: str) -> str:
 
 
 def report(results, fast: bool, header: str = "") -> str:
-    """REPORT.md: one table row per claim, notes under it, the claims not yet in the report."""
+    """REPORT.md: one table row per claim, what an erratum verdict means (when one is present), notes,
+    the possible transcription artefacts beside the erratum rows that ran, the claims not yet in the report."""
     mode = "--fast" if fast else "full"
     lines = ["# pgjax reproduce: the lecture's claims, measured", "",
              header, "",
@@ -123,9 +128,22 @@ def report(results, fast: bool, header: str = "") -> str:
         lines += ["", "## Figures", ""]
         for r in figures:
             lines += [f"**{r['name']}** — {r['claim']}", "", f"![{r['name']}]({r['figure']})", ""]
+    if any(r["verdict"] == ERRATUM for r in results):
+        lines += ["", f"**{ERRATUM}**: the corrected statement holds and the printed one does not, two "
+                      f"independent checks per slip; were the corrected one false the row would read "
+                      f"**{FAILS}** (the code is wrong), were the printed one true, **{HOLDS}** (no erratum)."]
     notes = [r for r in results if r.get("note")]
     if notes:
         lines += ["", "## Notes", ""] + [f"- **{r['name']}**: {r['note']}" for r in notes]
+    ran = {r["name"] for r in results}
+    artefacts = [t for t in POSSIBLE_TRANSCRIPTION_ARTEFACTS if t.row in ran]
+    if artefacts:
+        lines += ["", "## Possible transcription artefacts (not errata; lower confidence)", "",
+                  "Spots that read wrong as transcribed but that a lost product, a bracket or a subscript "
+                  "explains; the derivation around each is right, so no row counts them.", "",
+                  "| where | printed | meant | why it may be transcription |", "|---|---|---|---|"]
+        lines += ["| " + " | ".join(_cell(x) for x in (t.where, t.printed, t.meant, t.why)) + " |"
+                  for t in artefacts]
     if NOT_YET:
         lines += ["", "## Checked elsewhere, not yet rows of this report", "",
                   "| section | claim | where |", "|---|---|---|"]
