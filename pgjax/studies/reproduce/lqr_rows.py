@@ -17,10 +17,10 @@ from pgjax.studies.reproduce.common import _pyplot, _verdict
 
 def backprop_modules(fast: bool, out: str = "") -> dict:
     """The module sweep of Eqs. 11.2.1–11.2.3 (``pgjax.lecture.backprop.mlp_loss_and_grad``) vs ``jax.grad``."""
-    errs = []
+    errs, sizes = [], (4, 16, 16, 3)
     for seed in range(5 if fast else 50):
         k1, k2, k3 = jax.random.split(jax.random.PRNGKey(seed), 3)
-        params = mlp_init(k1, (4, 16, 16, 3))
+        params = mlp_init(k1, sizes)
         x, y = jax.random.normal(k2, (4,)), jax.random.normal(k3, (3,))
         _, g = backprop.mlp_loss_and_grad(params, x, y)
 
@@ -34,7 +34,7 @@ def backprop_modules(fast: bool, out: str = "") -> dict:
         a, b = ravel_pytree(g)[0], ravel_pytree(ref)[0]
         errs.append(float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b)))
     worst = max(errs)
-    return dict(reference="jax.grad of the same 3-layer ReLU network (float32)",
+    return dict(reference=f"jax.grad of the same {len(sizes) - 1}-layer ReLU network ({a.dtype})",
                 measured=f"max relative error {worst:.1e} over {len(errs)} random networks"
                          + (" (bitwise equal)" if worst == 0 else ""),
                 verdict=_verdict(worst < 1e-5))
@@ -56,7 +56,7 @@ def lqr_open_loop_gradient(fast: bool, out: str = "") -> dict:
                         for e in eye]).reshape(T, 1)
         rel = lambda a, b: float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b))
         e_ad, e_fd = rel(g_adj, g_ad), rel(g_adj, fd)
-    return dict(reference="jax.grad of the rollout cost; central differences (h = 1e-6), float64",
+    return dict(reference=f"jax.grad of the rollout cost; central differences (h = {h:g}), {g_adj.dtype}",
                 measured=f"relative error {e_ad:.1e} vs jax.grad, {e_fd:.1e} vs differences (T = {T})",
                 verdict=_verdict(e_ad < 1e-12 and e_fd < 1e-6))
 
@@ -66,17 +66,18 @@ def riccati_from_gradients(fast: bool, out: str = "") -> dict:
     recursion's fixed point is scipy's DARE solution."""
     import scipy.linalg as sla  # deferred: scipy is heavy and only the independent references need it
     with jax.enable_x64(True):
-        errs, dare = [], []
-        for sys_ in (lqr.double_integrator(), lqr.random_stable_system(0), lqr.random_stable_system(1)):
+        errs, dare, T = [], [], 30
+        systems = (lqr.double_integrator(), lqr.random_stable_system(0), lqr.random_stable_system(1))
+        for sys_ in systems:
             A, B, Q, R = (jnp.asarray(v) for v in (sys_.A, sys_.B, sys_.Q, sys_.R))
-            K_g, V_g = lqr.riccati_via_grad(A, B, Q, R, 30)
-            K_r, V_r = lqr.riccati(A, B, Q, R, 30)
+            K_g, V_g = lqr.riccati_via_grad(A, B, Q, R, T)
+            K_r, V_r = lqr.riccati(A, B, Q, R, T)
             errs.append(float(jnp.max(jnp.abs(K_g - K_r)) / jnp.max(jnp.abs(K_r))))
             _, P = lqr.infinite_horizon(A, B, Q, R)
             P_ref = sla.solve_discrete_are(*(np.asarray(v) for v in (A, B, Q, R)))
             dare.append(float(np.max(np.abs(np.asarray(P) - P_ref)) / np.max(np.abs(P_ref))))
     return dict(reference="the closed-form Riccati recursion (Eq. 11.3.12); scipy.linalg.solve_discrete_are",
-                measured=f"gains max rel. error {max(errs):.1e} (T = 30, 3 systems); "
+                measured=f"gains max rel. error {max(errs):.1e} (T = {T}, {len(systems)} systems); "
                          f"fixed point vs DARE {max(dare):.1e}",
                 verdict=_verdict(max(errs) < 1e-10 and max(dare) < 1e-8))
 
@@ -131,7 +132,10 @@ def _upright(x):
     return 100.0 * ((x[0] - jnp.pi) ** 2 + x[1] ** 2)
 
 
-def _model_ratios(x0, u0, second_order: bool, iterates=(3, 5, 8), steps=(0.1, 0.01)) -> dict:
+_ITERATES, _STEPS = (3, 5, 8), (0.1, 0.01)
+
+
+def _model_ratios(x0, u0, second_order: bool, iterates=_ITERATES, steps=_STEPS) -> dict:
     """``{α: [actual / predicted cost change of a step α from each iterate]}``: the backward pass's
     model ΔJ(α) = α·dV₀ + α²·dV₁ (μ = 0) against the forward pass's cost, a check that can fail."""
     out = {a: [] for a in steps}
@@ -150,7 +154,7 @@ def ddp_pendulum(fast: bool, out: str = "") -> dict:
     """iLQR and DDP swing a pendulum up and reach the optimum of an independent solver."""
     from scipy.optimize import minimize  # deferred: scipy is heavy and only the independent references need it
     with jax.enable_x64(True):
-        T = 100
+        T, near = 100, 1e-3
         u0 = jnp.zeros((T, 1))
         x0 = jnp.zeros(2)
         f = jax.jit(jax.value_and_grad(lambda v: ddp.total_cost(_pendulum, _effort, _upright, x0, v.reshape(T, 1))))
@@ -161,13 +165,14 @@ def ddp_pendulum(fast: bool, out: str = "") -> dict:
             sol = ddp.solve(_pendulum, _effort, _upright, x0, u0, num_iterations=60, second_order=so)
             c = np.asarray(sol.cost)
             curves["DDP" if so else "iLQR"] = c
-            res["DDP" if so else "iLQR"] = (float(c[-1]), int(np.argmax(c <= c[-1] * 1.001)), float(c[0]))
+            res["DDP" if so else "iLQR"] = (float(c[-1]), int(np.argmax(c <= c[-1] * (1 + near))), float(c[0]))
         model = {so: _model_ratios(x0, u0, so) for so in (False, True)}
     best = float(ref.fun)
     # DDP's second-order model is exact to O(α³): predicted ≈ actual at α = 0.1; iLQR's
     # Gauss–Newton one only to first order, so it is held to α = 0.01 (a wrong dV fails both)
-    model_ok = (max(abs(r - 1) for r in model[True][0.1]) < 0.01
-                and max(abs(r - 1) for r in model[False][0.01]) < 0.05)
+    big, small = _STEPS
+    model_ok = (max(abs(r - 1) for r in model[True][big]) < 0.01
+                and max(abs(r - 1) for r in model[False][small]) < 0.05)
     ok = all(abs(c - best) < 1e-4 * best for c, _, _ in res.values()) and model_ok
     figure = None
     if out:
@@ -176,18 +181,19 @@ def ddp_pendulum(fast: bool, out: str = "") -> dict:
         fig, ax = plt.subplots(figsize=(5, 3.5))
         for k, c in curves.items():
             ax.semilogy(np.maximum(c - best, 1e-12), label=k)
-        ax.set(xlabel="iteration", ylabel="cost − L-BFGS-B optimum", title="pendulum swing-up, T = 100")
+        ax.set(xlabel="iteration", ylabel="cost − L-BFGS-B optimum", title=f"pendulum swing-up, T = {T}")
         ax.legend()
         fig.tight_layout()
         fig.savefig(os.path.join(out, figure), dpi=110)
         plt.close(fig)
     return dict(reference=f"scipy L-BFGS-B on the open-loop controls (jax.grad): cost {best:.4f}",
                 measured=f"from {res['iLQR'][2]:.0f} (hanging): " + "; ".join(
-                    f"{k} {c:.4f}, within 0.1% after {i} iterations" for k, (c, i, _) in res.items())
-                + " (T = 100); actual / predicted cost change from iterates 3, 5, 8: DDP at α = 0.1 "
-                + ", ".join(f"{r:.4f}" for r in model[True][0.1]) + "; iLQR at α = 0.1 "
-                + ", ".join(f"{r:.4f}" for r in model[False][0.1]) + ", at α = 0.01 "
-                + ", ".join(f"{r:.4f}" for r in model[False][0.01]),
+                    f"{k} {c:.4f}, within {near:.1%} after {i} iterations" for k, (c, i, _) in res.items())
+                + f" (T = {T}); actual / predicted cost change from iterates "
+                + ", ".join(str(i) for i in _ITERATES) + f": DDP at α = {big:g} "
+                + ", ".join(f"{r:.4f}" for r in model[True][big]) + f"; iLQR at α = {big:g} "
+                + ", ".join(f"{r:.4f}" for r in model[False][big]) + f", at α = {small:g} "
+                + ", ".join(f"{r:.4f}" for r in model[False][small]),
                 verdict=_verdict(ok), figure=figure)
 
 
@@ -201,18 +207,18 @@ def fazel_lqr(fast: bool, out: str = "") -> dict:
         A, B, Q, R, S0, K0 = (jnp.asarray(x) for x in (s.A, s.B, s.Q, s.R, s.sigma0, s.K0))
         K_star, _ = lqr.infinite_horizon(A, B, Q, R)
         eta = lqr.fazel_natural_step_size(A, B, Q, R, K0, S0)
-        it = {}
+        it, tol = {}, 1e-8
         for name, direction, step, n in (
                 ("gradient (η = 1/(2‖R + BᵀPB‖‖Σ_K‖))", lqr.policy_gradient, lqr.gradient_step_size, 2000),
                 (f"natural (Fazel et al.'s η = {float(eta):.4f})", lqr.natural_policy_gradient, eta, 2000),
                 ("natural (η = 1/(λmin + λmax))", lqr.natural_policy_gradient, lqr.natural_step_size, 2000),
                 ("Gauss-Newton (η = ½)", lqr.gauss_newton_step, 1.0, 50)):
             _, errs = lqr.optimise_policy(direction, A, B, Q, R, K0, S0, step, n, K_star)
-            it[name] = lqr.iterations_to_tolerance(np.asarray(errs), 1e-8)
+            it[name] = lqr.iterations_to_tolerance(np.asarray(errs), tol)
     gn = it["Gauss-Newton (η = ½)"]
     ok = all(v > 0 for v in it.values()) and all(gn < v for k, v in it.items() if not k.startswith("Gauss"))
     return dict(reference="K* of the DARE (pgjax.lecture.lqr.infinite_horizon, checked against scipy in `riccati`)",
-                measured=f"iterations to ‖K − K*‖/‖K*‖ ≤ 1e-8 from K0 ({s.name}, m = 2): "
+                measured=f"iterations to ‖K − K*‖/‖K*‖ ≤ {tol:g} from K0 ({s.name}, m = {B.shape[1]}): "
                          + ", ".join(f"{k} {v}" for k, v in it.items()),
                 verdict=_verdict(ok))
 
