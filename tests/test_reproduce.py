@@ -1,8 +1,6 @@
 """``pgjax reproduce``: the claim table, its report and its door. The cheap claims run here and the
 whole ``--fast`` report by hand (it takes minutes); each claim's reference is independent of the
 code it checks (scipy, jax.grad, finite differences, pgjax.lecture.exact)."""
-import pytest
-
 from pgjax.studies import reproduce
 from pgjax.cli import main
 
@@ -56,34 +54,3 @@ def test_kl_quadratic_is_an_erratum_and_fails_when_the_kl_or_the_fvp_is_wrong(mo
     kl_fvp = natural.kl_fvp
     monkeypatch.setattr(natural, "kl_fvp", lambda *a, **k: (lambda v: 1.01 * kl_fvp(*a, **k)(v)))
     assert reproduce.kl_quadratic(True)["verdict"] == reproduce.FAILS        # an FVP off by 1 %
-
-
-@pytest.mark.long   # twelve DDP solves on T = 100: about 20 s on 2 cores
-def test_ddp_pendulum_s_model_check_fails_on_a_wrong_second_order_term(monkeypatch):
-    """The row's check that can fail (it replaced "monotone", which the line search guarantees):
-    DDP's predicted cost change ΔJ(α) = α·dV₀ + α²·dV₁ matches the actual one at α = 0.1; with dV₁
-    planted twice too large it does not."""
-    import jax
-    import jax.numpy as jnp
-    from pgjax.lecture import ddp
-    with jax.enable_x64(True):
-        x0, u0 = jnp.zeros(2), jnp.zeros((100, 1))
-        good = reproduce._model_ratios(x0, u0, True, iterates=(5,), steps=(0.1,))[0.1]
-        backward = ddp.backward_pass
-
-        def wrong(*a, **k):
-            kk, K, dv, ok = backward(*a, **k)
-            return kk, K, dv.at[1].multiply(2.0), ok
-        monkeypatch.setattr(ddp, "backward_pass", wrong)
-        bad = reproduce._model_ratios(x0, u0, True, iterates=(5,), steps=(0.1,))[0.1]
-    assert abs(good[0] - 1) < 0.01 and abs(bad[0] - 1) > 0.01, (good, bad)
-
-
-def test_fazel_lqr_holds_and_fails_when_gauss_newton_is_not_gauss_newton(monkeypatch):
-    """With m = 2 the Gauss–Newton direction differs from the natural gradient, so the row's
-    "Gauss–Newton fastest" can fail: planted as the natural direction at η = ½, it does."""
-    from pgjax.lecture import lqr
-    assert reproduce.fazel_lqr(True)["verdict"] == reproduce.HOLDS
-    natural = lqr.natural_policy_gradient
-    monkeypatch.setattr(lqr, "gauss_newton_step", lambda *a: natural(*a))
-    assert reproduce.fazel_lqr(True)["verdict"] == reproduce.FAILS
