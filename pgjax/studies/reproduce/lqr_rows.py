@@ -15,6 +15,11 @@ from pgjax.lecture import backprop, ddp, lqr
 from pgjax.studies.reproduce.common import _pyplot, _verdict
 
 
+def _g(x: float) -> str:
+    """A constant as the text shows it: ``1e-8``, not ``1e-08``."""
+    return f"{x:g}".replace("e-0", "e-")
+
+
 def backprop_modules(fast: bool, out: str = "") -> dict:
     """The module sweep of Eqs. 11.2.1–11.2.3 (``pgjax.lecture.backprop.mlp_loss_and_grad``) vs ``jax.grad``."""
     errs, sizes = [], (4, 16, 16, 3)
@@ -56,7 +61,7 @@ def lqr_open_loop_gradient(fast: bool, out: str = "") -> dict:
                         for e in eye]).reshape(T, 1)
         rel = lambda a, b: float(jnp.linalg.norm(a - b) / jnp.linalg.norm(b))
         e_ad, e_fd = rel(g_adj, g_ad), rel(g_adj, fd)
-    return dict(reference=f"jax.grad of the rollout cost; central differences (h = {h:g}), {g_adj.dtype}",
+    return dict(reference=f"jax.grad of the rollout cost; central differences (h = {_g(h)}), {g_adj.dtype}",
                 measured=f"relative error {e_ad:.1e} vs jax.grad, {e_fd:.1e} vs differences (T = {T})",
                 verdict=_verdict(e_ad < 1e-12 and e_fd < 1e-6))
 
@@ -218,7 +223,7 @@ def fazel_lqr(fast: bool, out: str = "") -> dict:
     gn = it["Gauss-Newton (η = ½)"]
     ok = all(v > 0 for v in it.values()) and all(gn < v for k, v in it.items() if not k.startswith("Gauss"))
     return dict(reference="K* of the DARE (pgjax.lecture.lqr.infinite_horizon, checked against scipy in `riccati`)",
-                measured=f"iterations to ‖K − K*‖/‖K*‖ ≤ {tol:g} from K0 ({s.name}, m = {B.shape[1]}): "
+                measured=f"iterations to ‖K − K*‖/‖K*‖ ≤ {_g(tol)} from K0 ({s.name}, m = {B.shape[1]}): "
                          + ", ".join(f"{k} {v}" for k, v in it.items()),
                 verdict=_verdict(ok))
 
