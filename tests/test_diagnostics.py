@@ -150,3 +150,14 @@ def test_pgjax_diagnose_writes_rows_json_and_figure(tmp_path, capsys):
     assert (out / "diagnostics.png").stat().st_size > 10_000
     assert len((out / "diagnostics.csv").read_text().splitlines()) == 3
     assert "bias rejected at α = 0.01 over all" in capsys.readouterr().out
+
+
+def test_each_row_names_what_rescales_its_update():
+    cfg = lambda m, **kw: diagnostics._config("tabular", m, 4, 10, 1.0, 0.0, kw)
+    assert diagnostics.rescaled_by(cfg("reward_to_go")) == "none"
+    assert diagnostics.rescaled_by(cfg("baseline")) == "none"          # a baseline at any weights is unbiased
+    gae = diagnostics.rescaled_by(cfg("gae"))
+    assert "advantage normalisation" in gae and "truncation at T" in gae
+    assert "advantage normalisation" not in diagnostics.rescaled_by(cfg("actor_critic"))
+    assert diagnostics.rescaled_by(cfg("q_actor_critic")) == "Q_φ at initial weights"
+    assert diagnostics.rescaled_by(cfg("reinforce", reward_scale=0.5)) == "reward_scale 0.5"

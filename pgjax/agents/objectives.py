@@ -27,12 +27,15 @@ from pgjax.core.policies import entropy_estimate, log_prob_and_entropy
 
 class Objective(NamedTuple):
     """``prepare`` and ``loss`` of one estimator; ``needs_episodes``: Monte Carlo (whole-episode)
-    estimator; ``q_critic``: the params carry an action-value critic ``params["q"]`` (Q_φ(s, a))."""
+    estimator; ``q_critic``: the params carry an action-value critic ``params["q"]`` (Q_φ(s, a));
+    ``normalises``: ``prepare`` standardises the advantages over the batch (a rescaling that
+    ``pgjax diagnose`` names, since it shows up there as bias)."""
     prepare: Callable
     loss: Callable
     needs_episodes: bool
     uses_critic: bool
     q_critic: bool = False
+    normalises: bool = False
 
 
 def value_input(obs) -> jax.Array:
@@ -257,8 +260,8 @@ OBJECTIVES: dict[str, Objective] = {
     "time_baseline": Objective(_no_extras, _time_baseline_loss, True, False),
     "eligibility": Objective(_no_extras, _eligibility_loss, True, False),
     "actor_critic": Objective(_td_prepare, _critic_loss, False, True),
-    "gae": Objective(_gae_prepare, _critic_loss, False, True),
-    "ppo": Objective(_gae_prepare, _ppo_loss, False, True),
+    "gae": Objective(_gae_prepare, _critic_loss, False, True, normalises=True),
+    "ppo": Objective(_gae_prepare, _ppo_loss, False, True, normalises=True),
     "q_actor_critic": Objective(_q_td_prepare, _q_loss, False, True, q_critic=True),
     "q_actor_critic_mc": Objective(_q_mc_prepare, _q_loss, True, True, q_critic=True),
 }

@@ -68,7 +68,9 @@ def run(a) -> int:
     print(f"N for mean cosine ≥ {a.cosine}: " + ", ".join(
         f"{diagnostics.label(r)} " + (f"{r['n_for_cosine']:.3g}" if math.isfinite(r["n_for_cosine"])
                                       else f"> {ns[-1]}") for r in rows if r["N"] == ns[-1]))
-    flagged = [f"{diagnostics.label(r)} at N={r['N']}" for r in diagnostics.family_flags(rows)]
+    on = lambda r: "" if r["rescaled_by"] == "none" else f" ({r['rescaled_by']})"
+    flagged = [f"{diagnostics.label(r)} at N={r['N']}{on(r)}"
+               for r in diagnostics.family_flags(rows)]
     print(f"bias rejected at α = 0.01 over all {len(rows)} rows together (Bonferroni, Student's t): "
           + (", ".join(flagged) or "none"))
     print(f"artefacts: {a.out}/{{diagnostics.csv, diagnostics.json, diagnostics.png}}")

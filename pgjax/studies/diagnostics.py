@@ -8,7 +8,9 @@ the exact ∇J of J = E Σ_{t<T} γᵗ r_t (§11.4) at the same params:
   the training loop computes it; losses are means over T·B steps, so T·(−∇loss) is the lecture's
   Σ_t form), the entropy bonus off. Methods that rescale the estimate (PPO's advantage
   normalisation) or use a critic at its initial weights show that as bias: the diagnostics measure
-  what the update receives, not what the estimator could be;
+  what the update receives, not what the estimator could be, and each row's ``rescaled_by`` names
+  which of these it has on (advantage normalisation, a bootstrapped critic with the truncation at
+  T, an action-value critic, ``reward_scale``);
 * bias: per-component t = (mean ĝ − ∇J) / (sd ĝ / √M) over M independent batches, Student's t
   with M − 1 degrees of freedom under "no bias"; a row reports "unbiased" when max |t| stays below
   the two-sided Bonferroni bound at level ``alpha`` over its P components — "not rejected at α",
@@ -39,8 +41,8 @@ from pgjax.registry import presets
 from pgjax.agents.rollout import reset, rollout
 from pgjax.agents.train import make_stages
 
-COLUMNS = ("method", "weighting", "N", "batches", "components", "bias_rel", "bias_max_z", "z_bound", "unbiased",
-           "var_trace", "n_var_trace", "cosine", "cosine_se", "mse", "exact_norm", "n_for_cosine")
+COLUMNS = ("method", "weighting", "N", "batches", "components", "rescaled_by", "bias_rel", "bias_max_z", "z_bound",
+           "unbiased", "var_trace", "n_var_trace", "cosine", "cosine_se", "mse", "exact_norm", "n_for_cosine")
 
 
 class DiagnosticsError(ValueError):
@@ -79,6 +81,24 @@ def _config(env: str, method: str, n: int, horizon: int, gamma: float, weighting
     if "critic_epochs" in keys:
         s.update(critic_epochs=1, critic_minibatches=1)
     return presets.make_config(env, method, **{k: v for k, v in s.items() if k in keys})
+
+
+def rescaled_by(config) -> str:
+    """What in this config's update is not the plain Monte Carlo estimate of ∇J and shows up as
+    bias ("none" if nothing): advantage normalisation, a bootstrapped critic at its initial weights
+    (its V_φ(s_T) at the truncation that ends each diagnostic episode included), an action-value
+    critic, a ``reward_scale`` other than 1."""
+    obj, hp = config.objective, config.hparams
+    terms = []
+    if obj.normalises:
+        terms.append("advantage normalisation")
+    if obj.uses_critic and not obj.needs_episodes and not obj.q_critic:
+        terms.append("bootstrapped V_φ at initial weights, truncation at T included")
+    if obj.q_critic:
+        terms.append("Q_φ at initial weights")
+    if float(hp.reward_scale) != 1.0:
+        terms.append(f"reward_scale {float(hp.reward_scale):g}")
+    return "; ".join(terms) or "none"
 
 
 def gradient_estimates(config, params, key: jax.Array, num_batches: int) -> jax.Array:
@@ -196,7 +216,7 @@ def diagnose(env: str, method_names: Sequence[str], ns: Sequence[int] = (1, 4, 1
                     exact = ravel_pytree(envs.spec(env).exact_gradient(cfg.env.unwrapped, params["policy"],
                                                                        horizon, gamma))[0]
                 g = gradient_estimates(cfg, params, jax.random.fold_in(k_est, int(n)), num_batches)
-                row = dict(method=m, weighting="γᵗ" if w else "common", N=int(n),
+                row = dict(method=m, weighting="γᵗ" if w else "common", N=int(n), rescaled_by=rescaled_by(cfg),
                            **summarise(g, exact, alpha))
                 row["n_var_trace"] = row["N"] * row["var_trace"]
                 row["n_for_cosine"] = float("nan")   # known once the method's N grid is done
