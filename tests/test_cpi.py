@@ -308,6 +308,7 @@ def test_fit_linear_q_is_weighted_ridge():
         cpi.fit_linear_q(jnp.zeros((10, 3)), jnp.zeros((9,)), jnp.ones((10,)))
 
 
+@pytest.mark.long   # the experiment script's fast mode; CPI's library code is tested above
 def test_tetris_experiment_fast(tmp_path):
     res = load_experiment("cpi_tetris").main(["--fast", "--out", str(tmp_path)])
     assert (tmp_path / "cpi_tetris.png").exists()

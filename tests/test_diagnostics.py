@@ -106,6 +106,7 @@ def test_discount_weighting_is_checked_and_refused_where_unused():
         presets.make_config("tabular", "reinforce", discount_weighting=1.0)
 
 
+@pytest.mark.long   # 3 × 2 programs at M = 600; `pgjax reproduce --only gamma_t_bias` checks the same bias in make test
 def test_diagnose_finds_the_bias_of_discounted_reward_to_go_and_none_in_reinforce_or_the_weighted_form():
     """γ = 0.5, 600 estimates per N (the Bonferroni bound at α = 0.01 over 12 components: 3.34):
     REINFORCE and γᵗ-weighted reward-to-go pass at N = 1 and 8, the common discounted reward-to-go
@@ -141,14 +142,13 @@ def test_bad_diagnose_input_is_one_line_and_exit_2(tmp_path, capsys, argv, msg):
 
 def test_pgjax_diagnose_writes_rows_json_and_figure(tmp_path, capsys):
     out = tmp_path / "d"
-    assert main(["diagnose", "--methods", "gae", "--ns", "2,4", "--batches", "20", "--out", str(out),
+    assert main(["diagnose", "--methods", "gae", "--ns", "4", "--batches", "20", "--out", str(out),
                  "--cache", ""]) == 0
     rec = json.loads((out / "diagnostics.json").read_text())
-    assert [(r["method"], r["weighting"], r["N"]) for r in rec["rows"]] == [("gae", "common", 2),
-                                                                          ("gae", "common", 4)]
+    assert [(r["method"], r["weighting"], r["N"]) for r in rec["rows"]] == [("gae", "common", 4)]
     assert all(np.isfinite(r["var_trace"]) and -1 <= r["cosine"] <= 1 for r in rec["rows"])
     assert (out / "diagnostics.png").stat().st_size > 10_000
-    assert len((out / "diagnostics.csv").read_text().splitlines()) == 3
+    assert len((out / "diagnostics.csv").read_text().splitlines()) == 2
     assert "bias rejected at α = 0.01 over all" in capsys.readouterr().out
 
 

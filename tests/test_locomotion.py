@@ -31,6 +31,7 @@ def test_grid_is_the_cartesian_product_and_the_run_axis_is_point_major():
         sweep.expand({"lr": []})
 
 
+@pytest.mark.long   # test_sweep's each-run-equals-alone test keeps the promise in make test
 def test_a_sweep_equals_each_run_alone_and_a_diverged_point_scores_nan():
     cfg = presets.make_config("two_action", "reinforce", **TINY)
     pts = [{"lr": 0.05}, {"lr": 0.5}, {"lr": 3e38}]
@@ -214,6 +215,7 @@ def _run(side, seed, returns, wall_per_eval=10.0, steps_per_eval=1000):
             "compile_s": 5.0}
 
 
+@pytest.mark.long   # a benchmark's summary over trained runs, about 25 s cold
 def test_the_locomotion_summary_scores_seeds_and_times_the_targets(tmp_path, monkeypatch):
     import json
     from experiment_scripts import load_benchmark

@@ -457,7 +457,8 @@ def _best_exact_return():
 
 
 @pytest.mark.parametrize("method, objective, fit", [("npg", "gae", False), ("trpo", "gae", False),
-                                                   ("trpo", "gae", True), ("empirical", "reward_to_go", False)])
+                                                   pytest.param("trpo", "gae", True, marks=pytest.mark.long),
+                                                   ("empirical", "reward_to_go", False)])
 def test_make_train_with_natural_optimisers_improves_exact_return(method, objective, fit):
     """40 iterations × 32 envs × 10 steps, 2 vmapped seeds: each trained policy closes ≥ 75 % of the
     gap J* − J(0) of the exact J (J* by exact gradient ascent); the per-iteration metrics carry the

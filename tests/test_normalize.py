@@ -103,6 +103,7 @@ def test_a_normalising_lqr_run_moves_the_stats_stays_finite_and_evaluates_normal
                                                     off.hparams).obs_stats is None
 
 
+@pytest.mark.long   # a Brax compile; the LQR run keeps normalisation in training in make test
 def test_a_short_normalising_brax_run_on_spring():
     pytest.importorskip("brax")
     cfg = presets.make_config("inverted_pendulum", "ppo", backend="spring", normalize_obs=True,
@@ -138,6 +139,7 @@ def _crash_after(k, done):
         raise Crash
 
 
+@pytest.mark.long   # two runs compiled; resume identity itself is in test_runs
 def test_checkpoint_holds_the_stats_and_resume_is_identical(tmp_path, monkeypatch):
     ref, out = tmp_path / "ref", tmp_path / "run"
     assert main(_argv(ref)) == 0

@@ -184,6 +184,7 @@ def test_agrees_with_reference_engine_on_random_boards(height, width, num):
         assert np.all(np.bincount(want["lines"][want["mask"]], minlength=5)[1:] > 0)
 
 
+@pytest.mark.long   # an engine property over random boards; the reference-engine test stays in make test
 def test_random_boards_have_no_full_row():
     b = tetris.random_boards(jax.random.PRNGKey(3), 256, 20, 10)
     assert b.shape == (256, 20, 10) and b.dtype == jnp.bool_
@@ -298,6 +299,7 @@ def test_random_policy_lines_per_game_matches_reference_engine():
             assert abs(per_game.mean() - 0.016) < 4 * se, (per_game.mean(), se)
 
 
+@pytest.mark.long   # a greedy player over whole games, about 12 s cold
 def test_dellacherie_greedy_clears_at_least_035_lines_per_piece():
     pieces = 500  # the game is capped at 500 pieces (a game over earlier would count as fewer lines)
     env = Tetris(10, 20, "dellacherie")

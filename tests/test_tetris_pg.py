@@ -12,6 +12,7 @@
 """
 
 import numpy as np
+import pytest
 from experiment_scripts import load_experiment
 
 from pgjax.agents.natural_updates import empirical_npg_optimizer
@@ -32,6 +33,7 @@ def test_tetris_sampler_shapes_and_mask():
     assert np.any(f[:, 0] > 0)  # the playing policy leaves some holes: the problem is not trivial
 
 
+@pytest.mark.long   # the experiment script's fast mode; the reproduce rows run the same library code in make test
 def test_correlated_features_tetris_fast(tmp_path):
     r = CF.main(["--env", "tetris", "--fast", "--states", "32", "--updates", "5",
                  "--out", str(tmp_path)])
@@ -44,6 +46,7 @@ def test_correlated_features_tetris_fast(tmp_path):
     assert (tmp_path / "correlated_features_tetris.png").exists()
 
 
+@pytest.mark.long   # the experiment script's fast mode; reproduce's tetris_npg row runs studies.tetris_npg in make test
 def test_tetris_policy_gradient_fast(tmp_path):
     r = TPG.main(["--fast", "--updates", "2", "--eval-every", "1", "--out", str(tmp_path)])
     cap_lines = 100 * 4 // 10

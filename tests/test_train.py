@@ -53,6 +53,7 @@ def test_vmapped_seeds_equal_sequential_seeds():
         np.testing.assert_allclose(metrics_v["iter"]["loss"][i], metrics_i["iter"]["loss"], atol=1e-6)
 
 
+@pytest.mark.long   # two sweeps compiled; test_vmapped_seeds_equal_sequential_seeds keeps vmap = loop in make test
 def test_seed_batches_equal_one_vmapped_sweep():
     train = make_train(_cfg())
     params_all, metrics_all = sweep_seeds(train, seed=3, num_seeds=4)
@@ -96,7 +97,12 @@ def test_hyperparameter_sweep_by_vmap_equals_single_runs():
         np.testing.assert_allclose(params_v["policy"][i], p["policy"], rtol=1e-5, atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["reinforce", "reward_to_go", "baseline", "time_baseline", "eligibility"])
+_ALSO_LONG = pytest.mark.long   # one compile each; reinforce and baseline (a critic) stay in make test
+
+
+@pytest.mark.parametrize("name", ["reinforce", pytest.param("reward_to_go", marks=_ALSO_LONG), "baseline",
+                                  pytest.param("time_baseline", marks=_ALSO_LONG),
+                                  pytest.param("eligibility", marks=_ALSO_LONG)])
 def test_training_on_tabular_mdp_improves_exact_return(name):
     cfg = _cfg(objective=OBJECTIVES[name], num_iterations=60, eval_every=60,
                hparams=HParams(lr=0.05 if name != "eligibility" else 0.2, gamma=1.0))
@@ -118,6 +124,7 @@ def _exact_ascent_optimum():
     return float(tabular.finite_horizon_return(mdp, ascend(jnp.zeros(12)), H))
 
 
+@pytest.mark.long   # three trainings; test_method_pairs runs each critic code path in make test
 def test_critic_objectives_improve_on_tabular_mdp():
     for name in ("actor_critic", "gae", "ppo"):
         cfg = _cfg(objective=OBJECTIVES[name], episodic=False, num_steps=10, num_iterations=60,
