@@ -134,6 +134,89 @@ def train(name: str, optimizer, optimizer_args, args, env, policy, theta0, eval_
     return np.asarray(marks), np.asarray(curve), np.asarray(theta), time.perf_counter() - t0, metrics
 
 
+def train_runs(optimizer, optimizer_args, args, env, policy, theta0, eval_fn, keys, lrs, log=print, name=""):
+    """``train`` for R runs at once: ``jax.vmap`` over the run keys ``keys [R]`` (``PRNGKey(seed)``,
+    split as ``train`` splits it, so run r is ``train`` with that seed) and the step sizes ``lrs [R]``
+    (``HParams.lr``; the natural optimiser ignores it). One compile serves every seed and step size.
+
+    Returns ``(eval updates [E], lines/game [E, R], θ [R, d], training score [R], wall s)``; the
+    training score is the mean over updates of ``train_return`` (lines per game completed in
+    training), the area under the training curve, which the step-size choice may use without
+    touching the evaluation games."""
+    cfg = make_config(args, env, policy, theta0, optimizer, optimizer_args)
+    init, run_chunk = make_parts(cfg)
+    split = jax.vmap(lambda k: jax.random.split(k, 3))(keys)
+    k_train, k_eval = split[:, 1], split[:, 2]
+    hps = jax.tree.map(lambda x: jnp.full((len(lrs),), x, jnp.float32), cfg.hparams)._replace(
+        lr=jnp.asarray(lrs, jnp.float32))
+    eval_keys = jax.vmap(lambda k: jax.random.split(k, args.updates + 1))(k_eval)      # [R, U + 1]
+    run_chunk, evaluate = jax.jit(jax.vmap(run_chunk)), jax.jit(jax.vmap(lambda th, k: eval_fn(th, k)[0]))
+    runner = jax.jit(jax.vmap(init))(k_train, hps)
+    marks, curve, scores, t0, u = [], [], [], time.perf_counter(), 0
+    while True:
+        theta = runner.params["policy"]
+        curve.append(np.asarray(evaluate(theta, eval_keys[:, u])))
+        marks.append(u)
+        log(f"  {name:<8} update {u:4d}  greedy lines/game per run "
+            + " ".join(f"{v:.1f}" for v in curve[-1]) + f"   ({time.perf_counter() - t0:.0f}s)", flush=True)
+        if u >= args.updates:
+            break
+        runner, metrics = run_chunk(runner, hps)
+        scores.append(np.asarray(metrics["iter"]["train_return"]))                     # [R, eval_every]
+        u += args.eval_every
+    score = np.concatenate(scores, axis=1).mean(axis=1) if scores else np.zeros(len(lrs))
+    return np.asarray(marks), np.stack(curve), np.asarray(theta), score, time.perf_counter() - t0
+
+
+def compare(argv, seeds, vanilla_lrs, log=print) -> dict:
+    """Natural vs vanilla over ``seeds`` (each seed a run, both methods on its keys), the vanilla side
+    at every step size in ``vanilla_lrs`` (a sweep on the same seeds); ``argv`` as ``main``'s
+    (``--seed``, ``--lr`` and ``--methods`` are ignored). With ``--final-eval-games`` each run's final θ
+    is scored on that many fresh games (keys apart from training's and from the learning curves').
+
+    Returns ``{"natural": run, "vanilla": {lr: run}, "seeds", "args" (the parsed flags), "wall"}``
+    with each ``run`` a dict of ``updates [E]``, ``lines [E, S]`` (greedy lines/game, S seeds),
+    ``theta [S, d]``, ``score [S]`` (``train_runs``' training score), ``final [S]`` (mean lines/game
+    over the final games, or the last learning-curve point without them) and ``wall`` (s)."""
+    args = _arguments(argv)
+    uncapped = args.max_pieces == 0
+    t_start = time.perf_counter()
+    env = envs.make("tetris", episode_length=UNCAPPED if uncapped else args.max_pieces,
+                    width=args.width, height=args.height, feature_set="bertsekas")
+    policy = gibbs_policy(tetris.num_features("bertsekas", args.width),
+                          feature_scale=tetris.bertsekas_scale(args.width, args.height))
+    theta0 = tetris.bertsekas_theta(args.width, args.init_holes, args.init_max_height)
+    eval_limit = args.eval_limit if uncapped else args.max_pieces
+
+    def play(th, k, games):
+        return evaluate_episodes(env, policy, th, k, games, eval_limit, chunk=min(eval_limit, 1000))
+
+    def eval_fn(th, k):
+        ep = play(th, k, args.eval_games)
+        return jnp.mean(ep.returns), jnp.mean(ep.lengths), jnp.sum(1.0 - ep.ended)
+
+    final_play = jax.jit(jax.vmap(lambda th, k: jnp.mean(play(th, k, args.final_eval_games).returns)))
+    seeds = [int(s) for s in seeds]
+
+    def runs(method, lrs):
+        n = len(lrs) // len(seeds)
+        keys = jax.vmap(jax.random.PRNGKey)(jnp.asarray(seeds * n))
+        marks, lines, theta, score, wall = train_runs(*METHODS[method], args, env, policy, theta0, eval_fn,
+                                                      keys, lrs, log, method)
+        if args.final_eval_games:
+            final_keys = jax.vmap(lambda s: jax.random.PRNGKey(10_000 + s))(jnp.asarray(seeds * n))
+            final = np.asarray(final_play(jnp.asarray(theta), final_keys))
+        else:
+            final = lines[-1]
+        return [dict(updates=marks, lines=lines[:, i * len(seeds):(i + 1) * len(seeds)],
+                     theta=theta[i * len(seeds):(i + 1) * len(seeds)],
+                     score=score[i * len(seeds):(i + 1) * len(seeds)],
+                     final=final[i * len(seeds):(i + 1) * len(seeds)], wall=wall) for i in range(n)]
+    natural = runs("natural", [args.lr] * len(seeds))[0]
+    vanilla = dict(zip(vanilla_lrs, runs("vanilla", [lr for lr in vanilla_lrs for _ in seeds])))
+    return dict(natural=natural, vanilla=vanilla, seeds=seeds, args=vars(args), wall=time.perf_counter() - t_start)
+
+
 def _parser() -> argparse.ArgumentParser:
     """The study's flags; ``None`` defaults are filled by ``_arguments`` (fast or full)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

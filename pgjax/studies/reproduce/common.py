@@ -5,6 +5,7 @@ from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pgjax.core.policies import gibbs
 from pgjax.lecture import exact
@@ -71,8 +72,7 @@ def _visits(mdp, pi, T):
 def _placements(n: int = 256, A: int = 10):
     """A one-step placement problem (float64; call under enable_x64): features (holes, height) of A
     placements in n states, mean reward −holes − ½·height, and the number of holes copies (100)."""
-    key = jax.random.PRNGKey(0)
-    f = jnp.stack([jax.random.poisson(key, 3.0, (n, A)).astype(jnp.float64),
-                   jax.random.randint(jax.random.fold_in(key, 1), (n, A), 0, 20).astype(jnp.float64)], -1)
+    rng = np.random.default_rng(0)   # numpy's draws: jax's Poisson sampler takes seconds to compile
+    f = jnp.asarray(np.stack([rng.poisson(3.0, (n, A)), rng.integers(0, 20, (n, A))], -1), jnp.float64)
     return f, -f[..., 0] - 0.5 * f[..., 1], 100
 
