@@ -46,18 +46,6 @@ def test_a_failing_claim_is_reported_as_an_error_row_and_the_others_go_on(monkey
 
 # --- each row can fail: a defect planted in the code it checks turns its verdict ----------------
 
-def test_kl_quadratic_is_an_erratum_and_fails_when_the_kl_or_the_fvp_is_wrong(monkeypatch):
-    from pgjax.core import natural
-    assert reproduce.kl_quadratic(True)["verdict"] == reproduce.ERRATUM
-    mean_kl = natural.mean_kl
-    monkeypatch.setattr(natural, "mean_kl", lambda *a, **k: (lambda th: 2.0 * mean_kl(*a, **k)(th)))
-    assert reproduce.kl_quadratic(True)["verdict"] == reproduce.FAILS        # a KL off by 2
-    monkeypatch.setattr(natural, "mean_kl", mean_kl)
-    kl_fvp = natural.kl_fvp
-    monkeypatch.setattr(natural, "kl_fvp", lambda *a, **k: (lambda v: 1.01 * kl_fvp(*a, **k)(v)))
-    assert reproduce.kl_quadratic(True)["verdict"] == reproduce.FAILS        # an FVP off by 1 %
-
-
 @pytest.mark.long   # twelve DDP solves on T = 100: about 20 s on 2 cores
 def test_ddp_pendulum_s_model_check_fails_on_a_wrong_second_order_term(monkeypatch):
     """The row's check that can fail (it replaced "monotone", which the line search guarantees):

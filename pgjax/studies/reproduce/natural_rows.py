@@ -107,7 +107,8 @@ def correlated_features(fast: bool, out: str = "") -> dict:
         cg_iters, tol, damping, per_state = 10, 1e-10, 1e-4, 4
         actions = jax.vmap(lambda k, ff: jax.random.categorical(k, _logits(w0, ff), shape=(per_state,)))(
             jax.random.split(jax.random.PRNGKey(7), f.shape[0]), f)
-        steps = jax.jit(_natural_steps, static_argnums=(3, 4, 5))(params, grads, actions, cg_iters, tol, damping)
+        # a fresh closure, so jit traces the library functions as they are now (not a cached trace)
+        steps = jax.jit(lambda *a: _natural_steps(*a, cg_iters, tol, damping))(params, grads, actions)
         exact, cg, emp = ({k: to_w[k](v) for k, v in steps[p].items()} for p in ("exact", "cg", "empirical"))
         F_w = np.asarray(jax.jit(_enumerated_fisher)(w0, f))                    # the reference metric, 2 × 2
     x_star = np.linalg.solve(F_w, np.asarray(grads["w"]))
