@@ -180,19 +180,21 @@ def cpi_bound(fast: bool, out: str = "") -> dict:
     """§11.11: every CPI step improves J by at least the Kakade–Langford bound; with noisy Q̂,
     approximate policy iteration (α = 0) lowers J on some steps and conservative steps do not."""
     seeds, iters = (4, 30) if fast else (20, 100)
+    noise, alpha, S, A, gamma = 0.3, 0.9, 10, 4, 0.9
     with jax.enable_x64(True):
         keys = jax.random.split(jax.random.PRNGKey(0), seeds)
-        mdps = jax.jit(jax.vmap(lambda k: exact.random_mdp(k, 10, 4, dtype=jnp.float64)))(keys)
-        pi0 = jnp.full((10, 4), 0.25, jnp.float64)
-        run = jax.jit(jax.vmap(jax.vmap(lambda k, m, a: cpi.run_cpi(k, m, pi0, a, 0.9, iters, cpi.noisy_q(0.3)),
+        mdps = jax.jit(jax.vmap(lambda k: exact.random_mdp(k, S, A, dtype=jnp.float64)))(keys)
+        pi0 = jnp.full((S, A), 1.0 / A, jnp.float64)
+        run = jax.jit(jax.vmap(jax.vmap(lambda k, m, a: cpi.run_cpi(k, m, pi0, a, gamma, iters, cpi.noisy_q(noise)),
                                         (0, 0, None)), (None, None, 0)))
-        res = run(jax.random.split(jax.random.PRNGKey(1), seeds), mdps, jnp.array([0.0, 0.9]))
+        res = run(jax.random.split(jax.random.PRNGKey(1), seeds), mdps, jnp.array([0.0, alpha]))
         dJ = np.diff(np.asarray(res.J), axis=-1)
         bound_ok = np.mean(dJ >= np.asarray(res.bound) - 1e-9, axis=(1, 2))
         down = np.mean(dJ < -1e-12, axis=(1, 2))
     return dict(reference="Kakade & Langford (2002), Thm 4.1: ΔJ ≥ the bound on every step",
-                measured=f"{seeds} MDPs × {iters} steps, Q̂ = Q + 0.3·N(0, 1): steps meeting the bound: API "
-                         f"{bound_ok[0]:.2f}, CPI (α = 0.9) {bound_ok[1]:.2f}; steps lowering J: API {down[0]:.2f}, "
+                measured=f"{seeds} MDPs ({S} states, {A} actions, γ = {gamma:g}) × {iters} steps, "
+                         f"Q̂ = Q + {noise:g}·N(0, 1): steps meeting the bound: API {bound_ok[0]:.2f}, "
+                         f"CPI (α = {alpha:g}) {bound_ok[1]:.2f}; steps lowering J: API {down[0]:.2f}, "
                          f"CPI {down[1]:.2f}",
                 verdict=_verdict(bound_ok.min() == 1.0 and down[1] < down[0]))
 
