@@ -31,7 +31,8 @@ The methods differ only in the optimiser (``METHODS``):
 
 Initial θ0: −10 on the scaled max height and holes (= −1 per row of height and per hole in raw
 units), zero elsewhere, so that early games last; vanilla step α = 30 (not tuned: its first steps
-move θ by ≈ 0.4, the natural steps by ≈ 2–4).
+move θ by ≈ 0.4, the natural steps by ≈ 2–4). ``compare`` runs several seeds at once (vmapped) and
+sweeps the vanilla step size on them, so the comparison can be between two tuned methods.
 
 Evaluation: mean lines per game of the greedy policy (``policy.mode``) over ``--eval-games`` fresh
 games, each capped at ``--max-pieces``; printed as a table and plotted against updates.

@@ -230,10 +230,14 @@ def cg_in_training(fast: bool, out: str = "") -> dict:
                      "vanilla step, which the duplicated feature distorts.")
 
 
+_LEVEL = 0.95
+
+
 def _interval(x) -> tuple:
-    """Mean and the half-width of its 95 % Student-t interval over the runs ``x`` (n − 1 degrees of freedom)."""
+    """Mean and the half-width of its ``_LEVEL`` Student-t interval over the runs ``x`` (n − 1 degrees of
+    freedom: the runs are independent seeds, their spread estimated from themselves)."""
     x = np.asarray(x, np.float64)
-    return float(x.mean()), float(stats.t.ppf(0.975, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+    return float(x.mean()), float(stats.t.ppf(0.5 + _LEVEL / 2, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
 
 
 def _tetris_figure(r: dict, path: str) -> None:
@@ -260,7 +264,7 @@ def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
     vanilla at its untuned α = 30; holds when the natural gradient's final score is more than twice
     the vanilla one's on every seed. Full: 10×20 uncapped, 5 seeds, vanilla swept over α ∈ {10, 30,
     100} and the α with the best training score kept (the evaluation games do not choose it); holds
-    when the natural mean is at least five times the tuned vanilla one, the two 95 % Student-t
+    when the natural mean is at least five times the tuned vanilla one, the two 95 % (``_LEVEL``) Student-t
     intervals over seeds do not overlap, and the natural interval reaches within a factor of two of
     Kakade's ≈ 6,800."""
     if fast:
@@ -297,8 +301,8 @@ def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
     ok = finite and nm >= 5 * vm and nm - nh > vm + vh and reaches
     return dict(reference="Kakade (2001): ≈ 6,800 lines/game on 10×20 with the natural gradient",
                 measured=f"{board} uncapped, {nat['updates'][-1]} updates, {seeds_text}, final θ over "
-                         f"{a['final_eval_games']} fresh games "
-                         f"per seed, mean ± 95 % t-interval over seeds: natural {nm:,.0f} ± {nh:,.0f} (per seed "
+                         f"{a['final_eval_games']} fresh games per seed, mean ± {_LEVEL:.0%} t-interval over "
+                         f"seeds: natural {nm:,.0f} ± {nh:,.0f} (per seed "
                          + ", ".join(f"{x:,.0f}" for x in nat["final"]) + f"); vanilla tuned (α = {best:g}) "
                          f"{vm:,.0f} ± {vh:,.0f}; the sweep: {sweep}",
                 verdict=_verdict(ok), figure=figure,
