@@ -247,6 +247,7 @@ def _tetris_figure(r: dict, path: str) -> None:
     curves = [("natural", r["natural"])] + [(f"vanilla α = {lr:g}", v) for lr, v in r["vanilla"].items()]
     for label, run in curves:
         ax.plot(run["updates"], run["lines"].mean(axis=1), "o-", ms=3, label=f"{label} (mean of {len(r['seeds'])})")
+    ax.set_title(f"Tetris {r['args']['width']}×{r['args']['height']}, Gibbs policy, Bertsekas features", fontsize=10)
     ax.set_xlabel("update")
     ax.set_ylabel("greedy lines/game")
     ax.set_yscale("symlog")
