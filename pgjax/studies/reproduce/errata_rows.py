@@ -18,6 +18,9 @@ EXACT, PRINTED = 1e-10, 1e-6
 """Tolerances (relative, float64): the corrected statement must hold to rounding (``EXACT``); the
 printed one "holds" when it is within ``PRINTED``, loose enough that rounding cannot fake an erratum."""
 
+QUOTED = ("0.88",)
+"""Numbers the rows' text quotes rather than computes: the lecture's π(a₀|s) ≈ 0.88 (§11.8's example)."""
+
 
 def _rel(a, b) -> float:
     return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(np.asarray(b)))

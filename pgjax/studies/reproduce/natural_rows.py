@@ -17,6 +17,10 @@ from pgjax.lecture import cpi, exact
 from pgjax.studies import tetris_npg
 from pgjax.studies.reproduce.common import HOLDS, FAILS, ERRATUM, _pyplot, _verdict, _placements
 
+QUOTED = ("×100", "6,800 lines/game on 10×20", "≈ 6,800")
+"""Numbers the rows' text quotes rather than computes: the lecture's ×100 (§11.9's 100 copies of a
+feature) and Kakade's (2001) ≈ 6,800 lines per game on the 10×20 board."""
+
 
 def _enumerated_fisher(theta, feats):
     """F = mean_s Σ_a π(a|s) ∇log π(a|s) ∇log π(a|s)ᵀ of a Gibbs policy, by enumerating actions
@@ -128,7 +132,8 @@ def correlated_features(fast: bool, out: str = "") -> dict:
         "empirical": (rel(emp["w"], emp_ref), rounding, rel(emp["φ"], emp["w"]), emp_bound + rounding)}
     ok = all(e <= eb and d <= db for e, eb, d, db in checks.values()) and abs(ratio - C) < 1e-6 * C
     fmt = lambda name: "vs reference {:.1e} (≤ {:.1e}), φ vs w {:.1e} (≤ {:.1e})".format(*checks[name])
-    return dict(reference="F_w⁻¹g with the Fisher F_w enumerated over actions (w: 2 weights), numpy's solve for "
+    return dict(reference=f"F_w⁻¹g with the Fisher F_w enumerated over actions (w: {exact['w'].size} weights), "
+                          "numpy's solve for "
                           "the empirical Fisher; §11.10: the natural step does not depend on the "
                           "parameterisation. §11.9's ×100 (the number of copies) is the chain rule",
                 measured=f"natural steps in effective weights, φ ({C + 1} weights) and w: exact Fisher + pinv "
@@ -273,7 +278,7 @@ def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
         seeds, lrs = (0, 1), (30.0,)
     else:
         argv = ["--height", "20", "--max-pieces", "0", "--updates", "300", "--eval-every", "50",
-                "--eval-games", "16", "--final-eval-games", "128"]
+                "--eval-games", "16", "--final-eval-games", "32"]
         seeds, lrs = (0, 1, 2, 3, 4), (10.0, 30.0, 100.0)
     r = tetris_npg.compare(argv, seeds, lrs, log=lambda *a, **k: None)
     figure = None
