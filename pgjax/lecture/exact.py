@@ -47,6 +47,32 @@ def random_mdp(key, num_states: int = 4, num_actions: int = 3, num_features: int
     return TabularMDP(P, r, p0, features)
 
 
+def absorbing_mdp(key, num_states: int = 5, num_actions: int = 3, max_termination: float = 0.6,
+                  dtype=jnp.float32) -> TabularMDP:
+    """A random MDP whose last state is terminal: absorbing under every action, zero reward and never
+    a start state. From every other (s, a) it is entered with probability q(s, a) ~ U(0,
+    ``max_termination``), the rest of P(·|s, a) a Dirichlet over the other states. Features are
+    one-hot over the non-terminal (s, a) and zero at the terminal state, whose actions change nothing.
+    ``finite_horizon_*`` then give the episodic objective: the return until termination or the horizon."""
+    kP, kq, kr, k0 = jax.random.split(key, 4)
+    S, A = num_states - 1, num_actions
+    q = jax.random.uniform(kq, (S, A), dtype, 0.0, max_termination)
+    P = jnp.zeros((num_states, A, num_states), dtype)
+    P = P.at[:S, :, :S].set((1 - q)[..., None] * jax.random.dirichlet(kP, jnp.ones(S), (S, A)).astype(dtype))
+    P = P.at[:S, :, S].set(q).at[S, :, S].set(1.0)
+    r = jnp.zeros((num_states, A), dtype).at[:S].set(jax.random.uniform(kr, (S, A), dtype))
+    p0 = jnp.zeros(num_states, dtype).at[:S].set(jax.random.dirichlet(k0, jnp.ones(S)).astype(dtype))
+    features = jnp.zeros((num_states, A, S * A), dtype).at[:S].set(jnp.eye(S * A, dtype=dtype).reshape(S, A, -1))
+    return TabularMDP(P, r, p0, features)
+
+
+def terminal_states(mdp: TabularMDP) -> jax.Array:
+    """``[S]`` bool: the absorbing zero-reward states (every action stays, no reward), where an episode ends."""
+    S = mdp.r.shape[0]
+    stays = mdp.P[jnp.arange(S), :, jnp.arange(S)]   # [S, A]: P(s | s, a)
+    return jnp.all(stays == 1, axis=1) & jnp.all(mdp.r == 0, axis=1)
+
+
 def check_policy_table(fn: str, mdp: TabularMDP, pi, name: str = "pi") -> None:
     """Raise ``ValueError`` worded ``"{fn}: {name} must …"`` unless ``pi`` is an ``[S, A]`` table of
     ``mdp``'s shape (a shape check: at trace time)."""

@@ -76,3 +76,76 @@ def _placements(n: int = 256, A: int = 10):
                    jax.random.randint(jax.random.fold_in(key, 1), (n, A), 0, 20).astype(jnp.float64)], -1)
     return f, -f[..., 0] - 0.5 * f[..., 1], 100
 
+
+
+def _absorbing_problem(T: int = 10):
+    """The `unbiased` row's problem: ``exact.absorbing_mdp`` (one terminal state, episodes of a few
+    steps), Gibbs weights θ and the sequence length T, so that several episodes end inside a sequence."""
+    mdp = exact.absorbing_mdp(jax.random.PRNGKey(0))
+    theta = 0.5 * jax.random.normal(jax.random.PRNGKey(3), (mdp.features.shape[-1],))
+    return mdp, theta, T
+
+
+def _draw(p, u):
+    """The index i with cumsum(p)[i−1] ≤ u < cumsum(p)[i] (inverse CDF): a draw from ``p`` given u ~ U(0, 1)."""
+    return jnp.minimum(jnp.sum(jnp.cumsum(p) <= u), p.shape[0] - 1)
+
+
+def _reset_sequences(mdp, theta, T: int, n: int, key):
+    """n sequences of T steps of the Gibbs policy θ on ``mdp`` with auto-reset (as pgjax's rollouts):
+    the step that enters a terminal state keeps its reward and has ``done = 1``, and the next step
+    starts a fresh episode from p0. ``(s, a, r, done)`` ``[n, T]`` each, drawn by inverse CDF from
+    the exact tables (uniforms drawn outside the scan: it compiles several times faster on CPU)."""
+    pi, term = exact.policy_table(mdp, theta), exact.terminal_states(mdp)
+
+    def one(u):
+        def step(s, uu):
+            a = _draw(pi[s], uu[0])
+            s2 = _draw(mdp.P[s, a], uu[1])
+            done = term[s2]
+            return jnp.where(done, _draw(mdp.p0, uu[2]), s2), (s, a, mdp.r[s, a], done.astype(mdp.r.dtype))
+        return jax.lax.scan(step, _draw(mdp.p0, u[0, 2]), u[1:])[1]
+    return jax.vmap(one)(jax.random.uniform(key, (n, T + 1, 3), mdp.r.dtype))
+
+
+def _episode_starts(mdp, theta, T: int):
+    """``[T]``: the exact probability that an episode starts at step t of an auto-reset sequence
+    (1 at t = 0), from the chain that sends the mass entering a terminal state back to p0."""
+    pi = exact.policy_table(mdp, theta)
+    P_pi = jnp.einsum("sa,sax->sx", pi, mdp.P)
+    term = exact.terminal_states(mdp)
+
+    def step(d, _):
+        nxt = d @ P_pi
+        ended = jnp.sum(jnp.where(term, nxt, 0.0))
+        return jnp.where(term, 0.0, nxt) + ended * mdp.p0, ended
+    _, ended = jax.lax.scan(step, mdp.p0, None, length=T - 1)
+    return jnp.concatenate([jnp.ones(1, ended.dtype), ended])
+
+
+def _episodic_gradient(mdp, theta, T: int):
+    """What an estimator that restarts at episode ends (``done``) estimates on a T-step auto-reset
+    sequence: Σ_t Pr(an episode starts at t) ∇J_{T−t}, J_n the exact n-step return of the absorbing
+    MDP from p0 (``exact.finite_horizon_gradient``). Given its start (a stopping time) each episode's
+    part of the estimate is that of a fresh episode of at most T − t steps, by the strong Markov property."""
+    starts = jax.lax.stop_gradient(_episode_starts(mdp, theta, T))
+    # p0ᵀV_t is J_{T−t} (V_t of finite_horizon_values has T − t steps to go): one gradient for all t
+    return jax.grad(lambda th: starts @ (exact.finite_horizon_values(mdp, th, T)[1] @ mdp.p0))(theta)
+
+
+def _sequence_gradient(mdp, theta, T: int):
+    """∇ of E Σ_{t<T} r_t over the whole auto-reset sequence (episode ends ignored): what an estimator
+    that did not restart at ``done`` would estimate; it differs from ``_episodic_gradient`` because
+    when an episode ends moves the later episodes' starts."""
+    term = exact.terminal_states(mdp)
+
+    def J(th):
+        pi = exact.policy_table(mdp, th)
+        P_pi = jnp.einsum("sa,sax->sx", pi, mdp.P)
+        r_pi = jnp.sum(pi * mdp.r, axis=1)
+
+        def step(d, _):
+            nxt = d @ P_pi
+            return jnp.where(term, 0.0, nxt) + jnp.sum(jnp.where(term, nxt, 0.0)) * mdp.p0, d @ r_pi
+        return jnp.sum(jax.lax.scan(step, mdp.p0, None, length=T)[1])
+    return jax.grad(J)(theta)

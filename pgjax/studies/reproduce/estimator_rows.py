@@ -12,20 +12,91 @@ from pgjax.core import estimators as est
 from pgjax.envs import bandit_exact_gradient, make
 from pgjax.lecture import exact
 from pgjax.studies import diagnostics
-from pgjax.studies.reproduce.common import FAILS, ERRATUM, _verdict, _rows, MC, _tabular_episode, _tabular_problem
+from pgjax.core.policies import gibbs
+from pgjax.studies.reproduce.common import (FAILS, ERRATUM, _absorbing_problem, _episode_starts,
+    _episodic_gradient, _reset_sequences, _rows, _sequence_gradient, _tabular_episode, _tabular_problem, _verdict)
+
+
+def _fitted_baseline(mdp, theta, T: int, M: int, key):
+    """V̂ ``[T, S]``: the least-squares fit of the reward-to-go (restarted at episode ends) on one-hot
+    (t, s) features, i.e. its mean over the visits of s at step t in M auto-reset sequences drawn
+    with ``key`` (0 where never visited); numpy, so the fit does not use the estimators it serves."""
+    s, _, r, done = jax.jit(_reset_sequences, static_argnums=(2, 3))(mdp, theta, T, M, key)
+    s, r, keep = np.asarray(s), np.asarray(r, np.float64), 1.0 - np.asarray(done, np.float64)
+    g = np.zeros_like(r)
+    for t in range(T - 1, -1, -1):
+        g[:, t] = r[:, t] + (keep[:, t] * g[:, t + 1] if t + 1 < T else 0.0)
+    S = mdp.p0.shape[0]
+    total, count = np.zeros((T, S)), np.zeros((T, S))
+    np.add.at(total, (np.broadcast_to(np.arange(T), s.shape), s), g)
+    np.add.at(count, (np.broadcast_to(np.arange(T), s.shape), s), 1.0)
+    return np.where(count > 0, total / np.maximum(count, 1.0), 0.0), count
+
+
+UNBIASED = ("reinforce", "reward_to_go", "baseline", "time_baseline", "eligibility")
+
+
+def _monte_carlo_estimates(mdp, theta, T: int, N: int, M: int, key, v_hat) -> dict:
+    """``{name: [M, P]}``: each of ``UNBIASED`` from its own M batches of N auto-reset sequences
+    (independent keys), ĝ = −(1/N) Σ_i ∇ loss_i with pgjax's losses (``pgjax.core.estimators``);
+    ``baseline`` subtracts ``v_hat[t, s_t]``, ``time_baseline`` the leave-one-out batch mean of the
+    reward-to-go at step t, ``eligibility`` is T × Alg. 21's Δ."""
+    t = jnp.arange(T)
+    v_hat = jnp.asarray(v_hat, mdp.r.dtype)
+    rtg = jax.vmap(lambda r_, d_: est.reward_to_go(r_, 1.0 - d_))
+    loss = {"reinforce": lambda lp, r, d, s, g: est.reinforce_loss(lp, r, d),
+            "reward_to_go": lambda lp, r, d, s, g: est.reward_to_go_loss(lp, r, d),
+            "baseline": lambda lp, r, d, s, g: est.baseline_loss(lp, r, d, v_hat[t, s]),
+            "time_baseline": lambda lp, r, d, s, g: est.baseline_loss(lp, r, d, g),
+            "eligibility": lambda lp, r, d, s, g: T * est.eligibility_trace_loss(lp, r, d, 1.0)}
+
+    def batch(name, s, a, r, done):
+        b = est.batch_mean_baseline(rtg(r, done)) if name == "time_baseline" else jnp.zeros_like(r)
+        lps = lambda th: jax.vmap(jax.vmap(lambda s_, a_: gibbs.log_prob(th, mdp.features[s_], a_)))(s, a)
+        return -jax.grad(lambda th: jnp.mean(jax.vmap(loss[name])(lps(th), r, done, s, b)))(theta)
+
+    @jax.jit
+    def all_estimates(key):
+        out = {}
+        for i, m in enumerate(UNBIASED):
+            seqs = [x.reshape(M, N, T) for x in _reset_sequences(mdp, theta, T, M * N, jax.random.fold_in(key, i))]
+            out[m] = jax.vmap(lambda *xs, m=m: batch(m, *xs))(*seqs)
+        return out
+    return {m: np.asarray(x, np.float64) for m, x in all_estimates(key).items()}
 
 
 def unbiased_estimators(fast: bool, out: str = "") -> dict:
-    """REINFORCE, reward-to-go, a learned-V baseline, the time baseline and Alg. 21 (×T) are
-    unbiased for ∇J of the finite-horizon tabular MDP (γ = 1)."""
-    M = 400 if fast else 2000
-    rows = _rows("tabular", MC, (4,), M)
-    z = {m: rows[m, 4]["bias_max_z"] for m in MC}
-    bound = rows[MC[0], 4]["z_bound"]
-    return dict(reference=f"exact ∇J (pgjax.lecture.exact, finite horizon T = 10); "
-                          f"Bonferroni bound |z| < {bound:.2f} (α = 0.01)",
-                measured="max |z| at N = 4, " + f"M = {M}: " + ", ".join(f"{m} {v:.2f}" for m, v in z.items()),
-                verdict=_verdict(all(rows[m, 4]["unbiased"] for m in MC)))
+    """REINFORCE, reward-to-go, a fitted-V baseline, the time baseline and Alg. 21 (×T) are unbiased
+    for the policy gradient on sequences where episodes end (γ = 1): each estimator from its own
+    sequences, against the exact gradient of the absorbing MDP (``_episodic_gradient``)."""
+    mdp, theta, T = _absorbing_problem()
+    N, M = 4, (400 if fast else 2000)
+    key = jax.random.PRNGKey(1)
+    v_hat, count = _fitted_baseline(mdp, theta, T, N * M, jax.random.fold_in(key, 100))
+
+    @jax.jit
+    def exact_parts(th):   # one compilation for the exact side
+        return (_episodic_gradient(mdp, th, T), _sequence_gradient(mdp, th, T), _episode_starts(mdp, th, T),
+                exact.finite_horizon_values(mdp, th, T)[1])
+    g, g_seq, starts, v_exact = exact_parts(theta)
+    gap = float(jnp.linalg.norm(g_seq - g) / jnp.linalg.norm(g))
+    ends = float(jnp.sum(starts[1:]))
+    ests = _monte_carlo_estimates(mdp, theta, T, N, M, key, v_hat)
+    alpha = 0.01 / len(UNBIASED)   # Bonferroni over every component of the five, tested together
+    rows = {m: diagnostics.summarise(ests[m], g, alpha) for m in UNBIASED}
+    return dict(reference=f"exact ∇ of each episode's return (pgjax.lecture.exact: absorbing terminal state, "
+                          f"sequences of T = {T} with auto-reset, weighted by the exact episode-start "
+                          f"probabilities); Bonferroni over the five, |t| < {rows[UNBIASED[0]]['z_bound']:.2f} "
+                          "(α = 0.01)",
+                measured=f"N = {N}, M = {M} batches per estimator, {ends:.2f} episode ends per sequence "
+                         f"(exact): max |t| " + ", ".join(f"{m} {r['bias_max_z']:.2f}" for m, r in rows.items())
+                         + f"; tr Cov reward-to-go {rows['reward_to_go']['var_trace']:.3g}, fitted baseline "
+                         f"{rows['baseline']['var_trace']:.3g}",
+                verdict=_verdict(all(r["unbiased"] for r in rows.values())),
+                note=f"The baseline V̂(t, s) is the mean reward-to-go at (t, s) over {N * M} separate sequences "
+                     f"(max |V̂ − V_t| {np.max(np.abs(v_hat - np.asarray(v_exact))[count > 0]):.3f} against the exact V_t "
+                     f"where visited). Ignoring episode ends would estimate the gradient of the whole "
+                     f"sequence's return, {gap:.2f} × ‖∇‖ away (exact): the check sees the done flags.")
 
 
 def variance_ordering(fast: bool, out: str = "") -> dict:
