@@ -17,7 +17,7 @@ def test_cheap_claims_write_a_report_row_each_with_its_command(tmp_path, capsys)
         assert f"`pgjax reproduce --only {n} --fast`" in row
         assert row.count(" | ") == 6                                        # seven cells
     verdicts = {n: r.split("**")[1] for n, r in zip(names, rows)}
-    assert verdicts == {"riccati": "holds", "ddp_linear": "holds", "alg21_scale": "erratum",
+    assert verdicts == {"riccati": "holds", "ddp_linear": "holds", "alg21_scale": "holds",
                         "worked_example": "holds", "ddp_pendulum": "holds"}, verdicts
     assert "![ddp_pendulum](ddp_pendulum.png)" in text and (tmp_path / "ddp_pendulum.png").stat().st_size > 5000
     assert "-20.78" in text and "Checked elsewhere" not in text            # every claim is a row now

@@ -13,7 +13,7 @@ from pgjax.envs import bandit_exact_gradient, make
 from pgjax.lecture import exact
 from pgjax.studies import diagnostics
 from pgjax.core.policies import gibbs
-from pgjax.studies.reproduce.common import (FAILS, ERRATUM, _absorbing_problem, _episode_starts,
+from pgjax.studies.reproduce.common import (_absorbing_problem, _episode_starts,
     _episodic_gradient, _reset_sequences, _rows, _sequence_gradient, _tabular_episode, _tabular_problem, _verdict)
 
 
@@ -81,6 +81,7 @@ def unbiased_estimators(fast: bool, out: str = "") -> dict:
     g, g_seq, starts, v_exact = exact_parts(theta)
     gap = float(jnp.linalg.norm(g_seq - g) / jnp.linalg.norm(g))
     ends = float(jnp.sum(starts[1:]))
+    v_err = float(np.max(np.abs(v_hat - np.asarray(v_exact))[count > 0]))
     ests = _monte_carlo_estimates(mdp, theta, T, N, M, key, v_hat)
     alpha = 0.01 / len(UNBIASED)   # Bonferroni over every component of the five, tested together
     rows = {m: diagnostics.summarise(ests[m], g, alpha) for m in UNBIASED}
@@ -94,7 +95,7 @@ def unbiased_estimators(fast: bool, out: str = "") -> dict:
                          f"{rows['baseline']['var_trace']:.3g}",
                 verdict=_verdict(all(r["unbiased"] for r in rows.values())),
                 note=f"The baseline V̂(t, s) is the mean reward-to-go at (t, s) over {N * M} separate sequences "
-                     f"(max |V̂ − V_t| {np.max(np.abs(v_hat - np.asarray(v_exact))[count > 0]):.3f} against the exact V_t "
+                     f"(max |V̂ − V_t| {v_err:.3f} against the exact V_t "
                      f"where visited). Ignoring episode ends would estimate the gradient of the whole "
                      f"sequence's return, {gap:.2f} × ‖∇‖ away (exact): the check sees the done flags.")
 
@@ -124,7 +125,8 @@ def worked_example(fast: bool, out: str = "") -> dict:
 
 
 def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
-    """With γ < 1 the common Σ_t ∇log π_t G_t is biased for ∇J_γ; weighting by γᵗ removes it."""
+    """With γ < 1 the common Σ_t ∇log π_t G_t is biased for ∇J_γ, J_γ = E Σ_t γᵗ r_t; weighting step t
+    by γᵗ removes the bias (what is measured: both biases against the exact ∇J_γ)."""
     M = 600 if fast else 3000
     listed = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], (2, 8, 32), M, gamma=0.5)
     rows = {(diagnostics.label(r), r["N"]): r for r in listed}
@@ -133,14 +135,20 @@ def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
     if out:
         figure = "gamma_t_bias.png"
         diagnostics.plot(listed, os.path.join(out, figure), f"tabular, γ = 0.5, {M} estimates per N")
-    return dict(reference="Nota & Thomas (2020): the common estimator is not the gradient of any objective",
-                measured=f"γ = 0.5, N = 8, M = {M}: common max |z| {c['bias_max_z']:.1f}, relative bias "
-                         f"{c['bias_rel']:.2f}; γᵗ-weighted max |z| {w['bias_max_z']:.2f} (bound {w['z_bound']:.2f})",
-                verdict=_verdict(not c["unbiased"] and w["unbiased"]), figure=figure)
+    return dict(reference="exact ∇J_γ of J_γ = E Σ_t γᵗ r_t (pgjax.lecture.exact); the γᵗ weight of Thomas's "
+                          "and of Sutton & Barto's episodic REINFORCE",
+                measured=f"γ = 0.5, N = 8, M = {M}: common max |t| {c['bias_max_z']:.1f}, relative bias "
+                         f"{c['bias_rel']:.2f}; γᵗ-weighted max |t| {w['bias_max_z']:.2f} (bound {w['z_bound']:.2f})",
+                verdict=_verdict(not c["unbiased"] and w["unbiased"]), figure=figure,
+                note="The row measures the bias of the common estimator for ∇J_γ and its absence with γᵗ. "
+                     "Nota & Thomas show further that the common update is the gradient of no objective at "
+                     "all; that is not measured here.")
 
 
 def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
-    """Alg. 21 as printed: its Δ estimates ∇J / T, not ∇J."""
+    """Alg. 21's running average Δ estimates ∇J/T, the gradient of the average reward per step
+    (GPOMDP): holds when the Student-t check of E[Δ] = ∇J/T passes and the one of E[Δ] = ∇J rejects
+    (else the sample could not tell the two apart)."""
     T, M = 10, (2000 if fast else 20000)
     mdp = exact.random_mdp(jax.random.PRNGKey(0))
     theta = jnp.zeros(mdp.features.shape[-1])
@@ -150,14 +158,19 @@ def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
         return -jax.grad(lambda th: est.eligibility_trace_loss(lp(th), r, jnp.zeros(T), 1.0))(theta)
     d = np.asarray(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(1), M)), np.float64)
     g = np.asarray(exact.finite_horizon_gradient(mdp, theta, T), np.float64)
+    avg, full = diagnostics.summarise(d, g / T), diagnostics.summarise(d, g)
     proj = d @ g / (g @ g)       # each Δ projected on ∇J: mean 1/T if E[Δ] = ∇J/T
     ratio, se = float(proj.mean()), float(proj.std(ddof=1) / math.sqrt(M))
-    return dict(reference="exact ∇J of the tabular MDP (T = 10); the lecture reads Δ as ∇J",
-                measured=f"E[Δ]·∇J/‖∇J‖² = {ratio:.4f} ± {se:.4f} (1/T = {1 / T:.4f}; 1 if Δ estimated ∇J), M = {M}",
-                verdict=ERRATUM if abs(ratio - 1 / T) < 3 * se and abs(ratio - 1) > 10 * se else FAILS,
-                note="Alg. 21's update Δ ← Δ + (r_t·e − Δ)/(t + 1) keeps the running mean (1/T) Σ_t r_t e_t, "
-                     "so E[Δ] = ∇J/T; Σ_t r_t e_t (T·Δ) is the unbiased estimate. pgjax's `eligibility` "
-                     "objective multiplies Δ by T (the `unbiased` row).")
+    return dict(reference=f"exact ∇J of the tabular MDP (T = {T}), ∇J/T the average-reward gradient; "
+                          f"Bonferroni bound |t| < {avg['z_bound']:.2f} (α = 0.01)",
+                measured=f"M = {M} episodes: max |t| of E[Δ] − ∇J/T {avg['bias_max_z']:.2f}, of E[Δ] − ∇J "
+                         f"{full['bias_max_z']:.1f}",
+                verdict=_verdict(avg["unbiased"] and not full["unbiased"]),
+                note=f"Alg. 21 is GPOMDP (Baxter & Bartlett): Δ ← Δ + (r_t·e − Δ)/(t + 1) keeps the running mean "
+                     f"(1/T) Σ_t r_t e_t, whose expectation is ∇(J/T), the gradient of the average reward that "
+                     f"§11.8 speaks of. Measured E[Δ]·∇J/‖∇J‖² = {ratio:.4f} ± {se:.4f} against 1/T = {1 / T:.4f}. "
+                     "pgjax's `eligibility` objective multiplies Δ by T, a step-size convention that makes it "
+                     "estimate ∇J (the `unbiased` row).")
 
 
 def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
