@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pgjax.core import estimators as est
-from pgjax.envs import bandit_exact_gradient, make
+from pgjax import envs
 from pgjax.lecture import exact
 from pgjax.studies import diagnostics
 from pgjax.core.policies import gibbs
@@ -115,12 +115,13 @@ def variance_ordering(fast: bool, out: str = "") -> dict:
 
 def worked_example(fast: bool, out: str = "") -> dict:
     """§11.8's two-action example: at θ = 1 the gradient is ≈ −20.79."""
-    M = 2000 if fast else 20000
+    M = 20000 if fast else 200000   # one-step episodes are cheap: enough to see a 10 % bias
     r = _rows("two_action", ("reinforce",), (1,), M, policy_params=jnp.ones(1))["reinforce", 1]
-    g = float(bandit_exact_gradient(make("two_action", episode_length=1).unwrapped, jnp.ones(1), 1, 1.0)[0])
+    g = float(envs.bandit_exact_gradient(envs.make("two_action", episode_length=1).unwrapped, jnp.ones(1), 1, 1.0)[0])
     return dict(reference="the lecture's −20.79",
-                measured=f"exact {g:.4f}; REINFORCE from {M} one-step episodes: bias |z| {r['bias_max_z']:.2f}, "
-                         f"relative bias {r['bias_rel']:.3f} ± {math.sqrt(r['var_trace'] / M) / abs(g):.3f}",
+                measured=f"exact {g:.4f}; REINFORCE from {M} one-step episodes: bias |t| {r['bias_max_z']:.2f} "
+                         f"(bound {r['z_bound']:.2f}), relative bias {r['bias_rel']:.3f} ± "
+                         f"{math.sqrt(r['var_trace'] / M) / abs(g):.3f}",
                 verdict=_verdict(abs(g + 20.79) < 0.01 and r["unbiased"]))
 
 
@@ -128,7 +129,8 @@ def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
     """With γ < 1 the common Σ_t ∇log π_t G_t is biased for ∇J_γ, J_γ = E Σ_t γᵗ r_t; weighting step t
     by γᵗ removes the bias (what is measured: both biases against the exact ∇J_γ)."""
     M = 600 if fast else 3000
-    listed = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], (2, 8, 32), M, gamma=0.5)
+    ns = (8,) if fast else (2, 8, 32)   # the verdict reads N = 8; the others draw the figure's trend
+    listed = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], ns, M, gamma=0.5)
     rows = {(diagnostics.label(r), r["N"]): r for r in listed}
     c, w = rows["reward_to_go", 8], rows["reward_to_go (γᵗ)", 8]
     figure = None
@@ -149,7 +151,7 @@ def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
     """Alg. 21's running average Δ estimates ∇J/T, the gradient of the average reward per step
     (GPOMDP): holds when the Student-t check of E[Δ] = ∇J/T passes and the one of E[Δ] = ∇J rejects
     (else the sample could not tell the two apart)."""
-    T, M = 10, (2000 if fast else 20000)
+    T, M = 10, (5000 if fast else 50000)
     mdp = exact.random_mdp(jax.random.PRNGKey(0))
     theta = jnp.zeros(mdp.features.shape[-1])
 
@@ -159,16 +161,20 @@ def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
     d = np.asarray(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(1), M)), np.float64)
     g = np.asarray(exact.finite_horizon_gradient(mdp, theta, T), np.float64)
     avg, full = diagnostics.summarise(d, g / T), diagnostics.summarise(d, g)
-    proj = d @ g / (g @ g)       # each Δ projected on ∇J: mean 1/T if E[Δ] = ∇J/T
+    proj = d @ g / (g @ g)       # each Δ projected on ∇J: mean 1/T if E[Δ] = ∇J/T, 1 if E[Δ] = ∇J
     ratio, se = float(proj.mean()), float(proj.std(ddof=1) / math.sqrt(M))
+    q = diagnostics.z_bound(1, M)   # two-sided t quantile at α = 0.01 for the scale
+    scale_ok = abs(ratio - 1 / T) < q * se and abs(ratio - 1) > q * se
     return dict(reference=f"exact ∇J of the tabular MDP (T = {T}), ∇J/T the average-reward gradient; "
-                          f"Bonferroni bound |t| < {avg['z_bound']:.2f} (α = 0.01)",
+                          f"Bonferroni bound |t| < {avg['z_bound']:.2f} over components, |t| < {q:.2f} for the "
+                          "scale (α = 0.01 each)",
                 measured=f"M = {M} episodes: max |t| of E[Δ] − ∇J/T {avg['bias_max_z']:.2f}, of E[Δ] − ∇J "
-                         f"{full['bias_max_z']:.1f}",
-                verdict=_verdict(avg["unbiased"] and not full["unbiased"]),
-                note=f"Alg. 21 is GPOMDP (Baxter & Bartlett): Δ ← Δ + (r_t·e − Δ)/(t + 1) keeps the running mean "
-                     f"(1/T) Σ_t r_t e_t, whose expectation is ∇(J/T), the gradient of the average reward that "
-                     f"§11.8 speaks of. Measured E[Δ]·∇J/‖∇J‖² = {ratio:.4f} ± {se:.4f} against 1/T = {1 / T:.4f}. "
+                         f"{full['bias_max_z']:.1f}; scale E[Δ]·∇J/‖∇J‖² = {ratio:.4f} ± {se:.4f} "
+                         f"(1/T = {1 / T:.4f})",
+                verdict=_verdict(avg["unbiased"] and not full["unbiased"] and scale_ok),
+                note="Alg. 21 is GPOMDP (Baxter & Bartlett): Δ ← Δ + (r_t·e − Δ)/(t + 1) keeps the running mean "
+                     "(1/T) Σ_t r_t e_t, whose expectation is ∇(J/T), the gradient of the average reward that "
+                     "§11.8 speaks of; the row measures E[Δ] against ∇J/T and ∇J, and its scale along ∇J. "
                      "pgjax's `eligibility` objective multiplies Δ by T, a step-size convention that makes it "
                      "estimate ∇J (the `unbiased` row).")
 
@@ -191,9 +197,9 @@ def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
     g_gae, g_q = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(4), M))
     g = exact.finite_horizon_gradient(mdp, theta, T)
     a, b = diagnostics.summarise(g_gae, g), diagnostics.summarise(g_q, g)
-    return dict(reference=f"exact ∇J (T = 10); Bonferroni bound |z| < {a['z_bound']:.2f}",
-                measured=f"M = {M} episodes: GAE(λ = 1, exact V_t) max |z| {a['bias_max_z']:.2f}, tr Cov "
-                         f"{a['var_trace']:.3g}; actor-critic (exact Q_t) max |z| {b['bias_max_z']:.2f}, "
+    return dict(reference=f"exact ∇J (T = {T}); Bonferroni bound |t| < {a['z_bound']:.2f} (α = 0.01)",
+                measured=f"M = {M} episodes: GAE(λ = 1, exact V_t) max |t| {a['bias_max_z']:.2f}, tr Cov "
+                         f"{a['var_trace']:.3g}; actor-critic (exact Q_t) max |t| {b['bias_max_z']:.2f}, "
                          f"tr Cov {b['var_trace']:.3g}",
                 verdict=_verdict(a["unbiased"] and b["unbiased"]))
 
