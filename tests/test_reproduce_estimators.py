@@ -73,31 +73,25 @@ def test_gamma_t_bias_holds_and_fails_when_the_gamma_t_weight_is_lost(monkeypatc
     assert reproduce.discounted_reward_to_go_bias(True)["verdict"] == reproduce.FAILS
 
 
-def test_alg21_scale_fails_when_delta_is_a_sum(monkeypatch):
+def test_alg21_scale_fails_when_delta_is_a_sum_or_the_exact_gradient_is_off(monkeypatch):
     """The real verdict (holds) is checked by test_reproduce's cheap-claims test. Δ planted as the
-    running sum (T × the mean: it would estimate ∇J, as the lecture reads it)."""
+    running sum (T × the mean: it would estimate ∇J, as the lecture reads it), and the exact ∇J
+    planted 1.5× too large (the scale along ∇J sees it; the components alone did not)."""
     elig = est.eligibility_trace_loss
     monkeypatch.setattr(est, "eligibility_trace_loss", lambda lp, *a: lp.shape[0] * elig(lp, *a))
     assert reproduce.eligibility_trace_scale(True)["verdict"] == reproduce.FAILS
-
-
-@pytest.mark.long   # one run of the row: about 10 s on 2 shared cores
-def test_alg21_scale_fails_when_the_exact_gradient_is_off(monkeypatch):
-    """The exact ∇J planted 1.5× too large: the scale along ∇J sees it (the components alone did not)."""
+    monkeypatch.setattr(est, "eligibility_trace_loss", elig)
     grad = exact.finite_horizon_gradient
     monkeypatch.setattr(exact, "finite_horizon_gradient", lambda *a: 1.5 * grad(*a))
     assert reproduce.eligibility_trace_scale(True)["verdict"] == reproduce.FAILS
 
 
-def test_exact_critics_fails_on_a_gae_that_loses_the_last_reward(monkeypatch):
+def test_exact_critics_holds_and_fails_on_a_gae_that_loses_the_last_reward_or_a_scaled_q(monkeypatch):
+    assert reproduce.exact_critics_unbiased(True)["verdict"] == reproduce.HOLDS
     gae = est.gae_advantages
     monkeypatch.setattr(est, "gae_advantages", lambda r, *a: gae(r.at[-1].set(0.0), *a))
     assert reproduce.exact_critics_unbiased(True)["verdict"] == reproduce.FAILS
-
-
-@pytest.mark.long   # two runs of the row: about 20 s on 2 shared cores
-def test_exact_critics_holds_and_fails_on_a_scaled_q(monkeypatch):
-    assert reproduce.exact_critics_unbiased(True)["verdict"] == reproduce.HOLDS
+    monkeypatch.setattr(est, "gae_advantages", gae)
     q_loss = est.q_actor_critic_loss
     monkeypatch.setattr(est, "q_actor_critic_loss", lambda lp, q, b=None: q_loss(lp, 1.2 * q, b))
     assert reproduce.exact_critics_unbiased(True)["verdict"] == reproduce.FAILS
