@@ -87,8 +87,9 @@ def _absorbing_problem(T: int = 10):
 
 
 def _draw(p, u):
-    """The index i with cumsum(p)[i−1] ≤ u < cumsum(p)[i] (inverse CDF): a draw from ``p`` given u ~ U(0, 1)."""
-    return jnp.minimum(jnp.sum(jnp.cumsum(p) <= u), p.shape[0] - 1)
+    """The index i with cumsum(p)[i−1] ≤ u·Σp < cumsum(p)[i] (inverse CDF): a draw from ``p`` given
+    u ~ U(0, 1); scaling u by Σp keeps a rounding error from landing on a trailing zero-probability entry."""
+    return jnp.sum(jnp.cumsum(p) <= u * jnp.sum(p))
 
 
 def _reset_sequences(mdp, theta, T: int, n: int, key):

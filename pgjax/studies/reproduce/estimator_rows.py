@@ -85,9 +85,9 @@ def unbiased_estimators(fast: bool, out: str = "") -> dict:
     ests = _monte_carlo_estimates(mdp, theta, T, N, M, key, v_hat)
     alpha = 0.01 / len(UNBIASED)   # Bonferroni over every component of the five, tested together
     rows = {m: diagnostics.summarise(ests[m], g, alpha) for m in UNBIASED}
-    return dict(reference=f"exact ∇ of each episode's return (pgjax.lecture.exact: absorbing terminal state, "
-                          f"sequences of T = {T} with auto-reset, weighted by the exact episode-start "
-                          f"probabilities); Bonferroni over the five, |t| < {rows[UNBIASED[0]]['z_bound']:.2f} "
+    return dict(reference=f"exact Σ_t Pr(an episode starts at t)·∇J_(T−t), the gradient each episode's share "
+                          f"targets (pgjax.lecture.exact: absorbing terminal state; sequences of T = {T} steps "
+                          f"with auto-reset); Bonferroni over the five, |t| < {rows[UNBIASED[0]]['z_bound']:.2f} "
                           "(α = 0.01)",
                 measured=f"N = {N}, M = {M} batches per estimator, {ends:.2f} episode ends per sequence "
                          f"(exact): max |t| " + ", ".join(f"{m} {r['bias_max_z']:.2f}" for m, r in rows.items())
