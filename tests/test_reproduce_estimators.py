@@ -29,6 +29,9 @@ def test_the_absorbing_mdp_ends_episodes_and_its_episode_starts_match_sampling()
     sampled = np.concatenate([[1.0], np.asarray(done)[:, :-1].mean(0)])
     se = np.sqrt(starts * (1 - starts) / n) + 1e-12
     assert starts[1:].sum() > 1.0 and np.all(np.abs(sampled - starts) < 4.5 * se), (sampled, starts)
+    v = exact.finite_horizon_values(mdp, theta, T)[1]       # the reference reads J_(T−t) as p0ᵀV_t
+    for t in (0, T // 2, T - 1):
+        assert abs(float(v[t] @ mdp.p0 - exact.finite_horizon_return(mdp, theta, T - t))) < 1e-5
 
 
 @pytest.mark.long   # four runs of the row: about 80 s on 2 shared cores (about 20 s each)

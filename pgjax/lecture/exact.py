@@ -11,6 +11,8 @@ Pure maths (no env, rollout or train imports): ``pgjax.lecture.cpi`` uses the po
   ∇J = (1−γ)⁻¹ Σ_s d_π(s) Σ_a π(a|s) ∇log π(a|s) Q(s,a), and the finite-horizon objective the
   sampled estimators target: d_{t+1}(s') = Σ_{s,a} d_t(s) π(a|s) P(s'|s,a), J(θ) = Σ_{t<T} γᵗ
   Σ_s d_t(s) Σ_a π(a|s) r(s,a) (§11.4), with ∇J by ``jax.grad`` of that exact computation.
+* Episodes that end: ``absorbing_mdp`` has a terminal state (absorbing, zero reward), found by
+  ``terminal_states``; on it the finite-horizon functions give the return until termination.
 
 Arrays: ``P [S, A, S]`` (rows sum to 1), ``r [S, A]``, ``p0 [S]``, ``features [S, A, d]``.
 """
