@@ -33,6 +33,8 @@ def _fitted_baseline(mdp, theta, T: int, M: int, key):
     return np.where(count > 0, total / np.maximum(count, 1.0), 0.0), count
 
 
+ALPHA = 0.01   # the family-wise level of every bias test in these rows
+
 UNBIASED = ("reinforce", "reward_to_go", "baseline", "time_baseline", "eligibility")
 
 
@@ -83,12 +85,12 @@ def unbiased_estimators(fast: bool, out: str = "") -> dict:
     ends = float(jnp.sum(starts[1:]))
     v_err = float(np.max(np.abs(v_hat - np.asarray(v_exact))[count > 0]))
     ests = _monte_carlo_estimates(mdp, theta, T, N, M, key, v_hat)
-    alpha = 0.01 / len(UNBIASED)   # Bonferroni over every component of the five, tested together
+    alpha = ALPHA / len(UNBIASED)   # Bonferroni over every component of the five, tested together
     rows = {m: diagnostics.summarise(ests[m], g, alpha) for m in UNBIASED}
     return dict(reference=f"exact Σ_t Pr(an episode starts at t)·∇J_(T−t), the gradient each episode's share "
                           f"targets (pgjax.lecture.exact: absorbing terminal state; sequences of T = {T} steps "
                           f"with auto-reset); Bonferroni over the five, |t| < {rows[UNBIASED[0]]['z_bound']:.2f} "
-                          "(α = 0.01)",
+                          f"(α = {ALPHA})",
                 measured=f"N = {N}, M = {M} batches per estimator, {ends:.2f} episode ends per sequence "
                          f"(exact): max |t| " + ", ".join(f"{m} {r['bias_max_z']:.2f}" for m, r in rows.items())
                          + f"; tr Cov reward-to-go {rows['reward_to_go']['var_trace']:.3g}, fitted baseline "
@@ -160,14 +162,14 @@ def eligibility_trace_scale(fast: bool, out: str = "") -> dict:
         return -jax.grad(lambda th: est.eligibility_trace_loss(lp(th), r, jnp.zeros(T), 1.0))(theta)
     d = np.asarray(jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(1), M)), np.float64)
     g = np.asarray(exact.finite_horizon_gradient(mdp, theta, T), np.float64)
-    avg, full = diagnostics.summarise(d, g / T), diagnostics.summarise(d, g)
+    avg, full = diagnostics.summarise(d, g / T, ALPHA), diagnostics.summarise(d, g, ALPHA)
     proj = d @ g / (g @ g)       # each Δ projected on ∇J: mean 1/T if E[Δ] = ∇J/T, 1 if E[Δ] = ∇J
     ratio, se = float(proj.mean()), float(proj.std(ddof=1) / math.sqrt(M))
-    q = diagnostics.z_bound(1, M)   # two-sided t quantile at α = 0.01 for the scale
+    q = diagnostics.z_bound(1, M, ALPHA)   # the two-sided t quantile for the scale
     scale_ok = abs(ratio - 1 / T) < q * se and abs(ratio - 1) > q * se
     return dict(reference=f"exact ∇J of the tabular MDP (T = {T}), ∇J/T the average-reward gradient; "
                           f"Bonferroni bound |t| < {avg['z_bound']:.2f} over components, |t| < {q:.2f} for the "
-                          "scale (α = 0.01 each)",
+                          f"scale (α = {ALPHA} each)",
                 measured=f"M = {M} episodes: max |t| of E[Δ] − ∇J/T {avg['bias_max_z']:.2f}, of E[Δ] − ∇J "
                          f"{full['bias_max_z']:.1f}; scale E[Δ]·∇J/‖∇J‖² = {ratio:.4f} ± {se:.4f} "
                          f"(1/T = {1 / T:.4f})",
@@ -196,8 +198,8 @@ def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
         return g_gae, g_q
     g_gae, g_q = jax.jit(jax.vmap(one))(jax.random.split(jax.random.PRNGKey(4), M))
     g = exact.finite_horizon_gradient(mdp, theta, T)
-    a, b = diagnostics.summarise(g_gae, g), diagnostics.summarise(g_q, g)
-    return dict(reference=f"exact ∇J (T = {T}); Bonferroni bound |t| < {a['z_bound']:.2f} (α = 0.01)",
+    a, b = diagnostics.summarise(g_gae, g, ALPHA), diagnostics.summarise(g_q, g, ALPHA)
+    return dict(reference=f"exact ∇J (T = {T}); Bonferroni bound |t| < {a['z_bound']:.2f} (α = {ALPHA})",
                 measured=f"M = {M} episodes: GAE(λ = 1, exact V_t) max |t| {a['bias_max_z']:.2f}, tr Cov "
                          f"{a['var_trace']:.3g}; actor-critic (exact Q_t) max |t| {b['bias_max_z']:.2f}, "
                          f"tr Cov {b['var_trace']:.3g}",
