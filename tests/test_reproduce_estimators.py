@@ -34,7 +34,7 @@ def test_the_absorbing_mdp_ends_episodes_and_its_episode_starts_match_sampling()
         assert abs(float(v[t] @ mdp.p0 - exact.finite_horizon_return(mdp, theta, T - t))) < 1e-5
 
 
-@pytest.mark.long   # four runs of the row: about 80 s on 2 shared cores (about 20 s each)
+@pytest.mark.long   # four runs of the row: 7 s measured warm, 45 s on busy shared cores
 def test_unbiased_holds_and_fails_when_an_estimator_mishandles_episode_ends(monkeypatch):
     assert reproduce.unbiased_estimators(True)["verdict"] == reproduce.HOLDS
     elig = est.eligibility_trace_loss
@@ -50,7 +50,7 @@ def test_unbiased_holds_and_fails_when_an_estimator_mishandles_episode_ends(monk
     assert reproduce.unbiased_estimators(True)["verdict"] == reproduce.FAILS   # b_t includes the sequence itself
 
 
-@pytest.mark.long   # two runs of the row through `diagnose`: about 110 s on 2 shared cores
+@pytest.mark.long   # two runs of the row through `diagnose`: 8 s measured warm, 75 s on busy shared cores
 def test_variance_holds_and_fails_when_the_time_baseline_is_lost(monkeypatch):
     assert reproduce.variance_ordering(True)["verdict"] == reproduce.HOLDS
     monkeypatch.setattr(est, "batch_mean_baseline", lambda g, leave_one_out=True: jnp.zeros_like(g))
@@ -69,7 +69,7 @@ def test_worked_example_fails_on_a_wrong_exact_gradient_or_a_biased_reinforce(mo
     assert reproduce.worked_example(True)["verdict"] == reproduce.FAILS
 
 
-@pytest.mark.long   # two runs of the row through `diagnose`: about 120 s on 2 shared cores
+@pytest.mark.long   # two runs of the row through `diagnose`: 9 s measured warm, 90 s on busy shared cores
 def test_gamma_t_bias_holds_and_fails_when_the_gamma_t_weight_is_lost(monkeypatch):
     assert reproduce.discounted_reward_to_go_bias(True)["verdict"] == reproduce.HOLDS
     monkeypatch.setattr(objectives, "discount_weights", lambda traj, hp: jnp.ones_like(traj.reward))
