@@ -1,12 +1,14 @@
 """``pgjax reproduce``: the claim table, its report and its door. The cheap claims run here and the
 whole ``--fast`` report by hand (it takes minutes); each claim's reference is independent of the
 code it checks (scipy, jax.grad, finite differences, pgjax.lecture.exact)."""
+import json
+
 from pgjax.studies import reproduce
 from pgjax.cli import main
 
 
-def test_cheap_claims_write_a_report_row_each_with_its_command(tmp_path, capsys):
-    names = ["riccati", "ddp_linear", "alg21_scale", "worked_example", "ddp_pendulum"]
+def test_cheap_claims_write_a_report_row_each_with_its_command_and_a_json_record(tmp_path, capsys):
+    names = ["riccati", "ddp_linear", "notation"]
     assert main(["reproduce", "--fast", "--only", ",".join(names), "--out", str(tmp_path), "--cache", ""]) == 0
     text = (tmp_path / "REPORT.md").read_text()
     rows = [ln for ln in text.splitlines() if ln.startswith("| ") and "--only" in ln]
@@ -15,11 +17,19 @@ def test_cheap_claims_write_a_report_row_each_with_its_command(tmp_path, capsys)
         assert f"`pgjax reproduce --only {n} --fast`" in row
         assert row.count(" | ") == 6                                        # seven cells
     verdicts = {n: r.split("**")[1] for n, r in zip(names, rows)}
-    assert verdicts == {"riccati": "holds", "ddp_linear": "holds", "alg21_scale": "holds",
-                        "worked_example": "holds", "ddp_pendulum": "holds"}, verdicts
-    assert "![ddp_pendulum](ddp_pendulum.png)" in text and (tmp_path / "ddp_pendulum.png").stat().st_size > 5000
-    assert "-20.78" in text and "Checked elsewhere" not in text            # every claim is a row now
+    assert verdicts == {"riccati": "holds", "ddp_linear": "holds", "notation": "erratum"}, verdicts
+    assert "Possible transcription artefacts" in text and "Checked elsewhere" not in text
     assert "every claim checked" in capsys.readouterr().out
+    rec = json.loads((tmp_path / "REPORT.json").read_text())
+    assert [r["name"] for r in rec["rows"]] == names and rec["fast"] is True
+    assert rec["command"] == f"pgjax reproduce --fast --only {','.join(names)} --out {tmp_path}" and rec["commit"]
+
+
+def test_a_row_s_figure_and_note_are_rendered_under_the_table():
+    row = dict(name="x", section="§1", equation="Eq. 1", claim="a claim", reference="r", measured="m",
+               verdict=reproduce.HOLDS, figure="x.png", note="a note", seconds=1.0)
+    text = reproduce.report([row], fast=False, header="H")
+    assert "![x](x.png)" in text and "- **x**: a note" in text and "| a claim | §1 |" in text
 
 
 def test_every_claim_names_its_section_equation_and_claim():

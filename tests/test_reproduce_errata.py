@@ -178,7 +178,7 @@ def test_ddp_linear_holds_and_fails_on_a_wrong_feedback_gain(monkeypatch):
     assert reproduce.ddp_linear_is_riccati(True)["verdict"] == FAILS
 
 
-@pytest.mark.long   # twelve DDP solves on T = 100: about 20 s on 2 cores
+@pytest.mark.long   # twelve DDP solves and the whole row on T = 100: about 60 s on 2 cores
 def test_ddp_pendulum_s_model_check_fails_on_a_wrong_second_order_term(monkeypatch):
     """The row's check that can fail (it replaced "monotone", which the line search guarantees):
     DDP's predicted cost change ΔJ(α) = α·dV₀ + α²·dV₁ matches the actual one at α = 0.1; with dV₁
@@ -194,6 +194,7 @@ def test_ddp_pendulum_s_model_check_fails_on_a_wrong_second_order_term(monkeypat
         monkeypatch.setattr(ddp, "backward_pass", wrong)
         bad = reproduce._model_ratios(x0, u0, True, iterates=(5,), steps=(0.1,))[0.1]
     assert abs(good[0] - 1) < 0.01 and abs(bad[0] - 1) > 0.01, (good, bad)
+    assert reproduce.ddp_pendulum(True)["verdict"] == FAILS                 # the whole row, planted
 
 
 def test_fazel_lqr_holds_and_fails_when_gauss_newton_is_not_gauss_newton(monkeypatch):

@@ -142,8 +142,8 @@ def _assemble(policy, params, traj, hp, surrogate, seq, value_targets=None):
 def discount_weights(traj, hp) -> jax.Array:
     """``[T, B]`` step weights γ^(t·w), t = ``traj.time`` (steps since the episode began) and
     w = ``hp.discount_weighting``: w = 1 makes Σ_t γᵗ ∇log π_t ψ_t unbiased for the discounted
-    objective J_γ (Nota & Thomas 2020; §11.5's G_t estimates γ⁻ᵗ of its share otherwise), w = 0
-    gives weights 1 (the common form, biased for γ < 1)."""
+    objective J_γ (Thomas 2014; Sutton & Barto's episodic REINFORCE; §11.5's G_t estimates γ⁻ᵗ of its
+    share otherwise), w = 0 gives weights 1 (the common form, biased for γ < 1)."""
     return jax.lax.stop_gradient(hp.gamma ** (traj.time.astype(jnp.float32) * hp.discount_weighting))
 
 

@@ -15,8 +15,9 @@ Which objective each estimator is unbiased for (tested in ``tests/test_estimator
   baseline that does not depend on a_t (Eq. 11.5.4), Alg. 21 (×T), GAE(λ=1) with exact V, and
   Q actor-critic with exact Q (Eq. 11.8.8) are all unbiased for ∇J.
 * γ < 1: the common "discounted reward-to-go" Σ_t ∇log π_t G^γ_t is **not** the gradient of the
-  discounted objective J_γ = E[Σ γᵗ r_t] (Nota & Thomas 2020, "Is the policy gradient a
-  gradient?"); weighting each term by γᵗ (``discount_weights``) gives the unbiased estimator.
+  discounted objective J_γ = E[Σ γᵗ r_t]; weighting each term by γᵗ (``discount_weights``; Thomas
+  2014, Sutton & Barto's episodic REINFORCE) gives the unbiased estimator. Nota & Thomas (2020)
+  show further that the common form is the gradient of no objective.
 """
 from __future__ import annotations
 
@@ -96,7 +97,7 @@ def _episode_returns(rewards, done, disc):
 
 def discount_weights(time: Array, gamma) -> Array:
     """γᵗ with t the step index within the episode: the factor that makes discounted estimators unbiased
-    for J_γ (Nota & Thomas 2020); ``[T]``."""
+    for J_γ (Thomas 2014); ``[T]``."""
     time = ck.floating("discount_weights", "time", time, rank=1)
     ck.positive("discount_weights", "time", time, strict=False, rank=1)
     gamma = ck.unit_interval("discount_weights", "gamma", gamma)

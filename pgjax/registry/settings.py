@@ -158,7 +158,7 @@ SETTINGS: Dict[str, Setting] = {
     "q_baseline": _hparam("q_baseline", "q_actor_critic: weights Q_φ(s, a) − q_baseline·V_φ(s) (0: Q alone, "
                                         "1: the advantage)"),
     "discount_weighting": _hparam("discount_weighting", "1: weight step t's term by γᵗ, unbiased for the "
-                                                        "discounted objective (Nota & Thomas 2020); 0: the "
+                                                        "discounted objective (Thomas 2014); 0: the "
                                                         "common, biased form"),
 }
 """Every setting a preset, an override, a flag or a sweep may name; its order is the order of

@@ -22,7 +22,7 @@ the exact ∇J of J = E Σ_{t<T} γᵗ r_t (§11.4) at the same params:
 ``diagnose(env, methods, ns, ...)`` returns the rows; ``pgjax diagnose`` writes them as CSV/JSON and
 draws variance, cosine and bias against N (log-log). With γ < 1 each method that has per-step
 weights is measured twice: the common form and the γᵗ-weighted one (``HParams.discount_weighting``;
-Nota & Thomas 2020, "Is the policy gradient a gradient?").
+the γᵗ weight of Thomas 2014 and Sutton & Barto's episodic REINFORCE).
 """
 from __future__ import annotations
 

@@ -16,6 +16,9 @@ from pgjax.core.policies import gibbs
 from pgjax.studies.reproduce.common import (_absorbing_problem, _episode_starts,
     _episodic_gradient, _reset_sequences, _rows, _sequence_gradient, _tabular_episode, _tabular_problem, _verdict)
 
+QUOTED = ("−20.79",)
+"""Numbers the rows' text quotes rather than computes: the lecture's −20.79 (§11.8's example)."""
+
 
 def _fitted_baseline(mdp, theta, T: int, M: int, key):
     """V̂ ``[T, S]``: the least-squares fit of the reward-to-go (restarted at episode ends) on one-hot
@@ -104,14 +107,14 @@ def unbiased_estimators(fast: bool, out: str = "") -> dict:
 
 def variance_ordering(fast: bool, out: str = "") -> dict:
     """Reward-to-go has less variance than the total return, and a baseline less than reward-to-go."""
-    M = 400 if fast else 2000
-    rows = _rows("tabular", ("reinforce", "reward_to_go", "time_baseline"), (4,), M)
-    v = {m: rows[m, 4]["var_trace"] for m in ("reinforce", "reward_to_go", "time_baseline")}
+    M, N = (400 if fast else 2000), 4
+    rows = _rows("tabular", ("reinforce", "reward_to_go", "time_baseline"), (N,), M)
+    v = {m: rows[m, N]["var_trace"] for m in ("reinforce", "reward_to_go", "time_baseline")}
     se = 2 * math.sqrt(2 / (M - 1))   # relative s.e. of a variance estimate, ×2: a loose band
     ok = v["reinforce"] > v["reward_to_go"] * (1 + se) and v["reward_to_go"] > v["time_baseline"] * (1 + se)
     return dict(reference="§11.5's ordering: tr Cov(total) > tr Cov(reward-to-go) > tr Cov(baseline)",
                 measured=", ".join(f"{m} {x:.3g}" for m, x in v.items())
-                         + f" (N = 4, M = {M}; ±{100 * se / 2:.0f}% s.e.)",
+                         + f" (N = {N}, M = {M}; ±{100 * se / 2:.0f}% s.e.)",
                 verdict=_verdict(ok))
 
 
@@ -130,18 +133,18 @@ def worked_example(fast: bool, out: str = "") -> dict:
 def discounted_reward_to_go_bias(fast: bool, out: str = "") -> dict:
     """With γ < 1 the common Σ_t ∇log π_t G_t is biased for ∇J_γ, J_γ = E Σ_t γᵗ r_t; weighting step t
     by γᵗ removes the bias (what is measured: both biases against the exact ∇J_γ)."""
-    M = 600 if fast else 3000
-    ns = (8,) if fast else (2, 8, 32)   # the verdict reads N = 8; the others draw the figure's trend
-    listed = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], ns, M, gamma=0.5)
+    M, N, gamma = (600 if fast else 3000), 8, 0.5
+    ns = (N,) if fast else (2, N, 32)   # the verdict reads N; the others draw the figure's trend
+    listed = diagnostics.diagnose("tabular", ["reinforce", "reward_to_go"], ns, M, gamma=gamma)
     rows = {(diagnostics.label(r), r["N"]): r for r in listed}
-    c, w = rows["reward_to_go", 8], rows["reward_to_go (γᵗ)", 8]
+    c, w = rows["reward_to_go", N], rows["reward_to_go (γᵗ)", N]
     figure = None
     if out:
         figure = "gamma_t_bias.png"
-        diagnostics.plot(listed, os.path.join(out, figure), f"tabular, γ = 0.5, {M} estimates per N")
+        diagnostics.plot(listed, os.path.join(out, figure), f"tabular, γ = {gamma:g}, {M} estimates per N")
     return dict(reference="exact ∇J_γ of J_γ = E Σ_t γᵗ r_t (pgjax.lecture.exact); the γᵗ weight of Thomas's "
                           "and of Sutton & Barto's episodic REINFORCE",
-                measured=f"γ = 0.5, N = 8, M = {M}: common max |t| {c['bias_max_z']:.1f}, relative bias "
+                measured=f"γ = {gamma:g}, N = {N}, M = {M}: common max |t| {c['bias_max_z']:.1f}, relative bias "
                          f"{c['bias_rel']:.2f}; γᵗ-weighted max |t| {w['bias_max_z']:.2f} (bound {w['z_bound']:.2f})",
                 verdict=_verdict(not c["unbiased"] and w["unbiased"]), figure=figure,
                 note="The row measures the bias of the common estimator for ∇J_γ and its absence with γᵗ. "
@@ -185,6 +188,7 @@ def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
     """GAE(λ = 1) with the exact V_t and actor-critic with the exact Q_t are unbiased for ∇J."""
     mdp, theta, T = _tabular_problem()
     M = 10000 if fast else 40000
+    gamma, lam = 1.0, 1.0   # the finite-horizon J; λ = 1: GAE's advantage is the reward-to-go minus V_t
     q, v = exact.finite_horizon_values(mdp, theta, T)
 
     def one(k):
@@ -192,7 +196,7 @@ def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
         t = jnp.arange(T)
         v_t = v[t, s]
         v_next = jnp.where(t < T - 1, v[jnp.minimum(t + 1, T - 1), s2], 0.0)
-        adv = est.gae_advantages(r, v_t, v_next, jnp.zeros(T), jnp.zeros(T).at[-1].set(1.0), 1.0, 1.0)
+        adv = est.gae_advantages(r, v_t, v_next, jnp.zeros(T), jnp.zeros(T).at[-1].set(1.0), gamma, lam)
         g_gae = -jax.grad(lambda th: est.actor_critic_loss(lp(th), adv))(theta)
         g_q = -jax.grad(lambda th: est.q_actor_critic_loss(lp(th), q[t, s, a]))(theta)
         return g_gae, g_q
@@ -200,7 +204,8 @@ def exact_critics_unbiased(fast: bool, out: str = "") -> dict:
     g = exact.finite_horizon_gradient(mdp, theta, T)
     a, b = diagnostics.summarise(g_gae, g, ALPHA), diagnostics.summarise(g_q, g, ALPHA)
     return dict(reference=f"exact ∇J (T = {T}); Bonferroni bound |t| < {a['z_bound']:.2f} (α = {ALPHA})",
-                measured=f"M = {M} episodes: GAE(λ = 1, exact V_t) max |t| {a['bias_max_z']:.2f}, tr Cov "
+                measured=f"M = {M} episodes: GAE(λ = {lam:g}, γ = {gamma:g}, exact V_t) max |t| "
+                         f"{a['bias_max_z']:.2f}, tr Cov "
                          f"{a['var_trace']:.3g}; actor-critic (exact Q_t) max |t| {b['bias_max_z']:.2f}, "
                          f"tr Cov {b['var_trace']:.3g}",
                 verdict=_verdict(a["unbiased"] and b["unbiased"]))
