@@ -3,11 +3,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
 from pgjax.cli import diagnose, evaluate, listing, reproduce, sweep, train
 from pgjax.cli._common import Parser, UsageError
-from pgjax.runner import io, runs
+from pgjax.runner import io, lock, runs
 
 SUBCOMMANDS = (train, evaluate, sweep, diagnose, reproduce, listing)
 """Each module adds its parsers (``add_parsers(sub)``) and sets ``run(args) -> exit status``."""
@@ -36,9 +37,17 @@ def parser() -> argparse.ArgumentParser:
     return p
 
 
+def _terminate(signum, frame):
+    raise runs.Interrupted(signum)
+
+
 def main(argv=None) -> int:
-    """Parse ``argv`` and run the subcommand; a bad command line is one line on stderr and status 2."""
+    """Parse ``argv`` and run the subcommand; a bad command line is one line on stderr and status 2.
+    Every run-directory lock the subcommand took is released on the way out, whatever the exit;
+    a SIGTERM outside training (which ``runs.run`` handles itself) is one line and 143, like SIGINT's 130,
+    so that the locks are released then too."""
     a = parser().parse_args(argv)
+    old = signal.signal(signal.SIGTERM, _terminate)
     try:
         return a.run(a)
     except (UsageError, runs.RunError) as e:
@@ -47,6 +56,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("pgjax: interrupted before training started", file=sys.stderr)
         return runs.EXIT_SIGINT
+    except runs.Interrupted as e:
+        print(f"pgjax: interrupted ({e}) outside training", file=sys.stderr)
+        return e.code
+    finally:
+        lock.release_all()
+        signal.signal(signal.SIGTERM, old)
 
 
 def console() -> None:

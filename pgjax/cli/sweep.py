@@ -16,7 +16,7 @@ from pgjax import envs
 from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_settings_flags, overrides,
                                set_cache, writable_dir)
 from pgjax.registry import methods, presets
-from pgjax.runner import io, runs, stats, sweep
+from pgjax.runner import io, lock, runs, stats, sweep
 from pgjax.runner.xla_cpu import enable_sweep_hang_workaround, multi_device_refusal
 
 
@@ -124,10 +124,10 @@ def run(a) -> int:
     plan = spec["plan"]
     out = a.out or os.path.join("runs", f"sweep-{plan.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
     record_path = os.path.join(out, "sweep.json")
+    _lock_out(out, pid, nproc)
     old = _recorded_sweep(out, record_path, a.overwrite and pid == 0)
     n_runs = len(plan.configs) * plan.seeds
     say = lambda m: print(m, file=sys.stderr, flush=True)
-    writable_dir("--out", out)
     if nproc > 1:
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
         jax.distributed.initialize(coord, num_processes=nproc, process_id=pid)
@@ -168,6 +168,27 @@ def run(a) -> int:
             jax.distributed.shutdown()
         return 0
     except runs.RunError as e:
+        raise UsageError(str(e)) from None
+
+
+def _lock_out(out: str, pid: int, nproc: int) -> None:
+    """Hold this process's lock on the sweep directory (``pgjax.runner.lock``) before anything in it
+    is read or removed: process 0 the directory's own lock, which ``pgjax train`` takes too, process
+    i > 0 a lock of its own; process i > 0 is also refused while the directory's own lock is held
+    by anything but process 0 of a sweep with the same process count (it would wait for a process 0
+    that never comes). The locks are released when the command ends (``cli.command.main``)."""
+    if os.path.exists(out) and not os.path.isdir(out):
+        raise UsageError(f"--out {out} is a file, not a directory")
+    writable_dir("--out", out)
+    try:
+        if pid > 0:
+            first = lock.holder(out)
+            if first is not None and (first.get("process"), first.get("num_processes")) != (0, nproc):
+                raise lock.LockHeld(f"--out {out}", first, os.path.join(out, lock.LOCK_NAME))
+        lock.acquire(out, f"--out {out}" + (f" (process {pid} of {nproc})" if nproc > 1 else ""),
+                     name=lock.LOCK_NAME if pid == 0 else f"{lock.LOCK_NAME}-process{pid}",
+                     process=pid, num_processes=nproc)
+    except lock.LockHeld as e:
         raise UsageError(str(e)) from None
 
 

@@ -24,6 +24,7 @@ observations: act with ``pgjax.core.normalize.normalized_policy(cfg.policy, runn
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import shutil
@@ -38,7 +39,7 @@ import numpy as np
 from pgjax.agents.train import make_stages, seed_keys
 from pgjax.core.normalize import normalized_policy
 from pgjax.registry import presets
-from pgjax.runner import io
+from pgjax.runner import io, lock
 from pgjax.runner.driver import EXIT_DIVERGED, EXIT_FINISHED, Driver, RunError, RunState, drive, mask_runs, \
     spans_of, stop_run
 from pgjax.runner.recorders import OnChunk, resume, run_dir_recorders
@@ -100,23 +101,30 @@ def holds_run(out: str) -> bool:
 
 
 def prepare_out_dir(opts: RunOptions) -> None:
-    """Check ``opts.out`` before anything compiles: creatable, writable, not a file; a directory
+    """Check ``opts.out`` before anything compiles: creatable, writable, not a file, not locked by
+    another live writer (``lock.acquire``: held from here until ``run`` returns); a directory
     holding a run is refused unless ``overwrite`` (its artefacts are removed) or ``resume``."""
     out = opts.out
     if os.path.exists(out) and not os.path.isdir(out):
         raise RunError(f"--out {out} is a file, not a directory")
-    if holds_run(out) and not (opts.overwrite or opts.resume):
-        raise RunError(f"--out {out} already holds a run; pass --overwrite to replace it or "
-                       f"--resume {out} to continue it")
-    if opts.resume and not os.path.exists(os.path.join(out, "config.json")):
-        raise RunError(f"--resume {out}: no config.json there, nothing to resume")
-    summary = os.path.join(out, "summary.json")
-    if opts.resume and os.path.exists(summary) and io.read_json(summary).get("status") in ("finished", "diverged"):
-        raise RunError(f"--resume {out}: the run has {io.read_json(summary)['status']}; nothing to continue")
     try:
         io.make_writable_dir(out)
     except OSError as e:
         raise RunError(f"--out {out} is not writable: {e.strerror or e}") from None
+    lock.acquire(out, f"--resume {out}" if opts.resume else f"--out {out}")
+    try:
+        if holds_run(out) and not (opts.overwrite or opts.resume):
+            raise RunError(f"--out {out} already holds a run; pass --overwrite to replace it or "
+                           f"--resume {out} to continue it")
+        if opts.resume and not os.path.exists(os.path.join(out, "config.json")):
+            raise RunError(f"--resume {out}: no config.json there, nothing to resume")
+        summary = os.path.join(out, "summary.json")
+        if opts.resume and os.path.exists(summary) and \
+                io.read_json(summary).get("status") in ("finished", "diverged"):
+            raise RunError(f"--resume {out}: the run has {io.read_json(summary)['status']}; nothing to continue")
+    except RunError:
+        lock.release(out)
+        raise
     if opts.overwrite:
         for a in ARTEFACTS:
             p = os.path.join(out, a)
@@ -170,11 +178,21 @@ class _Signals:
                   "(send it again to stop now, losing the chunk)")
 
 
+@contextlib.contextmanager
+def _released(out: str):
+    """Release this process's lock on ``out`` (``prepare_out_dir`` took it) however the run ends."""
+    try:
+        yield
+    finally:
+        lock.release(out)
+
+
 def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, file=sys.stderr),
         on_chunk: Optional[Callable[[int], None]] = None, axis: Optional[RunAxis] = None):
     """Train, stream artefacts into ``opts.out``, and return ``(summary, exit_code)``.
 
-    ``prepare_out_dir(opts)`` must have been called (the CLI does, before building anything).
+    ``prepare_out_dir(opts)`` must have been called (the CLI does, before building anything); the
+    lock it took on ``opts.out`` is released when this returns or raises.
     ``on_chunk(chunks_done)`` is called after each chunk's artefacts are written (progress hooks,
     fault-injection tests). ``axis``: train a sweep's runs (per-run keys and ``HParams``, in groups
     of ``opts.seed_batch``, the last group may be smaller; a diverged run is masked, the others go
@@ -185,7 +203,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
     desc = f"{cfg.recipe['env']}/{cfg.recipe['method']} ×{len(ids)} seeds" if cfg.recipe else "run"
     recorders = run_dir_recorders(opts.out, opts.checkpoint_every, say, desc, opts.quiet, opts.tensorboard)
     recorders += [OnChunk(on_chunk)] if on_chunk is not None else []
-    with _Signals(say) as sig:
+    with _Signals(say) as sig, _released(opts.out):
         t0 = time.perf_counter()
         try:
             keys = axis.keys if axis else seed_keys(opts.seed, opts.seeds)[np.asarray(ids)]
