@@ -248,6 +248,20 @@ def test_the_lock_is_released_however_the_run_ends(tmp_path, monkeypatch, capsys
     assert lock._held == {}
 
 
+def test_runs_run_releases_its_directory_without_the_command(tmp_path):
+    """From Python (and for each program of a sweep): ``prepare_out_dir`` takes the lock, ``run``
+    releases it, and so does a refusal of ``prepare_out_dir`` after it took it."""
+    opts = runs.RunOptions(out=str(tmp_path / "run"), quiet=True)
+    runs.prepare_out_dir(opts)
+    assert (tmp_path / "run" / lock.LOCK_NAME).exists()
+    cfg = presets.make_config("tabular", "ppo", num_envs=8, num_iterations=2, eval_every=2)
+    assert runs.run(cfg, opts, say=lambda m: None)[1] == 0
+    assert not (tmp_path / "run" / lock.LOCK_NAME).exists() and lock._held == {}
+    with pytest.raises(runs.RunError, match="already holds a run"):   # refused once it held the lock
+        runs.prepare_out_dir(opts)
+    assert not (tmp_path / "run" / lock.LOCK_NAME).exists() and lock._held == {}
+
+
 def test_the_heartbeat_keeps_a_lock_fresh_and_a_missed_one_makes_it_stale(tmp_path, monkeypatch):
     monkeypatch.setattr(lock, "HEARTBEAT_S", 0.05)
     held = lock.acquire(str(tmp_path), "--out x")
@@ -277,6 +291,17 @@ def test_without_flock_the_record_alone_decides(tmp_path, monkeypatch):
     lock.acquire(str(tmp_path), "--out x", say=lambda m: None)
     lock.release(str(tmp_path))
     assert not (tmp_path / lock.LOCK_NAME).exists()
+    path = _forge(tmp_path, pid=_dead_pid())
+    real_fsync = os.fsync
+
+    def rival_writes(fd):        # another command takes over the same dead lock at the same instant
+        real_fsync(fd)
+        with open(path, "w") as f:
+            json.dump(dict(pid=os.getppid(), host=HOST, token="rival"), f)
+    monkeypatch.setattr(lock.os, "fsync", rival_writes)
+    with pytest.raises(lock.LockHeld, match=f"pid {os.getppid()}"):
+        lock.acquire(str(tmp_path), "--out x", say=lambda m: None)
+    assert lock._held == {}
 
 
 def test_a_dead_hosts_lock_still_flocked_by_the_server_is_replaced_once_stale(tmp_path):
