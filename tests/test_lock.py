@@ -2,8 +2,10 @@
 `sweep` in one line naming the holder before anything compiles; a lock left by a SIGKILLed or
 forged holder does not block; every way out of a run releases it."""
 import errno
+import fcntl
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -114,7 +116,6 @@ def interrupted(tmp_path_factory):
 
 
 def _copy(run, tmp_path):
-    import shutil
     dst = tmp_path / "run"
     shutil.copytree(run, dst)
     return dst
@@ -307,7 +308,6 @@ def test_without_flock_the_record_alone_decides(tmp_path, monkeypatch):
 def test_a_dead_hosts_lock_still_flocked_by_the_server_is_replaced_once_stale(tmp_path):
     """NFS keeps a dead client's flock; its record, without a heartbeat for STALE_AFTER_S, is then moved
     aside and a new lock created; with a recent heartbeat it refuses."""
-    import fcntl
     path = _forge(tmp_path, host="elsewhere", pid=4242)
     fd = os.open(path, os.O_RDWR)
     fcntl.flock(fd, fcntl.LOCK_EX)          # another open file: stands for the dead client's lock
