@@ -5,6 +5,7 @@ import argparse
 import os
 import signal
 import sys
+import threading
 
 from pgjax.cli import diagnose, evaluate, listing, reproduce, sweep, train
 from pgjax.cli._common import Parser, UsageError
@@ -47,7 +48,8 @@ def main(argv=None) -> int:
     a SIGTERM outside training (which ``runs.run`` handles itself) is one line and 143, like SIGINT's 130,
     so that the locks are released then too."""
     a = parser().parse_args(argv)
-    old = signal.signal(signal.SIGTERM, _terminate)
+    main_thread = threading.current_thread() is threading.main_thread()   # signals are set there only
+    old = signal.signal(signal.SIGTERM, _terminate) if main_thread else None
     try:
         return a.run(a)
     except (UsageError, runs.RunError) as e:
@@ -61,7 +63,8 @@ def main(argv=None) -> int:
         return e.code
     finally:
         lock.release_all()
-        signal.signal(signal.SIGTERM, old)
+        if main_thread:
+            signal.signal(signal.SIGTERM, old)
 
 
 def console() -> None:
