@@ -122,7 +122,7 @@ def prepare_out_dir(opts: RunOptions) -> None:
         if opts.resume and os.path.exists(summary) and \
                 io.read_json(summary).get("status") in ("finished", "diverged"):
             raise RunError(f"--resume {out}: the run has {io.read_json(summary)['status']}; nothing to continue")
-    except RunError:
+    except BaseException:   # a refusal, or a summary.json that does not parse: not held on
         lock.release(out)
         raise
     if opts.overwrite:
