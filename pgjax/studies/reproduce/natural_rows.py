@@ -268,8 +268,10 @@ def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
 
     Both methods run ``tetris_npg.compare`` on the same seeds. Fast: 10×10, games capped, 2 seeds,
     vanilla at its untuned α = 30; holds when the natural gradient's final score is more than twice
-    the vanilla one's on every seed. Full: 10×20 uncapped, 5 seeds, vanilla swept over α ∈ {10, 30,
-    100} and the α with the best training score kept (the evaluation games do not choose it); holds
+    the vanilla one's on every seed. Full: 10×20 uncapped, 5 seeds, vanilla swept over α ∈ {30, 100,
+    300, 1000} (α = 10 scored below 30 and 100 best of those three, at the sweep's edge) and the α
+    with the best training score among the runs that stayed finite kept (the evaluation games do
+    not choose it); holds
     when the natural mean is at least five times the tuned vanilla one, the two 95 % (``_LEVEL``) Student-t
     intervals over seeds do not overlap, and the natural interval reaches within a factor of two of
     Kakade's ≈ 6,800."""
@@ -279,15 +281,17 @@ def tetris_natural_gradient(fast: bool, out: str = "") -> dict:
     else:
         argv = ["--height", "20", "--max-pieces", "0", "--updates", "300", "--eval-every", "50",
                 "--eval-games", "16", "--final-eval-games", "32"]
-        seeds, lrs = (0, 1, 2, 3, 4), (10.0, 30.0, 100.0)
+        seeds, lrs = (0, 1, 2, 3, 4), (30.0, 100.0, 300.0, 1000.0)
     r = tetris_npg.compare(argv, seeds, lrs, log=lambda *a, **k: None)
     figure = None
     if out:
         figure = "tetris_npg.png"
         _tetris_figure(r, os.path.join(out, figure))
     nat, van = r["natural"], r["vanilla"]
-    finite = all(np.all(np.isfinite(x)) for run in (nat, *van.values()) for x in (run["final"], run["theta"]))
-    best = max(van, key=lambda lr: float(np.mean(van[lr]["score"])))
+    ok_run = lambda run: all(np.all(np.isfinite(x)) for x in (run["final"], run["theta"], run["score"]))
+    tried = [lr for lr in van if ok_run(van[lr])]   # a diverged step size loses the sweep, not the row
+    best = max(tried, key=lambda lr: float(np.mean(van[lr]["score"]))) if tried else next(iter(van))
+    finite = ok_run(nat) and bool(tried)
     a = r["args"]
     seeds_text = f"seeds {', '.join(map(str, r['seeds']))}"
     board = f"{a['width']}×{a['height']}"
