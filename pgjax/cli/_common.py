@@ -8,7 +8,7 @@ import os
 from typing import Optional
 
 from pgjax.registry.settings import SETTINGS, accepts, show
-from pgjax.runner import io
+from pgjax.runner import io, runs
 from pgjax.runner.programs import default_cache_dir, use_compilation_cache
 
 class UsageError(Exception):
@@ -64,18 +64,26 @@ def overrides(a: argparse.Namespace) -> dict:
     return {k: getattr(a, k) for k in SETTINGS if getattr(a, k, None) is not None}
 
 
-def load_record(path: str) -> dict:
-    """A run's ``config.json`` (``path`` = the file or its directory), else ``UsageError``."""
-    if os.path.isdir(path):
-        path = os.path.join(path, "config.json")
+def record_path(path: str) -> str:
+    """The ``config.json`` that ``path`` names (the file or its run directory)."""
+    return os.path.join(path, "config.json") if os.path.isdir(path) else path
+
+
+def load_record(path: str, flag: str = "--config") -> dict:
+    """A run's ``config.json`` (``path`` = the file or its directory), else ``UsageError`` naming
+    ``flag`` and the file (unreadable, not JSON, not a pgjax record, a setting this pgjax lacks)."""
+    path = record_path(path)
     try:
         with open(path) as f:
             rec = json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
-        raise UsageError(f"--config {path}: cannot read a config.json ({e})") from None
-    for k in ("env", "method", "settings"):
-        if k not in rec:
-            raise UsageError(f"--config {path}: not a pgjax config.json (no {k!r})")
+    except OSError as e:
+        raise UsageError(f"{flag} {path}: cannot read a config.json ({e.strerror or e})") from None
+    except ValueError as e:   # JSONDecodeError, UnicodeDecodeError
+        raise UsageError(f"{flag} {path}: not valid JSON ({e}); edited by hand or damaged") from None
+    try:
+        runs.check_record(rec, path)
+    except runs.RunError as e:
+        raise UsageError(f"{flag} {e}") from None
     return rec
 
 

@@ -37,13 +37,17 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
-    """Parse ``argv`` and run the subcommand; a bad command line is one line on stderr and status 2."""
+    """Parse ``argv`` and run the subcommand; a bad command line is one line on stderr and status 2,
+    an artefact that could not be written (``io.WriteFailed``: a full disk) one line and status 74."""
     a = parser().parse_args(argv)
     try:
         return a.run(a)
     except (UsageError, runs.RunError) as e:
         print(f"pgjax: error: {e}", file=sys.stderr)
         return 2
+    except io.WriteFailed as e:   # a full disk: not the input's fault, so not 2
+        print(e.line(), file=sys.stderr)
+        return io.EXIT_WRITE_FAILED
     except KeyboardInterrupt:
         print("pgjax: interrupted before training started", file=sys.stderr)
         return runs.EXIT_SIGINT

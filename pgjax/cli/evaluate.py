@@ -25,7 +25,7 @@ def run(a) -> int:
         raise UsageError(f"--episodes must be positive, got {a.episodes}")
     if not os.path.exists(os.path.join(a.run_dir, "config.json")):
         raise UsageError(f"{a.run_dir} holds no run (no config.json)")
-    if "sweep" in io.read_json(os.path.join(a.run_dir, "config.json")):
+    if "sweep" in runs.read_record(a.run_dir):
         raise UsageError(f"{a.run_dir} is a program directory of a pgjax sweep (its runs have "
                          "different settings); pgjax eval takes a pgjax train run")
     if io.latest_step(a.run_dir) is None:

@@ -9,7 +9,7 @@ import sys
 
 from pgjax import envs
 from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_settings_flags, load_record,
-                               overrides, set_cache)
+                               overrides, record_path, set_cache)
 from pgjax.registry import methods, presets
 from pgjax.registry.presets import SETTINGS
 from pgjax.runner import io, runs, xla_cpu
@@ -79,6 +79,11 @@ def build(a: argparse.Namespace, record=None):
         raise UsageError("--env is required (or --config DIR/config.json)")
     run_rec = (record or {}).get("run", {})
     if record is not None:
+        try:   # the record alone first: a bad value in it is named with its file, not as a flag's
+            presets.resolve(record["env"], record["method"], None, **record["settings"])
+        except presets.ConfigError as e:
+            flag = "--resume" if resume else "--config"
+            raise UsageError(f"{flag} {record_path(resume or a.config)}: {e}") from None
         if (env, method) != (record["env"], record["method"]):
             raise UsageError("--env/--method differ from the --config record; drop them or the record")
         stated = dict(record["settings"], **stated)
@@ -119,7 +124,7 @@ def _record(a: argparse.Namespace):
         if not os.path.exists(os.path.join(resume, "config.json")):
             raise UsageError(f"--resume {resume}: no config.json there, nothing to resume")
         a.out = resume
-        return load_record(resume)
+        return load_record(resume, "--resume")
     return load_record(a.config) if getattr(a, "config", None) else None
 
 
@@ -163,7 +168,11 @@ def run(a: argparse.Namespace) -> int:
         raise UsageError(why)
     io.write_json(os.path.join(opts.out, "config.json"), config_record(cfg, opts))
     set_cache(a.cache)
-    summary, code = runs.run(cfg, opts)
+    try:
+        summary, code = runs.run(cfg, opts)
+    except io.WriteFailed as e:
+        e.hint = f"continue with: pgjax train --resume {opts.out}"
+        raise
     if summary is not None:
         _print_summary(summary, opts.out)
     return code

@@ -6,14 +6,26 @@ and PNG files go to a temporary name and are renamed into place; metrics.csv gro
 chunks of rows, each appended with one ``write`` call (and on resume it is cut back to the length
 its checkpoint recorded); orbax writes a checkpoint into a temporary directory and renames it
 when complete.
+
+A write that fails (a full disk, a quota) raises ``WriteFailed`` naming the file and the reason,
+after removing what it had begun (a temporary file, the partial rows, orbax's temporary
+checkpoint directory), so every file left is still complete. A checkpoint that does not restore
+(truncated, garbled: orbax's JSON and tensorstore's checksums refuse it) is reported and the
+previous one restored; ``DamagedCheckpoint`` when none restores.
 """
 from __future__ import annotations
 
+import contextlib
+import errno
+import glob
 import json
+import logging
 import math
 import os
+import re
+import shutil
 import time
-from typing import Any, Dict, Mapping, Optional, Sequence
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
 import jax
 import numpy as np
@@ -21,6 +33,42 @@ import numpy as np
 from pgjax.runner.machine import PACKAGES, package_versions  # noqa: F401  (re-exported: runs record them)
 
 CHECKPOINTS = "checkpoints"
+EXIT_WRITE_FAILED = 74   # sysexits.h's EX_IOERR: not 2, the input was fine
+
+
+class WriteFailed(Exception):
+    """An artefact could not be written (``path``, the system's ``reason``); what was there before
+    is left complete. ``hint``: how to continue once there is space (set by the command)."""
+
+    def __init__(self, path: str, reason: str):
+        super().__init__(f"could not write {path}: {reason}")
+        self.path, self.reason, self.context, self.hint = path, reason, None, None
+
+    def line(self) -> str:
+        """The one line a command prints."""
+        return (f"pgjax: {self}" + (f" ({self.context})" if self.context else "")
+                + f"; every file kept is complete; once there is space, {self.hint or 'rerun the same command'}")
+
+
+class DamagedCheckpoint(Exception):
+    """No checkpoint of a run directory restores (each one named, with the reason)."""
+
+
+def _reason(e: BaseException) -> str:
+    """A short reason for a failed read or write: the OS's words where tensorstore gives an errno,
+    else the message without tensorstore's spec, the last 200 characters."""
+    text = str(e.strerror if isinstance(e, OSError) and e.strerror else e)
+    code = re.search(r"os_error_code='(\d+)'", text)
+    if code:
+        return os.strerror(int(code.group(1)))
+    text = " ".join(text.split(" [tensorstore_spec")[0].split())
+    text = f"{type(e).__name__}: {text}" if not isinstance(e, (OSError, ValueError)) else text
+    return text if len(text) <= 200 else "…" + text[-200:]
+
+
+def _remove(path: str) -> None:
+    with contextlib.suppress(OSError):
+        os.remove(path)
 
 
 def _finite_or_none(x):
@@ -34,13 +82,19 @@ def _finite_or_none(x):
 
 
 def write_json(path: str, obj) -> None:
-    """Write ``obj`` as JSON atomically (temporary file + rename); non-finite floats become null."""
+    """Write ``obj`` as JSON atomically (temporary file + rename); non-finite floats become null.
+    ``WriteFailed`` when it cannot be written: the temporary file is removed, ``path`` is as before."""
+    text = json.dumps(_finite_or_none(obj), indent=2, sort_keys=True, default=float, allow_nan=False)
     tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(_finite_or_none(obj), f, indent=2, sort_keys=True, default=float, allow_nan=False)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except OSError as e:
+        _remove(tmp)
+        raise WriteFailed(path, _reason(e)) from None
 
 
 def make_writable_dir(path: str) -> None:
@@ -81,12 +135,28 @@ def metrics_rows(iter_metrics: Dict[str, np.ndarray], eval_returns: np.ndarray,
 
 
 def append_text(path: str, text: str) -> int:
-    """Append ``text`` with one ``write`` call, flushed to disk; returns the file's new size."""
+    """Append ``text`` with one ``write`` call (another only after a short one), flushed to disk;
+    returns the file's new size. When the write fails or stays short (a full disk) the file is cut
+    back to its size before and ``WriteFailed`` raised: it never ends in a partial row."""
     data = text.encode()
-    fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
-        os.write(fd, data)
-        os.fsync(fd)
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    except OSError as e:
+        raise WriteFailed(path, _reason(e)) from None
+    try:
+        before = os.fstat(fd).st_size
+        try:
+            done = 0
+            while done < len(data):
+                n = os.write(fd, data[done:])
+                if n <= 0:
+                    raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+                done += n
+            os.fsync(fd)
+        except OSError as e:
+            with contextlib.suppress(OSError):
+                os.ftruncate(fd, before)
+            raise WriteFailed(path, _reason(e)) from None
         return os.fstat(fd).st_size
     finally:
         os.close(fd)
@@ -129,9 +199,14 @@ def plot_learning_curve(path: str, eval_returns: np.ndarray, steps_per_chunk: in
     ax.legend(fontsize=8)
     fig.tight_layout()
     tmp = path + ".tmp.png"
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    try:
+        fig.savefig(tmp, dpi=100)
+        os.replace(tmp, path)
+    except OSError as e:
+        _remove(tmp)
+        raise WriteFailed(path, _reason(e)) from None
+    finally:
+        plt.close(fig)
 
 
 # --------------------------------------------------------------------------- checkpoints (orbax)
@@ -155,43 +230,96 @@ def _nonempty(tree) -> dict:
     return {str(i): x for i, x in enumerate(jax.tree.leaves(tree)) if int(np.prod(np.shape(x))) > 0}
 
 
+@contextlib.contextmanager
+def _orbax_errors_unlogged():
+    """orbax logs a failed write's traceback from its worker threads (absl, level ERROR) before
+    raising it here; the caller reports it in one line instead."""
+    log = logging.getLogger("absl")
+    was = log.disabled
+    log.disabled = True
+    try:
+        yield
+    finally:
+        log.disabled = was
+
+
+def step_dir(run_dir: str, step: int) -> str:
+    return os.path.join(run_dir, CHECKPOINTS, str(step))
+
+
 def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     """Save the run state pytree and its JSON metadata as checkpoint ``step`` (atomic; the two
-    newest are kept). Zero-size leaves are not stored; ``restore_state`` recreates them."""
+    newest are kept). Zero-size leaves are not stored; ``restore_state`` recreates them.
+    ``WriteFailed`` when it cannot be written (tensorstore reports a full disk as a ``ValueError``):
+    orbax's temporary directory is removed and the checkpoints before it are untouched."""
     import orbax.checkpoint as ocp   # deferred: see _manager
     mgr = _manager(run_dir)
-    # host numpy copies: orbax refuses process-local jax.Arrays once jax.distributed is up (a sweep
-    # over several processes), and a run's state is small
-    mgr.save(step, args=ocp.args.Composite(state=ocp.args.StandardSave(_nonempty(jax.device_get(state))),
-                                           meta=ocp.args.JsonSave(_finite_or_none(meta))))
-    mgr.wait_until_finished()
-    mgr.close()
+    try:
+        with _orbax_errors_unlogged():
+            # host numpy copies: orbax refuses process-local jax.Arrays once jax.distributed is up (a
+            # sweep over several processes), and a run's state is small
+            mgr.save(step, args=ocp.args.Composite(
+                state=ocp.args.StandardSave(_nonempty(jax.device_get(state))),
+                meta=ocp.args.JsonSave(_finite_or_none(meta))))
+            mgr.wait_until_finished()
+    except (OSError, ValueError) as e:
+        for tmp in glob.glob(glob.escape(step_dir(run_dir, step)) + ".orbax-checkpoint-tmp*"):
+            shutil.rmtree(tmp, ignore_errors=True)
+        raise WriteFailed(step_dir(run_dir, step), _reason(e)) from None
+    finally:
+        with _orbax_errors_unlogged(), contextlib.suppress(OSError, ValueError):
+            mgr.close()
 
 
 def latest_step(run_dir: str) -> Optional[int]:
     """The newest complete checkpoint step of ``run_dir``, or None."""
+    steps = all_steps(run_dir)
+    return steps[-1] if steps else None
+
+
+def all_steps(run_dir: str) -> List[int]:
+    """The complete checkpoint steps of ``run_dir``, oldest first."""
     if not os.path.isdir(os.path.join(run_dir, CHECKPOINTS)):
-        return None
+        return []
     mgr = _manager(run_dir)
     try:
-        return mgr.latest_step()
+        return sorted(mgr.all_steps())
     finally:
         mgr.close()
 
 
-def restore_state(run_dir: str, like: Any, step: Optional[int] = None):
-    """``(state, meta)`` of checkpoint ``step`` (default: the newest) into the structure of ``like``
-    (a pytree of arrays or ``jax.ShapeDtypeStruct``, e.g. ``jax.eval_shape`` of the init); the
-    leaves come back as host numpy arrays."""
+def restore_state(run_dir: str, like: Any, step: Optional[int] = None,
+                  say: Callable[[str], None] = lambda m: None):
+    """``(state, meta)`` of checkpoint ``step`` (default: the newest that restores) into the structure
+    of ``like`` (a pytree of arrays or ``jax.ShapeDtypeStruct``, e.g. ``jax.eval_shape`` of the
+    init); the leaves come back as host numpy arrays.
+
+    With ``step`` None a newer checkpoint that does not restore (truncated, garbled, emptied) is
+    named through ``say`` with the reason and the one before it tried; ``DamagedCheckpoint`` when
+    none restores (``FileNotFoundError`` when there is none)."""
     import orbax.checkpoint as ocp   # deferred: see _manager
+    steps = [step] if step is not None else all_steps(run_dir)[::-1]
+    if not steps:
+        raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
+    target = {k: np.zeros(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}   # restored as numpy
     mgr = _manager(run_dir)
+    damaged = []
     try:
-        step = mgr.latest_step() if step is None else step
-        if step is None:
-            raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
-        target = {k: np.zeros(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}   # restored as numpy
-        out = mgr.restore(step, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
-                                                        meta=ocp.args.JsonRestore()))
+        for i, s in enumerate(steps):
+            try:
+                with _orbax_errors_unlogged():
+                    out = mgr.restore(s, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
+                                                                 meta=ocp.args.JsonRestore()))
+                break
+            # whatever reading a damaged checkpoint raises: orbax's JSON (JSONDecodeError,
+            # UnicodeDecodeError), tensorstore's checksums and sizes (ValueError), a missing item (KeyError)
+            except Exception as e:   # noqa: BLE001
+                damaged.append(f"{step_dir(run_dir, s)} ({_reason(e)})")
+                if i + 1 < len(steps):
+                    say(f"pgjax: checkpoint {step_dir(run_dir, s)} is damaged ({_reason(e)}); "
+                        f"using checkpoint {steps[i + 1]} before it")
+        else:
+            raise DamagedCheckpoint("no checkpoint restores: " + "; ".join(damaged))
     finally:
         mgr.close()
     leaves, treedef = jax.tree.flatten(like)
@@ -199,6 +327,20 @@ def restore_state(run_dir: str, like: Any, step: Optional[int] = None):
     full = [np.asarray(stored[str(i)]) if str(i) in stored else np.zeros(np.shape(x), x.dtype)
             for i, x in enumerate(leaves)]
     return jax.tree.unflatten(treedef, full), out["meta"]
+
+
+def set_aside_after(run_dir: str, step: int) -> List[str]:
+    """Rename every checkpoint newer than ``step`` (the ones that did not restore) to
+    ``<step>.damaged``, out of orbax's sight, so a resumed run can save those steps again; returns
+    the new paths. Kept rather than removed: they are evidence, and small."""
+    moved = []
+    for s in all_steps(run_dir):
+        if s > step:
+            dst = step_dir(run_dir, s) + ".damaged"
+            shutil.rmtree(dst, ignore_errors=True)
+            os.replace(step_dir(run_dir, s), dst)
+            moved.append(dst)
+    return moved
 
 
 def file_barrier(directory: str, name: str, process: int, num_processes: int, poll_s: float = 1.0,

@@ -60,10 +60,17 @@ class Checkpoints(Recorder):
 
 
 def resume(out: str, driver, state: RunState, say: Callable[[str], None]) -> bool:
-    """Restore the newest checkpoint of ``out`` into ``driver`` and ``state``; False when there is none."""
+    """Restore the newest checkpoint of ``out`` that restores into ``driver`` and ``state``; a newer
+    damaged one is named and set aside (``io.set_aside_after``). False, said in one line, when there
+    is none (the run starts again); ``RunError`` when none restores: never a silent restart."""
     if io.latest_step(out) is None:
+        say(f"pgjax: {out} has no checkpoint yet: training starts again from the beginning")
         return False
-    restored, meta = io.restore_state(out, {"groups": driver.like()})
+    try:
+        restored, meta = io.restore_state(out, {"groups": driver.like()}, say=say)
+    except io.DamagedCheckpoint as e:
+        raise RunError(f"--resume {out}: {e}; nothing was changed") from None
+    io.set_aside_after(out, int(meta["chunks_done"]))
     driver.restore(restored["groups"])
     state.restore(meta)
     say(f"resuming {out} after chunk {state.start} of {state.num_chunks}")
@@ -219,9 +226,11 @@ def run_dir_recorders(out: str, checkpoint_every: int, say: Callable[[str], None
                       quiet: bool = False, tensorboard: bool = False) -> List[Recorder]:
     """The recorders of a run directory, in hook order (raises ``RunError`` before anything runs)."""
     tb = [TensorBoard(os.path.join(out, "tensorboard"))] if tensorboard else []
+    # the learning curve before the summary's end: a run whose figure could not be written is not
+    # recorded as finished, so --resume can draw it again
     return [MetricsCSV(os.path.join(out, "metrics.csv")), *tb, Checkpoints(out, checkpoint_every),
-            Summary(os.path.join(out, "summary.json")), Progress(desc, disable=quiet),
-            LearningCurve(os.path.join(out, "learning_curve.png")), Notices(out, say)]
+            LearningCurve(os.path.join(out, "learning_curve.png")), Summary(os.path.join(out, "summary.json")),
+            Progress(desc, disable=quiet), Notices(out, say)]
 
 
 __all__ = ["Recorder", "MetricsCSV", "Checkpoints", "Summary", "Progress", "TensorBoard",

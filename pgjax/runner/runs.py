@@ -110,9 +110,9 @@ def prepare_out_dir(opts: RunOptions) -> None:
                        f"--resume {out} to continue it")
     if opts.resume and not os.path.exists(os.path.join(out, "config.json")):
         raise RunError(f"--resume {out}: no config.json there, nothing to resume")
-    summary = os.path.join(out, "summary.json")
-    if opts.resume and os.path.exists(summary) and io.read_json(summary).get("status") in ("finished", "diverged"):
-        raise RunError(f"--resume {out}: the run has {io.read_json(summary)['status']}; nothing to continue")
+    status = _status(os.path.join(out, "summary.json"))
+    if opts.resume and status in ("finished", "diverged"):
+        raise RunError(f"--resume {out}: the run has {status}; nothing to continue")
     try:
         io.make_writable_dir(out)
     except OSError as e:
@@ -124,6 +124,15 @@ def prepare_out_dir(opts: RunOptions) -> None:
                 shutil.rmtree(p)
             elif os.path.exists(p):
                 os.remove(p)
+
+
+def _status(summary: str) -> Optional[str]:
+    """The status ``summary.json`` records; None when it is absent or unreadable (it is rewritten
+    from the checkpoint's record after the next chunk)."""
+    try:
+        return io.read_json(summary).get("status")
+    except (OSError, ValueError, AttributeError):
+        return None
 
 
 class Interrupted(BaseException):
@@ -204,21 +213,69 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
             return None, e.code
         sig.immediate, sig.pending = False, None
         try:
-            drive(driver, state, recorders, mask_runs if axis else stop_run, between=sig.check)
-        except Interrupted as e:
-            state.status, state.message, state.code = "interrupted", f"interrupted by {e}", e.code
-        sig.pending = None
-        for r in recorders:
-            r.end(state)
+            try:
+                drive(driver, state, recorders, mask_runs if axis else stop_run, between=sig.check)
+            except Interrupted as e:
+                state.status, state.message, state.code = "interrupted", f"interrupted by {e}", e.code
+            sig.pending = None
+            for r in recorders:
+                r.end(state)
+        except io.WriteFailed as e:   # nothing more is written: the files kept are those before it
+            kept = io.latest_step(opts.out)
+            e.context = (f"after chunk {state.chunks_done} of {state.num_chunks}; the newest checkpoint is "
+                         + (f"chunk {kept}" if kept else "none: a resume starts again"))
+            raise
     return state.summary(), state.code
 
 
-def load_run(run_dir: str, step: Optional[int] = None):
+def read_record(run_dir: str) -> dict:
+    """``run_dir/config.json`` after ``check_record``, else ``RunError`` naming the file
+    (unreadable, not JSON)."""
+    path = os.path.join(run_dir, "config.json")
+    try:
+        rec = io.read_json(path)
+    except OSError as e:
+        raise RunError(f"{path} cannot be read: {e.strerror or e}") from None
+    except ValueError as e:   # JSONDecodeError, UnicodeDecodeError
+        raise RunError(f"{path} is not valid JSON ({e}); edited by hand or damaged") from None
+    check_record(rec, path)
+    return rec
+
+
+def check_record(rec, path: str) -> None:
+    """``RunError`` naming ``path`` unless ``rec`` is a pgjax run record whose settings all exist
+    in this pgjax (another version may have written settings that no longer exist)."""
+    missing = [k for k in ("env", "method", "settings") if not isinstance(rec, dict) or k not in rec]
+    if missing:
+        raise RunError(f"{path} is not a pgjax config.json (no {missing[0]!r})")
+    if not isinstance(rec["settings"], dict):
+        raise RunError(f"{path}: 'settings' must be an object of setting: value, got {rec['settings']!r}")
+    unknown = [k for k in rec["settings"] if k not in presets.SETTINGS]
+    if unknown:
+        wrote = (rec.get("versions") or {}).get("pgjax")
+        by = f"pgjax {wrote}" if wrote and wrote != io.package_versions().get("pgjax") else "another pgjax version"
+        raise RunError(f"{path}: setting {unknown[0]!r} does not exist in this pgjax (written by {by}, "
+                       f"or edited); `pgjax list --settings` shows the settings")
+
+
+def config_of_record(rec: dict, path: str):
+    """The ``TrainConfig`` a checked record was built from, else ``RunError`` naming ``path`` (a
+    value out of range, an unknown env or method)."""
+    try:
+        return presets.config_from_recipe(rec)
+    except (presets.ConfigError, TypeError, ValueError, AttributeError) as e:
+        raise RunError(f"{path}: {e}") from None
+
+
+def load_run(run_dir: str, step: Optional[int] = None,
+             say: Callable[[str], None] = lambda m: print(m, file=sys.stderr)):
     """``(cfg, opts, state, meta)`` of a saved run: its config rebuilt from ``config.json`` and the
-    run state of checkpoint ``step`` (default: the newest), ``state = {"groups": [Runner, ...]}``
-    (the groups of ``seed_batch`` seeds the driver trained)."""
-    rec = io.read_json(os.path.join(run_dir, "config.json"))
-    cfg = presets.config_from_recipe(rec)
+    run state of checkpoint ``step`` (default: the newest that restores; a damaged newer one is
+    named through ``say``), ``state = {"groups": [Runner, ...]}`` (the groups of ``seed_batch``
+    seeds the driver trained). ``RunError`` in one line for an unreadable config.json or when no
+    checkpoint restores."""
+    rec = read_record(run_dir)
+    cfg = config_of_record(rec, os.path.join(run_dir, "config.json"))
     opts = RunOptions(out=run_dir, **{k: rec["run"][k] for k in ("seed", "seeds", "seed_index", "seed_batch")
                                       if k in rec["run"]})
     ids = seed_ids(opts)
@@ -226,17 +283,22 @@ def load_run(run_dir: str, step: Optional[int] = None):
     keys = seed_keys(opts.seed, opts.seeds)[np.asarray(ids)]
     like = {"groups": [jax.eval_shape(jax.vmap(init, in_axes=(0, None)), keys[a:b], cfg.hparams)
                        for a, b in spans_of(len(ids), opts.seed_batch)]}
-    state, meta = io.restore_state(run_dir, like, step)
+    try:
+        state, meta = io.restore_state(run_dir, like, step, say=say)
+    except io.DamagedCheckpoint as e:
+        raise RunError(f"{run_dir}: {e}") from None
     return cfg, opts, state, meta
 
 
-def evaluate_run(run_dir: str, episodes: int = 16, seed: int = 0, html: Optional[str] = None) -> dict:
+def evaluate_run(run_dir: str, episodes: int = 16, seed: int = 0, html: Optional[str] = None,
+                 say: Callable[[str], None] = lambda m: print(m, file=sys.stderr)) -> dict:
     """Evaluate a saved run's policy (newest checkpoint: params and observation statistics) on
     ``episodes`` fresh episodes per seed with the deterministic policy, through the evaluation stage
     training uses (``make_stages``) but with keys from ``seed``; writes and returns
-    ``eval.json``. ``html``: also render one episode of the first seed (Brax envs) with
+    ``eval.json`` (a damaged newest checkpoint is named through ``say`` and the one before used).
+    ``html``: also render one episode of the first seed (Brax envs) with
     ``brax.io.html`` to that path."""
-    cfg, opts, state, meta = load_run(run_dir)
+    cfg, opts, state, meta = load_run(run_dir, say=say)
     runner = jax.tree.map(lambda *xs: np.concatenate(xs), *state["groups"])   # leading axis: the seeds
     params, stats = runner.params, runner.obs_stats   # obs_stats None when the run does not normalise
     ids = meta["seed_ids"]
@@ -280,6 +342,8 @@ def render_html(cfg, params, path: str, seed: int = 0, obs_stats=None) -> str:
     return path
 
 
-__all__ = ["RunAxis", "RunOptions", "RunError", "run", "load_run", "evaluate_run", "render_html",
+__all__ = ["RunAxis", "RunOptions", "RunError", "run", "load_run", "read_record", "check_record",
+           "config_of_record",
+           "evaluate_run", "render_html",
            "prepare_out_dir", "holds_run", "check_options", "seed_ids", "Interrupted", "EXIT_FINISHED",
            "EXIT_DIVERGED", "EXIT_SIGINT", "EXIT_SIGTERM"]
