@@ -24,6 +24,7 @@ import math
 import os
 import re
 import shutil
+import sys
 import time
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
 
@@ -243,6 +244,22 @@ def _orbax_errors_unlogged():
         log.disabled = was
 
 
+def _drop_closed_loop_errors() -> None:
+    """Reads a failed restore left in flight complete after orbax closed its event loop, and each
+    completion's ``call_soon_threadsafe`` raises 'Event loop is closed', which Python printed as a
+    traceback after the command's one line; those (only those) are dropped from then on."""
+    previous = sys.unraisablehook
+    if getattr(previous, "pgjax_drops_closed_loop", False):
+        return
+
+    def hook(unraisable):
+        e = unraisable.exc_value
+        if not (isinstance(e, RuntimeError) and str(e) == "Event loop is closed"):
+            previous(unraisable)
+    hook.pgjax_drops_closed_loop = True
+    sys.unraisablehook = hook
+
+
 def step_dir(run_dir: str, step: int) -> str:
     return os.path.join(run_dir, CHECKPOINTS, str(step))
 
@@ -281,11 +298,12 @@ def all_steps(run_dir: str) -> List[int]:
     """The complete checkpoint steps of ``run_dir``, oldest first."""
     if not os.path.isdir(os.path.join(run_dir, CHECKPOINTS)):
         return []
-    mgr = _manager(run_dir)
-    try:
-        return sorted(mgr.all_steps())
-    finally:
-        mgr.close()
+    with _orbax_errors_unlogged():   # a damaged step's metadata is logged; restore_state names it
+        mgr = _manager(run_dir)
+        try:
+            return sorted(mgr.all_steps())
+        finally:
+            mgr.close()
 
 
 def restore_state(run_dir: str, like: Any, step: Optional[int] = None,
@@ -295,33 +313,37 @@ def restore_state(run_dir: str, like: Any, step: Optional[int] = None,
     init); the leaves come back as host numpy arrays.
 
     With ``step`` None a newer checkpoint that does not restore (truncated, garbled, emptied) is
-    named through ``say`` with the reason and the one before it tried; ``DamagedCheckpoint`` when
-    none restores (``FileNotFoundError`` when there is none)."""
+    skipped for the one before it, and once one restores ``say`` gets one line naming those skipped
+    and why; ``DamagedCheckpoint`` naming each when none restores (``FileNotFoundError`` when there
+    is none)."""
     import orbax.checkpoint as ocp   # deferred: see _manager
     steps = [step] if step is not None else all_steps(run_dir)[::-1]
     if not steps:
         raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
     target = {k: np.zeros(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}   # restored as numpy
-    mgr = _manager(run_dir)
     damaged = []
-    try:
-        for i, s in enumerate(steps):
-            try:
-                with _orbax_errors_unlogged():
+    with _orbax_errors_unlogged():
+        mgr = _manager(run_dir)
+        try:
+            for s in steps:
+                try:
                     out = mgr.restore(s, args=ocp.args.Composite(state=ocp.args.StandardRestore(target),
                                                                  meta=ocp.args.JsonRestore()))
-                break
-            # whatever reading a damaged checkpoint raises: orbax's JSON (JSONDecodeError,
-            # UnicodeDecodeError), tensorstore's checksums and sizes (ValueError), a missing item (KeyError)
-            except Exception as e:   # noqa: BLE001
-                damaged.append(f"{step_dir(run_dir, s)} ({_reason(e)})")
-                if i + 1 < len(steps):
-                    say(f"pgjax: checkpoint {step_dir(run_dir, s)} is damaged ({_reason(e)}); "
-                        f"using checkpoint {steps[i + 1]} before it")
-        else:
-            raise DamagedCheckpoint("no checkpoint restores: " + "; ".join(damaged))
-    finally:
-        mgr.close()
+                    break
+                # whatever reading a damaged checkpoint raises: orbax's JSON (JSONDecodeError,
+                # UnicodeDecodeError), tensorstore's checksums and sizes (ValueError), a missing item
+                # (KeyError)
+                except Exception as e:   # noqa: BLE001
+                    _drop_closed_loop_errors()
+                    damaged.append(f"{step_dir(run_dir, s)} ({_reason(e)})")
+            else:
+                raise DamagedCheckpoint("no checkpoint restores: " + "; ".join(damaged))
+        finally:
+            mgr.close()
+    if damaged:
+        one = len(damaged) == 1
+        say(f"pgjax: checkpoint{'' if one else 's'} {'; '.join(damaged)} {'is' if one else 'are'} damaged; "
+            f"using checkpoint {s} before {'it' if one else 'them'}")
     leaves, treedef = jax.tree.flatten(like)
     stored = out["state"]
     full = [np.asarray(stored[str(i)]) if str(i) in stored else np.zeros(np.shape(x), x.dtype)

@@ -1,0 +1,209 @@
+"""Damaged files, by fault injection (issue 27): a truncated, garbled or emptied newest checkpoint
+is named by ``pgjax eval`` and ``--resume``, which go on from the one before it (two are kept);
+when none restores, one line and exit 2, nothing changed, never a restart from scratch. A
+``config.json`` edited into invalid JSON, or naming a setting this pgjax lacks (another version
+wrote it), or holding a bad value: one line naming the file and the setting, exit 2."""
+import functools
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from pgjax.cli import main
+from pgjax.runner import io, runs
+
+TIMINGS = ("wall_s", "compile_s", "run_s", "initial_eval_s", "env_steps_per_s")
+
+
+def _tab(out, iterations=8, extra=()):
+    return ["train", "--env", "tabular", "--method", "ppo", "--seeds", "2", "--seed", "1",
+            "--num-envs", "8", "--iterations", str(iterations), "--eval-every", "2", "--out", str(out),
+            "--quiet", *extra]
+
+
+class Crash(BaseException):
+    """Stands for a kill after a chunk: nothing after it runs."""
+
+
+def _crash_after(k, chunks_done):
+    if chunks_done == k:
+        raise Crash
+
+
+@pytest.fixture(scope="module")
+def reference(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ref") / "run"
+    assert main(_tab(out)) == 0
+    assert io.all_steps(str(out)) == [3, 4]
+    return out
+
+
+def _files(d):
+    return sorted(p for p in d.rglob("*") if p.is_file())
+
+
+def truncate(d):
+    for p in _files(d):
+        with open(p, "r+b") as f:
+            f.truncate(p.stat().st_size // 2)
+
+
+def garble(d, only=None):
+    rng = np.random.default_rng(0)
+    for p in _files(d):
+        if only and only not in str(p.relative_to(d)):
+            continue
+        b = bytearray(p.read_bytes())
+        if b:
+            i = len(b) // 2
+            b[i:i + 8] = rng.integers(0, 256, 8, dtype=np.uint8).tobytes()
+            p.write_bytes(bytes(b))
+
+
+def empty(d):
+    shutil.rmtree(d)
+    d.mkdir()
+
+
+DAMAGE = {"truncated": truncate, "garbled": garble, "garbled data": functools.partial(garble, only="/d/"),
+          "garbled meta": functools.partial(garble, only="meta"), "emptied": empty}
+
+
+def _copy(reference, tmp_path):
+    d = tmp_path / "run"
+    shutil.copytree(reference, d)
+    return d
+
+
+def _one_line(capsys, caplog=None):
+    """stderr's lines, with no traceback (and no orbax error logged, which a command prints)."""
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "Traceback" not in "\n".join(err), err
+    if caplog is not None:
+        logged = [r.getMessage()[:200] for r in caplog.records if r.levelname in ("ERROR", "CRITICAL")]
+        assert not logged, logged
+        caplog.clear()
+    return err
+
+
+@pytest.mark.parametrize("kind", list(DAMAGE))
+def test_eval_names_a_damaged_newest_checkpoint_and_uses_the_one_before(reference, tmp_path, capsys, caplog,
+                                                                        kind):
+    d = _copy(reference, tmp_path)
+    DAMAGE[kind](d / "checkpoints" / "4")
+    capsys.readouterr()
+    assert main(["eval", str(d), "--episodes", "2"]) == 0
+    err = _one_line(capsys, caplog)
+    assert len(err) == 1 and f"checkpoint {d / 'checkpoints' / '4'} (" in err[0] and "is damaged" in err[0], err
+    assert "using checkpoint 3" in err[0]
+    assert json.loads((d / "eval.json").read_text())["checkpoint_chunk"] == 3
+    assert (d / "checkpoints" / "4").is_dir()   # eval reads only: nothing is moved
+
+
+def test_eval_and_resume_refuse_in_one_line_when_no_checkpoint_restores(reference, tmp_path, capsys, caplog):
+    d = _copy(reference, tmp_path)
+    garble(d / "checkpoints" / "4")
+    truncate(d / "checkpoints" / "3")
+    capsys.readouterr()
+    assert main(["eval", str(d), "--episodes", "2"]) == 2
+    err = _one_line(capsys, caplog)
+    assert len(err) == 1 and "no checkpoint restores" in err[0], err
+    assert str(d / "checkpoints" / "4") in err[0] and str(d / "checkpoints" / "3") in err[0]
+    summary = json.loads((d / "summary.json").read_text())
+    (d / "summary.json").write_text(json.dumps(dict(summary, status="interrupted")))
+    before = (d / "metrics.csv").read_bytes()
+    assert main(["train", "--resume", str(d), "--quiet"]) == 2
+    err = _one_line(capsys, caplog)
+    assert len(err) == 1 and "no checkpoint restores" in err[0] and "nothing was changed" in err[0], err
+    assert (d / "metrics.csv").read_bytes() == before   # not started again from scratch
+    assert io.all_steps(str(d)) == [3, 4]
+
+
+def test_resume_sets_a_damaged_newest_checkpoint_aside_and_finishes_identically(reference, tmp_path,
+                                                                                monkeypatch, capsys, caplog):
+    out = tmp_path / "run"
+    real_run = runs.run
+    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 3)))
+    with pytest.raises(Crash):
+        main(_tab(out))
+    monkeypatch.setattr(runs, "run", real_run)
+    assert io.all_steps(str(out)) == [2, 3]
+    garble(out / "checkpoints" / "3")
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--quiet"]) == 0
+    err = _one_line(capsys, caplog)
+    assert any(f"checkpoint {out / 'checkpoints' / '3'} (" in e and "using checkpoint 2" in e
+               for e in err), err
+    assert (out / "metrics.csv").read_bytes() == (reference / "metrics.csv").read_bytes()
+    s, r = (json.loads((p / "summary.json").read_text()) for p in (out, reference))
+    assert {k: v for k, v in s.items() if k not in TIMINGS} == {k: v for k, v in r.items() if k not in TIMINGS}
+    assert (out / "checkpoints" / "3.damaged").is_dir() and io.all_steps(str(out)) == [3, 4]
+
+
+def test_a_resume_without_any_checkpoint_says_it_starts_again(reference, tmp_path, monkeypatch, capsys):
+    """Killed before its first checkpoint (``--checkpoint-every 0``): the resume starts from the
+    beginning and says so (a silent restart looked like a resume)."""
+    out = tmp_path / "run"
+    real_run = runs.run
+    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 1)))
+    with pytest.raises(Crash):
+        main(_tab(out, extra=["--checkpoint-every", "0"]))
+    monkeypatch.setattr(runs, "run", real_run)
+    capsys.readouterr()
+    assert main(["train", "--resume", str(out), "--quiet"]) == 0
+    assert any("no checkpoint yet: training starts again from the beginning" in e for e in _one_line(capsys))
+    assert (out / "metrics.csv").read_bytes() == (reference / "metrics.csv").read_bytes()
+
+
+def _edit_record(d, edit):
+    p = d / "config.json"
+    rec = json.loads(p.read_text())
+    out = edit(rec)
+    p.write_text(out if isinstance(out, str) else json.dumps(rec))
+
+
+@pytest.mark.parametrize("edit, expect", [
+    (lambda r: json.dumps(r)[:-40], "not valid JSON"),
+    (lambda r: "\ufeff{" + "\x00" * 8, "not valid JSON"),
+    (lambda r: r["settings"].update(lr_warmup=3), "setting 'lr_warmup' does not exist in this pgjax"),
+    (lambda r: r["settings"].update(lr="fast"), "lr must be a number"),
+    (lambda r: r.pop("settings"), "not a pgjax config.json (no 'settings')"),
+    (lambda r: r.update(settings=[1, 2]), "'settings' must be an object"),
+])
+def test_a_bad_config_json_is_one_line_naming_the_file_for_resume_config_and_eval(reference, tmp_path, capsys,
+                                                                                   edit, expect):
+    d = _copy(reference, tmp_path)
+    _edit_record(d, edit)
+    summary = json.loads((d / "summary.json").read_text())
+    (d / "summary.json").write_text(json.dumps(dict(summary, status="interrupted")))
+    capsys.readouterr()
+    for argv in (["train", "--resume", str(d), "--quiet"], ["eval", str(d), "--episodes", "2"],
+                 ["train", "--config", str(d), "--out", str(tmp_path / "again"), "--quiet"]):
+        assert main(argv) == 2, argv
+        err = _one_line(capsys)
+        assert len(err) == 1 and expect in err[0] and str(d / "config.json") in err[0], (argv, err)
+    assert not (tmp_path / "again").exists() and json.loads((d / "summary.json").read_text())["chunks_done"] == 4
+
+
+def test_a_garbled_summary_does_not_block_a_resume(tmp_path):
+    """summary.json only says whether the run is over; unreadable, the checkpoint decides."""
+    (tmp_path / "config.json").write_text("{}")
+    (tmp_path / "summary.json").write_bytes(b"\x89{\"status\": \"runn")
+    runs.prepare_out_dir(runs.RunOptions(out=str(tmp_path), resume=True))
+
+
+def test_the_command_prints_only_its_line_when_no_checkpoint_restores(reference, tmp_path):
+    """As a user runs it: orbax's logged errors and the 'Event loop is closed' tracebacks that reads
+    left in flight by a failed restore printed after the line (seen) do not reach stderr."""
+    d = _copy(reference, tmp_path)
+    garble(d / "checkpoints" / "4")
+    garble(d / "checkpoints" / "3", only="/d/")
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    r = subprocess.run([sys.executable, "-m", "pgjax", "eval", str(d), "--episodes", "2"], capture_output=True,
+                       text=True, env=dict(os.environ, PYTHONPATH=root), timeout=300)
+    err = [line for line in r.stderr.splitlines() if not line.startswith(("W0", "I0"))]
+    assert r.returncode == 2 and len(err) == 1 and "no checkpoint restores" in err[0], r.stderr[-3000:]
