@@ -104,11 +104,22 @@ def _inject_checkpoint(monkeypatch, step):
     monkeypatch.setattr(ocp.CheckpointManager, "save", save)
 
 
+def _inject_figure(monkeypatch):
+    """The learning curve's PNG fails half written."""
+    from matplotlib.figure import Figure
+
+    def savefig(self, path, **kw):
+        open(path, "wb").write(b"\x89PNG")
+        raise ENOSPC
+    monkeypatch.setattr(Figure, "savefig", savefig)
+
+
 @pytest.mark.parametrize("what, inject, name, kept", [
     ("metrics", lambda m: _inject_metrics(m, 2), "metrics.csv", None),           # chunk 1's rows, half written
     ("metrics", lambda m: _inject_metrics(m, 4), "metrics.csv", 2),              # chunk 3's rows
     ("checkpoint", lambda m: _inject_checkpoint(m, 3), os.path.join("checkpoints", "3"), 2),
     ("summary", lambda m: _inject_fsync(m, "summary.json", 2), "summary.json", 2),
+    ("figure", _inject_figure, "learning_curve.png", 4),   # drawn before the summary says finished
 ])
 def test_a_full_disk_stops_the_run_in_one_line_and_resume_finishes_identically(
         reference, tmp_path, monkeypatch, capsys, what, inject, name, kept):
