@@ -201,9 +201,35 @@ def test_the_command_prints_only_its_line_when_no_checkpoint_restores(reference,
     left in flight by a failed restore printed after the line (seen) do not reach stderr."""
     d = _copy(reference, tmp_path)
     garble(d / "checkpoints" / "4")
-    garble(d / "checkpoints" / "3", only="/d/")
+    truncate(d / "checkpoints" / "3")
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     r = subprocess.run([sys.executable, "-m", "pgjax", "eval", str(d), "--episodes", "2"], capture_output=True,
                        text=True, env=dict(os.environ, PYTHONPATH=root), timeout=300)
     err = [line for line in r.stderr.splitlines() if not line.startswith(("W0", "I0"))]
     assert r.returncode == 2 and len(err) == 1 and "no checkpoint restores" in err[0], r.stderr[-3000:]
+
+
+def test_a_failed_restore_drops_only_the_closed_loop_errors_its_reads_leave(tmp_path):
+    """The subprocess test above sees those tracebacks only under some timings (they printed on a
+    loaded machine); the filter itself, deterministically: after a failed restore 'Event loop is
+    closed' is dropped and every other unraisable error still reaches the hook before it."""
+    io.save_state(str(tmp_path), 1, {"x": np.arange(3.0)}, {"chunks_done": 1})
+    garble(tmp_path / "checkpoints" / "1")
+    seen, before = [], sys.unraisablehook
+    sys.unraisablehook = seen.append
+    try:
+        with pytest.raises(io.DamagedCheckpoint, match="no checkpoint restores"):
+            io.restore_state(str(tmp_path), {"x": np.zeros(3)})
+        hook = sys.unraisablehook
+
+        class Unraisable:
+            exc_type, exc_traceback, err_msg, object = RuntimeError, None, None, None
+
+            def __init__(self, e):
+                self.exc_value = e
+        hook(Unraisable(RuntimeError("Event loop is closed")))
+        other = Unraisable(RuntimeError("something else"))
+        hook(other)
+    finally:
+        sys.unraisablehook = before
+    assert seen == [other]
