@@ -91,8 +91,7 @@ def _one_line(capsys, caplog=None):
 
 
 @pytest.mark.parametrize("kind", list(DAMAGE))
-def test_eval_names_a_damaged_newest_checkpoint_and_uses_the_one_before(reference, tmp_path, capsys, caplog,
-                                                                        kind):
+def test_eval_uses_the_checkpoint_before_a_damaged_one(reference, tmp_path, capsys, caplog, kind):
     d = _copy(reference, tmp_path)
     DAMAGE[kind](d / "checkpoints" / "4")
     capsys.readouterr()
@@ -104,7 +103,7 @@ def test_eval_names_a_damaged_newest_checkpoint_and_uses_the_one_before(referenc
     assert (d / "checkpoints" / "4").is_dir()   # eval reads only: nothing is moved
 
 
-def test_eval_and_resume_refuse_in_one_line_when_no_checkpoint_restores(reference, tmp_path, capsys, caplog):
+def test_no_checkpoint_restores_is_one_line(reference, tmp_path, capsys, caplog):
     d = _copy(reference, tmp_path)
     garble(d / "checkpoints" / "4")
     truncate(d / "checkpoints" / "3")
@@ -123,8 +122,7 @@ def test_eval_and_resume_refuse_in_one_line_when_no_checkpoint_restores(referenc
     assert io.all_steps(str(d)) == [3, 4]
 
 
-def test_resume_sets_a_damaged_newest_checkpoint_aside_and_finishes_identically(reference, tmp_path,
-                                                                                monkeypatch, capsys, caplog):
+def test_resume_sets_a_damaged_checkpoint_aside(reference, tmp_path, monkeypatch, capsys, caplog):
     out = tmp_path / "run"
     real_run = runs.run
     monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 3)))
@@ -144,7 +142,7 @@ def test_resume_sets_a_damaged_newest_checkpoint_aside_and_finishes_identically(
     assert (out / "checkpoints" / "3.damaged").is_dir() and io.all_steps(str(out)) == [3, 4]
 
 
-def test_a_resume_without_any_checkpoint_says_it_starts_again(reference, tmp_path, monkeypatch, capsys):
+def test_resume_without_a_checkpoint_says_so(reference, tmp_path, monkeypatch, capsys):
     """Killed before its first checkpoint (``--checkpoint-every 0``): the resume starts from the
     beginning and says so (a silent restart looked like a resume)."""
     out = tmp_path / "run"
@@ -174,8 +172,7 @@ def _edit_record(d, edit):
     (lambda r: r.pop("settings"), "not a pgjax config.json (no 'settings')"),
     (lambda r: r.update(settings=[1, 2]), "'settings' must be an object"),
 ])
-def test_a_bad_config_json_is_one_line_naming_the_file_for_resume_config_and_eval(reference, tmp_path, capsys,
-                                                                                   edit, expect):
+def test_a_bad_config_json_is_one_line(reference, tmp_path, capsys, edit, expect):
     d = _copy(reference, tmp_path)
     _edit_record(d, edit)
     summary = json.loads((d / "summary.json").read_text())
@@ -196,7 +193,7 @@ def test_a_garbled_summary_does_not_block_a_resume(tmp_path):
     runs.prepare_out_dir(runs.RunOptions(out=str(tmp_path), resume=True))
 
 
-def test_the_command_prints_only_its_line_when_no_checkpoint_restores(reference, tmp_path):
+def test_the_command_prints_only_its_line(reference, tmp_path):
     """As a user runs it: orbax's logged errors and the 'Event loop is closed' tracebacks that reads
     left in flight by a failed restore printed after the line (seen) do not reach stderr."""
     d = _copy(reference, tmp_path)
@@ -209,10 +206,10 @@ def test_the_command_prints_only_its_line_when_no_checkpoint_restores(reference,
     assert r.returncode == 2 and len(err) == 1 and "no checkpoint restores" in err[0], r.stderr[-3000:]
 
 
-def test_a_failed_restore_drops_only_the_closed_loop_errors_its_reads_leave(tmp_path):
-    """The subprocess test above sees those tracebacks only under some timings (they printed on a
-    loaded machine); the filter itself, deterministically: after a failed restore 'Event loop is
-    closed' is dropped and every other unraisable error still reaches the hook before it."""
+def test_only_closed_loop_errors_are_dropped(tmp_path):
+    """test_the_command_prints_only_its_line sees those tracebacks only under some timings (they
+    printed on a loaded machine); the filter itself, deterministically: once orbax restores, 'Event
+    loop is closed' is dropped and every other unraisable error still reaches the hook before it."""
     io.save_state(str(tmp_path), 1, {"x": np.arange(3.0)}, {"chunks_done": 1})
     garble(tmp_path / "checkpoints" / "1")
     seen, before = [], sys.unraisablehook

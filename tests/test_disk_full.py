@@ -121,8 +121,8 @@ def _inject_figure(monkeypatch):
     ("summary", lambda m: _inject_fsync(m, "summary.json", 2), "summary.json", 2),
     ("figure", _inject_figure, "learning_curve.png", 4),   # drawn before the summary says finished
 ])
-def test_a_full_disk_stops_the_run_in_one_line_and_resume_finishes_identically(
-        reference, tmp_path, monkeypatch, capsys, what, inject, name, kept):
+def test_a_full_disk_stops_in_one_line_and_resume_is_identical(reference, tmp_path, monkeypatch, capsys, what,
+                                                               inject, name, kept):
     out = tmp_path / "run"
     capsys.readouterr()
     with monkeypatch.context() as m:
@@ -140,7 +140,7 @@ def test_a_full_disk_stops_the_run_in_one_line_and_resume_finishes_identically(
     assert _summary(out) == _summary(reference)
 
 
-def test_a_full_disk_while_writing_config_json_is_one_line_before_compiling(tmp_path, monkeypatch, capsys):
+def test_a_full_disk_at_config_json_is_one_line(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
     capsys.readouterr()
     _inject_fsync(monkeypatch, "config.json", 1)
@@ -180,9 +180,9 @@ def _tmpfs(path, size):
     return r.returncode == 0
 
 
-@pytest.mark.long   # about 2 min: two CLI processes (imports, compilation) on a 1 MB tmpfs
+@pytest.mark.long   # two CLI processes on a 1 MB tmpfs: about 10 s with a warm cache, 2 min cold
 @pytest.mark.skipif(os.name != "posix" or os.geteuid() != 0, reason="mounting a tmpfs needs root")
-def test_a_real_full_tmpfs_stops_in_one_line_and_resume_after_freeing_space_is_identical(reference, tmp_path):
+def test_a_real_full_tmpfs_then_resume(reference, tmp_path):
     mnt = tmp_path / "mnt"
     if not _tmpfs(mnt, "1m"):
         pytest.skip("mount -t tmpfs is not permitted here")

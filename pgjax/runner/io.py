@@ -245,9 +245,10 @@ def _orbax_errors_unlogged():
 
 
 def _drop_closed_loop_errors() -> None:
-    """Reads a failed restore left in flight complete after orbax closed its event loop, and each
-    completion's ``call_soon_threadsafe`` raises 'Event loop is closed', which Python printed as a
-    traceback after the command's one line; those (only those) are dropped from then on."""
+    """Reads or writes a failed restore or save left in flight complete after orbax closed its event
+    loop, and each completion's ``call_soon_threadsafe`` raises 'Event loop is closed', which Python
+    printed as tracebacks around the command's one line (they arrive before the failure does, so the
+    filter is installed before any save or restore); those, and only those, are dropped."""
     previous = sys.unraisablehook
     if getattr(previous, "pgjax_drops_closed_loop", False):
         return
@@ -270,6 +271,7 @@ def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     ``WriteFailed`` when it cannot be written (tensorstore reports a full disk as a ``ValueError``):
     orbax's temporary directory is removed and the checkpoints before it are untouched."""
     import orbax.checkpoint as ocp   # deferred: see _manager
+    _drop_closed_loop_errors()
     mgr = _manager(run_dir)
     try:
         with _orbax_errors_unlogged():
@@ -322,6 +324,7 @@ def restore_state(run_dir: str, like: Any, step: Optional[int] = None,
         raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
     target = {k: np.zeros(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}   # restored as numpy
     damaged = []
+    _drop_closed_loop_errors()
     with _orbax_errors_unlogged():
         mgr = _manager(run_dir)
         try:
@@ -334,7 +337,6 @@ def restore_state(run_dir: str, like: Any, step: Optional[int] = None,
                 # UnicodeDecodeError), tensorstore's checksums and sizes (ValueError), a missing item
                 # (KeyError)
                 except Exception as e:   # noqa: BLE001
-                    _drop_closed_loop_errors()
                     damaged.append(f"{step_dir(run_dir, s)} ({_reason(e)})")
             else:
                 raise DamagedCheckpoint("no checkpoint restores: " + "; ".join(damaged))
