@@ -272,7 +272,7 @@ def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     orbax's temporary directory is removed and the checkpoints before it are untouched."""
     import orbax.checkpoint as ocp   # deferred: see _manager
     _drop_closed_loop_errors()
-    mgr = _manager(run_dir)
+    mgr, failed = _manager(run_dir), None
     try:
         with _orbax_errors_unlogged():
             # host numpy copies: orbax refuses process-local jax.Arrays once jax.distributed is up (a
@@ -282,12 +282,26 @@ def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
                 meta=ocp.args.JsonSave(_finite_or_none(meta))))
             mgr.wait_until_finished()
     except (OSError, ValueError) as e:
-        for tmp in glob.glob(glob.escape(step_dir(run_dir, step)) + ".orbax-checkpoint-tmp*"):
-            shutil.rmtree(tmp, ignore_errors=True)
-        raise WriteFailed(step_dir(run_dir, step), _reason(e)) from None
+        failed = e
     finally:
         with _orbax_errors_unlogged(), contextlib.suppress(OSError, ValueError):
             mgr.close()
+    if failed is not None:
+        _remove_tmp_checkpoint(step_dir(run_dir, step))
+        raise WriteFailed(step_dir(run_dir, step), _reason(failed))
+
+
+def _remove_tmp_checkpoint(final: str, tries: int = 50) -> None:
+    """Remove orbax's temporary directories of checkpoint ``final``. orbax's other writers (the item
+    beside the failed one, the metadata) can still create files in it after the failure reached
+    here, which left it behind on a real full tmpfs (seen): removed until it stays gone."""
+    for _ in range(tries):
+        left = glob.glob(glob.escape(final) + ".orbax-checkpoint-tmp*")
+        for tmp in left:
+            shutil.rmtree(tmp, ignore_errors=True)
+        if not left:
+            return
+        time.sleep(0.05)
 
 
 def latest_step(run_dir: str) -> Optional[int]:
