@@ -262,6 +262,7 @@ def _drop_closed_loop_errors() -> None:
 
 
 def step_dir(run_dir: str, step: int) -> str:
+    """Where checkpoint ``step`` of ``run_dir`` lives once complete."""
     return os.path.join(run_dir, CHECKPOINTS, str(step))
 
 

@@ -14,7 +14,10 @@ Statuses and exit codes: ``finished`` 0, ``diverged`` 3 (params, optimiser state
 non-finite: the run stops after that chunk and keeps the last finite checkpoint), ``interrupted``
 130 (SIGINT) or 143 (SIGTERM). The first signal during training stops the run after the current
 chunk; a second stops it at once (the current chunk is lost). A signal during compilation stops
-at once.
+at once. An artefact that cannot be written (a full disk) raises ``io.WriteFailed`` after undoing
+its partial write, and nothing more is written: the files left are complete, ``summary.json``
+still reads ``running`` at the last chunk it recorded, and ``--resume`` continues from the newest
+checkpoint (the command prints one line, exit 74).
 
 From Python: ``cfg, opts, state, meta = load_run(run_dir)`` rebuilds the config and restores the
 newest checkpoint; ``state["groups"][g].params`` are the params of seed group g (leading axis:
