@@ -206,10 +206,12 @@ def test_the_command_prints_only_its_line(reference, tmp_path):
     assert r.returncode == 2 and len(err) == 1 and "no checkpoint restores" in err[0], r.stderr[-3000:]
 
 
-def test_only_closed_loop_errors_are_dropped(tmp_path):
-    """test_the_command_prints_only_its_line sees those tracebacks only under some timings (they
-    printed on a loaded machine); the filter itself, deterministically: once orbax restores, 'Event
-    loop is closed' is dropped and every other unraisable error still reaches the hook before it."""
+def test_only_the_leftover_async_errors_are_dropped(tmp_path, caplog):
+    """test_the_command_prints_only_its_line sees those errors only under some timings (they
+    printed on a loaded machine, and were logged in a test run); the filters themselves,
+    deterministically: once orbax restores, 'Event loop is closed' and asyncio's unretrieved
+    tensorstore errors are dropped, and every other error still reaches the hook or the log."""
+    import logging
     io.save_state(str(tmp_path), 1, {"x": np.arange(3.0)}, {"chunks_done": 1})
     garble(tmp_path / "checkpoints" / "1")
     seen, before = [], sys.unraisablehook
@@ -230,3 +232,11 @@ def test_only_closed_loop_errors_are_dropped(tmp_path):
     finally:
         sys.unraisablehook = before
     assert seen == [other]
+    caplog.clear()
+    log = logging.getLogger("asyncio")
+    for e in (ValueError("DATA_LOSS: checksum [tensorstore_spec='{}']"), ValueError("another")):
+        try:
+            raise e
+        except ValueError:
+            log.error("Future exception was never retrieved\nfuture: <Future>", exc_info=True)
+    assert [str(r.exc_info[1]) for r in caplog.records] == ["another"]

@@ -244,11 +244,25 @@ def _orbax_errors_unlogged():
         log.disabled = was
 
 
-def _drop_closed_loop_errors() -> None:
+class _LeftoverTensorstoreFutures(logging.Filter):
+    """asyncio's 'Future exception was never retrieved' for a tensorstore error: the other reads of a
+    failed restore, whose first error was already reported in the command's line."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        e = record.exc_info[1] if record.exc_info else None
+        return not (record.getMessage().startswith("Future exception was never retrieved")
+                    and "tensorstore_spec" in str(e))
+
+
+def _drop_leftover_async_errors() -> None:
     """Reads or writes a failed restore or save left in flight complete after orbax closed its event
-    loop, and each completion's ``call_soon_threadsafe`` raises 'Event loop is closed', which Python
-    printed as tracebacks around the command's one line (they arrive before the failure does, so the
-    filter is installed before any save or restore); those, and only those, are dropped."""
+    loop: each completion's ``call_soon_threadsafe`` raises 'Event loop is closed' (printed as a
+    traceback) and each unretrieved error is logged by asyncio, around the command's one line (they
+    can arrive before the failure does, so this is installed before any save or restore). Those,
+    and only those, are dropped."""
+    log = logging.getLogger("asyncio")
+    if not any(isinstance(f, _LeftoverTensorstoreFutures) for f in log.filters):
+        log.addFilter(_LeftoverTensorstoreFutures())
     previous = sys.unraisablehook
     if getattr(previous, "pgjax_drops_closed_loop", False):
         return
@@ -272,7 +286,7 @@ def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     ``WriteFailed`` when it cannot be written (tensorstore reports a full disk as a ``ValueError``):
     orbax's temporary directory is removed and the checkpoints before it are untouched."""
     import orbax.checkpoint as ocp   # deferred: see _manager
-    _drop_closed_loop_errors()
+    _drop_leftover_async_errors()
     mgr, failed = _manager(run_dir), None
     try:
         with _orbax_errors_unlogged():
@@ -339,7 +353,7 @@ def restore_state(run_dir: str, like: Any, step: Optional[int] = None,
         raise FileNotFoundError(f"no checkpoint in {os.path.join(run_dir, CHECKPOINTS)}")
     target = {k: np.zeros(np.shape(x), x.dtype) for k, x in _nonempty(like).items()}   # restored as numpy
     damaged = []
-    _drop_closed_loop_errors()
+    _drop_leftover_async_errors()
     with _orbax_errors_unlogged():
         mgr = _manager(run_dir)
         try:
