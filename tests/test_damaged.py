@@ -14,30 +14,19 @@ import numpy as np
 import pytest
 
 from pgjax.cli import main
+from run_helpers import crash_run_after, tabular_argv
 from pgjax.runner import io, runs
 
 TIMINGS = ("wall_s", "compile_s", "run_s", "initial_eval_s", "env_steps_per_s")
 
 
-def _tab(out, iterations=8, extra=()):
-    return ["train", "--env", "tabular", "--method", "ppo", "--seeds", "2", "--seed", "1",
-            "--num-envs", "8", "--iterations", str(iterations), "--eval-every", "2", "--out", str(out),
-            "--quiet", *extra]
 
-
-class Crash(BaseException):
-    """Stands for a kill after a chunk: nothing after it runs."""
-
-
-def _crash_after(k, chunks_done):
-    if chunks_done == k:
-        raise Crash
 
 
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "run"
-    assert main(_tab(out)) == 0
+    assert main(tabular_argv(out)) == 0
     assert io.all_steps(str(out)) == [3, 4]
     return out
 
@@ -124,11 +113,7 @@ def test_no_checkpoint_restores_is_one_line(reference, tmp_path, capsys, caplog)
 
 def test_resume_sets_a_damaged_checkpoint_aside(reference, tmp_path, monkeypatch, capsys, caplog):
     out = tmp_path / "run"
-    real_run = runs.run
-    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 3)))
-    with pytest.raises(Crash):
-        main(_tab(out))
-    monkeypatch.setattr(runs, "run", real_run)
+    crash_run_after(monkeypatch, 3, tabular_argv(out))
     assert io.all_steps(str(out)) == [2, 3]
     garble(out / "checkpoints" / "3")
     capsys.readouterr()
@@ -146,11 +131,7 @@ def test_resume_without_a_checkpoint_says_so(reference, tmp_path, monkeypatch, c
     """Killed before its first checkpoint (``--checkpoint-every 0``): the resume starts from the
     beginning and says so (a silent restart looked like a resume)."""
     out = tmp_path / "run"
-    real_run = runs.run
-    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 1)))
-    with pytest.raises(Crash):
-        main(_tab(out, extra=["--checkpoint-every", "0"]))
-    monkeypatch.setattr(runs, "run", real_run)
+    crash_run_after(monkeypatch, 1, tabular_argv(out, extra=["--checkpoint-every", "0"]))
     capsys.readouterr()
     assert main(["train", "--resume", str(out), "--quiet"]) == 0
     assert any("no checkpoint yet: training starts again from the beginning" in e for e in _one_line(capsys))

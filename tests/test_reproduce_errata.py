@@ -86,12 +86,8 @@ def test_notation_slips_hold_where_the_printed_forms_are_true():
     """(a) with r(s_T, a_T) = r(s_(T−1), a_(T−1)) and (b) with equal features, the printed forms are
     true: each slip's verdict is then "holds", and so is the bundle's."""
     with jax.enable_x64(True):
-        key = jax.random.PRNGKey(1)
-        T, A, d = 6, 3, 2
-        feats = jax.random.normal(key, (T + 1, A, d), jnp.float64)
-        acts = jax.random.randint(jax.random.fold_in(key, 1), (T + 1,), 0, A)
-        rew = jax.random.normal(jax.random.fold_in(key, 2), (T + 1,), jnp.float64)
-        theta = jax.random.normal(jax.random.fold_in(key, 3), (d,), jnp.float64)
+        T = 6
+        feats, acts, rew, theta = errata_rows.expansion_problem(jax.random.PRNGKey(1), T, 3, 2)
         checks = [errata_rows._expansion_checks(feats, acts, rew, theta),
                   errata_rows._expansion_checks(feats, acts, rew.at[T].set(rew[T - 1]), theta),
                   errata_rows._softmax_checks([[3.0], [1.0]], [1.0]),

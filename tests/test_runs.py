@@ -1,7 +1,6 @@
 """Run lifecycle, by fault injection: the non-finite guard, exact resume after a crash at a chunk
 boundary or a SIGKILL at random moments, signals, output-directory safety, --seed-index, eval."""
 import csv
-import functools
 import json
 import os
 import random
@@ -17,23 +16,12 @@ import pytest
 from pgjax.runner import io
 from pgjax.runner import runs
 from pgjax.cli import main
+from run_helpers import crash_run_after, tabular_argv
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def _tab(out, iterations=8, extra=()):
-    return ["train", "--env", "tabular", "--method", "ppo", "--seeds", "2", "--seed", "1",
-            "--num-envs", "8", "--iterations", str(iterations), "--eval-every", "2", "--out", str(out),
-            "--quiet", *extra]
 
-
-class Crash(BaseException):
-    """Stands for a kill: nothing after it runs (not even the run's own exception handling)."""
-
-
-def _crash_after(k, chunks_done):
-    if chunks_done == k:
-        raise Crash
 
 
 def _final_params(run_dir):
@@ -44,23 +32,18 @@ def _final_params(run_dir):
 @pytest.fixture(scope="module")
 def reference(tmp_path_factory):
     out = tmp_path_factory.mktemp("ref") / "run"
-    assert main(_tab(out)) == 0
+    assert main(tabular_argv(out)) == 0
     return out
 
 
-@pytest.mark.parametrize("crash_after, every", [(1, 1), (3, 1), (3, 2)])
-def test_resume_after_a_crash_is_identical_to_the_uninterrupted_run(reference, tmp_path, monkeypatch,
-                                                                    crash_after, every):
+@pytest.mark.parametrize("k, every", [(1, 1), (3, 1), (3, 2)])
+def test_resume_after_a_crash_is_identical_to_the_uninterrupted_run(reference, tmp_path, monkeypatch, k, every):
     """Crash after chunk k (with --checkpoint-every 2, chunk 3's rows are past the newest
     checkpoint and must be dropped and recomputed); resume; compare bytes and params."""
     out = tmp_path / "run"
-    real_run = runs.run
-    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, crash_after)))
-    with pytest.raises(Crash):
-        main(_tab(out, extra=["--checkpoint-every", str(every)]))
-    monkeypatch.setattr(runs, "run", real_run)
+    crash_run_after(monkeypatch, k, tabular_argv(out, extra=["--checkpoint-every", str(every)]))
     s = json.loads((out / "summary.json").read_text())
-    assert s["status"] == "running" and s["chunks_done"] == crash_after
+    assert s["status"] == "running" and s["chunks_done"] == k
     assert main(["train", "--resume", str(out), "--quiet"]) == 0
     assert (out / "metrics.csv").read_bytes() == (reference / "metrics.csv").read_bytes()
     (pa, ma), (pb, mb) = _final_params(out), _final_params(reference)
@@ -77,11 +60,7 @@ def test_resume_keeps_the_recorded_settings_after_the_presets_moved(reference, t
     lacking a setting no rule derives is refused: today's preset need not be what the run used."""
     from pgjax.registry import presets
     out = tmp_path / "run"
-    real_run = runs.run
-    monkeypatch.setattr(runs, "run", functools.partial(real_run, on_chunk=functools.partial(_crash_after, 2)))
-    with pytest.raises(Crash):
-        main(_tab(out))
-    monkeypatch.setattr(runs, "run", real_run)
+    crash_run_after(monkeypatch, 2, tabular_argv(out))
     rec = json.loads((out / "config.json").read_text())
     assert rec["settings"].pop("critic_hidden") == rec["settings"]["hidden"]
     (out / "config.json").write_text(json.dumps(rec))
@@ -119,7 +98,7 @@ def test_a_recorded_run_reruns_and_resumes_under_the_xla_flags_its_seeds_chose(r
     from pgjax.runner import xla_cpu
     calls = []
     monkeypatch.setattr(xla_cpu, "enable_sweep_hang_workaround", lambda: calls.append(1) or True)
-    one = _tab(tmp_path / "one", iterations=2)
+    one = tabular_argv(tmp_path / "one", iterations=2)
     one[one.index("--seeds") + 1] = "1"
     assert main(one) == 0 and calls == []
     assert main(["train", "--config", str(tmp_path / "one"), "--out", str(tmp_path / "again"), "--quiet"]) == 0
@@ -152,7 +131,7 @@ def test_sigkill_at_random_moments_leaves_complete_files_and_resume_finishes_ide
     Its metrics.csv equals the uninterrupted run's byte for byte."""
     ref, out = tmp_path / "ref", tmp_path / "run"
     cmd = [sys.executable, "-m", "pgjax"]
-    argv = lambda o: _tab(o, iterations=40)
+    argv = lambda o: tabular_argv(o, iterations=40)
     t0 = time.perf_counter()
     assert subprocess.run(cmd + argv(ref), cwd=ROOT, capture_output=True, timeout=600).returncode == 0
     wall = time.perf_counter() - t0
@@ -195,7 +174,7 @@ def test_sigkill_at_random_moments_leaves_complete_files_and_resume_finishes_ide
 
 def test_sigterm_stops_after_the_chunk_with_status_and_143(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, "-m", "pgjax"] + _tab(out, iterations=400), cwd=ROOT,
+    p = subprocess.Popen([sys.executable, "-m", "pgjax"] + tabular_argv(out, iterations=400), cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while not (out / "summary.json").exists() and time.time() < deadline:
@@ -211,7 +190,7 @@ def test_sigterm_stops_after_the_chunk_with_status_and_143(tmp_path):
 
 def test_sigint_during_compilation_exits_130_in_one_line(tmp_path):
     out = tmp_path / "run"
-    p = subprocess.Popen([sys.executable, "-m", "pgjax"] + _tab(out) + ["--cache", ""], cwd=ROOT,
+    p = subprocess.Popen([sys.executable, "-m", "pgjax"] + tabular_argv(out) + ["--cache", ""], cwd=ROOT,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 300
     while not (out / "config.json").exists() and time.time() < deadline:
@@ -292,20 +271,20 @@ def test_divergence_in_a_later_chunk_keeps_the_last_finite_checkpoint(tmp_path):
 def test_bad_out_is_refused_before_compiling(tmp_path, capsys, make_bad, expect):
     target = make_bad(tmp_path / "o")
     t = time.perf_counter()
-    assert main(_tab(target)) == 2
+    assert main(tabular_argv(target)) == 2
     err = capsys.readouterr().err
     assert expect in err and "Traceback" not in err and time.perf_counter() - t < 30
 
 
 def test_existing_run_is_refused_unless_overwrite_or_resume(reference, tmp_path, capsys):
     out = tmp_path / "run"
-    assert main(_tab(out, iterations=4)) == 0
+    assert main(tabular_argv(out, iterations=4)) == 0
     before = (out / "metrics.csv").read_bytes()
-    assert main(_tab(out, iterations=2)) == 2
+    assert main(tabular_argv(out, iterations=2)) == 2
     assert "already holds a run" in capsys.readouterr().err
     assert (out / "metrics.csv").read_bytes() == before and json.loads((out / "config.json").read_text())[
         "settings"]["num_iterations"] == 4  # untouched by the refused run
-    assert main(_tab(out, iterations=2, extra=["--overwrite"])) == 0
+    assert main(tabular_argv(out, iterations=2, extra=["--overwrite"])) == 0
     assert json.loads((out / "summary.json").read_text())["chunks_done"] == 1
     assert main(["train", "--resume", str(out), "--quiet"]) == 2  # finished: nothing to do
     assert main(["train", "--resume", str(out), "--lr", "0.1"]) == 2
@@ -313,7 +292,7 @@ def test_existing_run_is_refused_unless_overwrite_or_resume(reference, tmp_path,
 
 def test_seed_index_runs_exactly_that_seed(reference, tmp_path):
     out = tmp_path / "one"
-    assert main(_tab(out, extra=["--seed-index", "1"])) == 0
+    assert main(tabular_argv(out, extra=["--seed-index", "1"])) == 0
     rows = lambda p: list(csv.DictReader(open(p / "metrics.csv")))
     one, ref = rows(out), [r for r in rows(reference) if r["seed"] == "1"]
     assert len(one) == len(ref) == 8 and all(r["seed"] == "1" for r in one)
@@ -321,7 +300,7 @@ def test_seed_index_runs_exactly_that_seed(reference, tmp_path):
         for col in ("loss", "train_return", "eval_return"):
             if b[col]:
                 np.testing.assert_allclose(float(a[col]), float(b[col]), rtol=1e-4, atol=1e-5)
-    assert main(_tab(tmp_path / "bad", extra=["--seed-index", "2"])) == 2
+    assert main(tabular_argv(tmp_path / "bad", extra=["--seed-index", "2"])) == 2
 
 
 def test_eval_and_tensorboard(reference, tmp_path, capsys):
@@ -335,7 +314,7 @@ def test_eval_and_tensorboard(reference, tmp_path, capsys):
     assert r["seeds"] == [0, 1] and r["finite"] and len(r["return_per_seed"]) == 2
     pytest.importorskip("tensorboardX")
     out = tmp_path / "tb"
-    assert main(_tab(out, iterations=4, extra=["--tensorboard"])) == 0
+    assert main(tabular_argv(out, iterations=4, extra=["--tensorboard"])) == 0
     assert any(f.startswith("events") for f in os.listdir(out / "tensorboard"))
 
 

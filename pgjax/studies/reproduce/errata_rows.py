@@ -72,6 +72,16 @@ def pgt_finite_horizon(fast: bool, out: str = "") -> dict:
 
 # --- §11.6 and §11.8: two notational slips --------------------------------------------------------
 
+def expansion_problem(key, T: int, A: int, d: int):
+    """A random Gibbs episode of T steps plus the step past it (call under enable_x64): features
+    ``[T + 1, A, d]``, actions and rewards ``[T + 1]``, θ ``[d]``."""
+    feats = jax.random.normal(key, (T + 1, A, d), jnp.float64)
+    acts = jax.random.randint(jax.random.fold_in(key, 1), (T + 1,), 0, A)
+    rew = jax.random.normal(jax.random.fold_in(key, 2), (T + 1,), jnp.float64)
+    theta = jax.random.normal(jax.random.fold_in(key, 3), (d,), jnp.float64)
+    return feats, acts, rew, theta
+
+
 def _expansion_checks(feats, acts, rew, theta) -> dict:
     """§11.6's expansion Σ_t e_t·r_t of a T-step episode against the reward-to-go gradient
     (``estimators.reward_to_go_loss``): corrected with last term e_(T−1)·r(s_(T−1), a_(T−1)), printed
@@ -104,12 +114,8 @@ def notation_errata(fast: bool, out: str = "") -> dict:
     where the episode's last reward is r(s_(T−1), a_(T−1)); (b) §11.8's softmax denominator sums
     exp θᵀf(s, a) over a′ where it must be f(s, a′)."""
     with jax.enable_x64(True):
-        key = jax.random.PRNGKey(0)
-        T, A, d = 12, 4, 3
-        feats = jax.random.normal(key, (T + 1, A, d), jnp.float64)
-        acts = jax.random.randint(jax.random.fold_in(key, 1), (T + 1,), 0, A)
-        rew = jax.random.normal(jax.random.fold_in(key, 2), (T + 1,), jnp.float64)
-        theta = jax.random.normal(jax.random.fold_in(key, 3), (d,), jnp.float64)
+        T = 12
+        feats, acts, rew, theta = expansion_problem(jax.random.PRNGKey(0), T, 4, 3)
         a = _expansion_checks(feats, acts, rew, theta)
         f_ex, th_ex = [[3.0], [1.0]], [1.0]                             # §11.8's example
         b = _softmax_checks(f_ex, th_ex)
