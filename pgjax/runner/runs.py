@@ -168,12 +168,21 @@ class _Signals:
     def __enter__(self):
         for s in (signal.SIGINT, signal.SIGTERM):
             self._old[s] = signal.signal(s, self._handle)
+        self._old_hook = sys.unraisablehook
+        sys.unraisablehook = self._unraisable
         return self
 
     def __exit__(self, *exc):
         for s, h in self._old.items():
             signal.signal(s, h)
+        sys.unraisablehook = self._old_hook
         return False
+
+    def _unraisable(self, info):
+        """A raise inside a gc callback (JAX's) cannot propagate and Python prints its traceback;
+        the signal is in ``pending`` and ``check`` raises it, so only the traceback is dropped."""
+        if not isinstance(info.exc_value, Interrupted):
+            self._old_hook(info)
 
     def check(self) -> None:
         """Raise a signal that arrived and was recorded (or whose raise was swallowed)."""
