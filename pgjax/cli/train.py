@@ -12,7 +12,7 @@ from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_s
                                overrides, record_path, set_cache)
 from pgjax.registry import methods, presets
 from pgjax.registry.presets import SETTINGS
-from pgjax.runner import io, runs, xla_cpu
+from pgjax.runner import io, memory, runs, xla_cpu
 from pgjax.runner.xla_cpu import multi_device_refusal
 
 DEMO = dict(env="inverted_pendulum", method="gae", seeds=8, out="runs/demo")
@@ -98,6 +98,7 @@ def build(a: argparse.Namespace, record=None):
         runs.check_options(opts)
         runs.prepare_out_dir(opts)
         cfg = presets.build(env, method, settings)
+        memory.check_fits(cfg, opts.seed_batch or len(runs.seed_ids(opts)))
     except (presets.ConfigError, runs.RunError) as e:
         raise UsageError(str(e)) from None
     if resume:
