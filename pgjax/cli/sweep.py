@@ -122,6 +122,8 @@ def run(a) -> int:
     coord, nproc, pid = _distributed(a)
     spec = sweep_spec(a)
     plan = spec["plan"]
+    if a.out == "":   # e.g. an unset shell variable: not the default directory, silently
+        raise UsageError("--out is empty; give a directory, or leave the flag out for the default")
     out = a.out or os.path.join("runs", f"sweep-{plan.env}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
     record_path = os.path.join(out, "sweep.json")
     _lock_out(out, pid, nproc)

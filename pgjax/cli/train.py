@@ -88,6 +88,8 @@ def build(a: argparse.Namespace, record=None):
             raise UsageError("--env/--method differ from the --config record; drop them or the record")
         stated = dict(record["settings"], **stated)
     pick = lambda k, default: getattr(a, k) if getattr(a, k, None) is not None else run_rec.get(k, default)
+    if a.out == "":   # e.g. an unset shell variable: not the default directory, silently
+        raise UsageError("--out is empty; give a directory, or leave the flag out for the default")
     out = a.out or os.path.join("runs", f"{env}-{method}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
     opts = runs.RunOptions(seed=pick("seed", 0), seeds=pick("seeds", getattr(a, "demo_seeds", 1)),
                            seed_index=pick("seed_index", None), seed_batch=pick("seed_batch", None), out=out,
