@@ -29,9 +29,10 @@ from pgjax.core import checks as ck
 Array = jax.Array
 
 
-def _seq_floats(fn, **arrays):
-    """Float ``[T]`` sequences of one length (None kept); returns them in order."""
-    out = {k: None if v is None else ck.floating(fn, k, v, rank=1) for k, v in arrays.items()}
+def _seq_floats(fn, optional=("step_weights",), **arrays):
+    """Float ``[T]`` sequences of one length (None kept for the ``optional`` ones, a TypeError naming
+    any other); returns them in order."""
+    out = {k: None if v is None and k in optional else ck.floating(fn, k, v, rank=1) for k, v in arrays.items()}
     ck.same_length(fn, **out)
     return tuple(out.values())
 
@@ -276,7 +277,7 @@ def actor_critic_loss(log_probs: Array, advantages: Array, step_weights: Array |
 
 def q_actor_critic_loss(log_probs: Array, q_values: Array, baseline: Array | None = None) -> Array:
     """Policy-gradient-theorem surrogate with a critic Q (Eq. 11.8.1/11.8.3): −Σ_t log π_t (Q_t − b_t)."""
-    log_probs, q_values, baseline = _seq_floats("q_actor_critic_loss", log_probs=log_probs,
+    log_probs, q_values, baseline = _seq_floats("q_actor_critic_loss", ("baseline",), log_probs=log_probs,
                                                 q_values=q_values, baseline=baseline)
     return _pg_loss(log_probs, q_values if baseline is None else q_values - baseline)
 
