@@ -197,7 +197,7 @@ def test_hostile_command_lines_exit_0_or_2_in_one_line_writing_only_under_out(cm
 @pytest.mark.long
 @pytest.mark.parametrize("cmd", COMMANDS)
 def test_hostile_command_lines_many_examples(cmd):
-    """The same with 400 examples per command (about 30-60 s each)."""
+    """The same with 400 random examples per command (about 5-10 s each)."""
     _property(cmd, max_examples=400, **dict(PROFILE, derandomize=False))()
 
 

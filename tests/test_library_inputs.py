@@ -34,6 +34,8 @@ floats = lambda n: st.lists(st.floats(-10, 10, width=32), min_size=n, max_size=n
 
 def valid(kind: str, T: int):
     """Strategy of accepted values of an argument kind, for sequences of length ``T``."""
+    if kind == "optseq":   # an optional sequence: None means "not given"
+        return st.one_of(st.none(), valid("seq", T))
     if kind == "seq":
         return st.one_of(floats(T).map(lambda v: jnp.asarray(v, jnp.float32)), floats(T),
                          st.lists(st.integers(-5, 5), min_size=T, max_size=T).map(np.asarray))
@@ -71,6 +73,8 @@ def valid(kind: str, T: int):
 def spoiled(kind: str, T: int) -> list:
     """``(value, error)`` pairs the contract refuses for an argument kind."""
     common = [("text", TypeError), (jnp.zeros(T, jnp.complex64), TypeError)]
+    if kind == "optseq":
+        return [(v, e) for v, e in spoiled("seq", T) if v is not None]
     if kind == "seq":
         return common + [(jnp.zeros(T + 1), ValueError), (jnp.zeros((T, 2)), ValueError),
                          (jnp.float32(1.0), ValueError), (None, TypeError)]
@@ -113,7 +117,7 @@ FUNCTIONS = {   # name: (function, ((argument, kind), ...), documented output sh
     "reinforce_loss": (E.reinforce_loss, (("log_probs", "seq"), ("rewards", "seq"), ("done", "flags"),
                                           ("discount", "unit")), SCALAR),
     "reward_to_go_loss": (E.reward_to_go_loss, (("log_probs", "seq"), ("rewards", "seq"), ("done", "flags"),
-                                                ("discount", "unit"), ("step_weights", "seq")), SCALAR),
+                                                ("discount", "unit"), ("step_weights", "optseq")), SCALAR),
     "baseline_loss": (E.baseline_loss, (("log_probs", "seq"), ("rewards", "seq"), ("done", "flags"),
                                         ("baseline", "seq"), ("discount", "unit")), SCALAR),
     "eligibility_trace_loss": (E.eligibility_trace_loss, (("log_probs", "seq"), ("rewards", "seq"),
@@ -125,7 +129,7 @@ FUNCTIONS = {   # name: (function, ((argument, kind), ...), documented output sh
                                           ("lam", "unit")), SEQ),
     "actor_critic_loss": (E.actor_critic_loss, (("log_probs", "seq"), ("advantages", "seq")), SCALAR),
     "q_actor_critic_loss": (E.q_actor_critic_loss, (("log_probs", "seq"), ("q_values", "seq"),
-                                                    ("baseline", "seq")), SCALAR),
+                                                    ("baseline", "optseq")), SCALAR),
     "value_loss": (E.value_loss, (("values", "seq"), ("targets", "seq")), SCALAR),
     "ppo_clip_loss": (E.ppo_clip_loss, (("log_probs", "seq"), ("old_log_probs", "seq"), ("advantages", "seq"),
                                         ("clip_eps", "nonneg")), SCALAR),
@@ -158,8 +162,9 @@ def calls(draw, name: str):
     error = None
     if bad is not None:
         refused = spoiled(dict(args)[bad], T)
-        if sum(kind in ("seq", "flags") for _, kind in args) == 1:   # no other sequence: any length T is one
-            refused = [(v, e) for v, e in refused if np.shape(v) != (T + 1,) or dict(args)[bad] not in ("seq",)]
+        if sum(kind in ("seq", "optseq", "flags") for _, kind in args) == 1:   # no other sequence: any length T is one
+            refused = [(v, e) for v, e in refused
+                       if np.shape(v) != (T + 1,) or dict(args)[bad] not in ("seq", "optseq")]
         kwargs[bad], error = draw(st.sampled_from(refused))
     return kwargs, bad, error, T
 
