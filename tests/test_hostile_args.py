@@ -189,14 +189,14 @@ def _property(cmd: str, **profile):
 
 
 @pytest.mark.parametrize("cmd", COMMANDS)
-def test_hostile_command_lines_exit_0_or_2_in_one_line_writing_only_under_out(cmd):
+def test_hostile_command_lines(cmd):
     """Fast profile: about 1-3 s per command with a warm cache."""
     _property(cmd, max_examples=25, **PROFILE)()
 
 
 @pytest.mark.long
 @pytest.mark.parametrize("cmd", COMMANDS)
-def test_hostile_command_lines_many_examples(cmd):
+def test_hostile_command_lines_long(cmd):
     """The same with 400 random examples per command (about 5-10 s each)."""
     _property(cmd, max_examples=400, **dict(PROFILE, derandomize=False))()
 
@@ -206,11 +206,11 @@ def test_hostile_command_lines_many_examples(cmd):
 @example(["sweep", "--env", "tabular", "--iterations", "2", "--eval-every", "2", "--out", ""])
 @given(st.just(["train", "--env", "tabular", "--out", "{root}/out"]))
 @settings(max_examples=1, **PROFILE)
-def test_explicit_examples(argv):
+def test_found_command_lines(argv):
     check(argv)
 
 
-def test_a_run_that_cannot_fit_in_memory_is_refused_with_its_estimate_before_compiling(capsys, tmp_path,
+def test_a_run_beyond_memory_is_refused_before_compiling(capsys, tmp_path,
                                                                                         monkeypatch):
     compiled = []
     monkeypatch.setattr(runs, "run", lambda *a, **k: compiled.append(1) or (None, 0))

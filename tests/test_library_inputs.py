@@ -200,14 +200,14 @@ def _property(name: str, **profile):
 
 
 @pytest.mark.parametrize("name", FUNCTIONS)
-def test_a_call_returns_finite_values_of_its_shape_or_refuses_naming_the_argument(name):
+def test_library_calls(name):
     """About 0.3-1 s per function with a warm cache."""
     _property(name, max_examples=20, **PROFILE)()
 
 
 @pytest.mark.long
 @pytest.mark.parametrize("name", FUNCTIONS)
-def test_library_inputs_many_examples(name):
+def test_library_calls_long(name):
     """The same with 300 random examples per function (about 5-20 s each)."""
     _property(name, max_examples=300, **dict(PROFILE, derandomize=False))()
 
@@ -223,5 +223,5 @@ _ZERO = jnp.zeros(1)
 @example(("policy_gradient_loss", ({"log_probs": None, "weights": _ZERO}, "log_probs", TypeError, 1)))
 @given(_ANY)
 @settings(max_examples=10, **PROFILE)
-def test_found_examples_and_any_function(case):
+def test_found_library_calls(case):
     check(*case)
