@@ -12,7 +12,7 @@ from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_s
                                overrides, record_path, set_cache)
 from pgjax.registry import methods, presets
 from pgjax.registry.presets import SETTINGS
-from pgjax.runner import io, runs, xla_cpu
+from pgjax.runner import io, memory, runs, xla_cpu
 from pgjax.runner.xla_cpu import multi_device_refusal
 
 DEMO = dict(env="inverted_pendulum", method="gae", seeds=8, out="runs/demo")
@@ -88,6 +88,8 @@ def build(a: argparse.Namespace, record=None):
             raise UsageError("--env/--method differ from the --config record; drop them or the record")
         stated = dict(record["settings"], **stated)
     pick = lambda k, default: getattr(a, k) if getattr(a, k, None) is not None else run_rec.get(k, default)
+    if a.out == "":   # e.g. an unset shell variable: not the default directory, silently
+        raise UsageError("--out is empty; give a directory, or leave the flag out for the default")
     out = a.out or os.path.join("runs", f"{env}-{method}-{datetime.datetime.now():%Y%m%d-%H%M%S}")
     opts = runs.RunOptions(seed=pick("seed", 0), seeds=pick("seeds", getattr(a, "demo_seeds", 1)),
                            seed_index=pick("seed_index", None), seed_batch=pick("seed_batch", None), out=out,
@@ -98,6 +100,7 @@ def build(a: argparse.Namespace, record=None):
         runs.check_options(opts)
         runs.prepare_out_dir(opts)
         cfg = presets.build(env, method, settings)
+        memory.check_fits(cfg, opts.seed_batch or len(runs.seed_ids(opts)))
     except (presets.ConfigError, runs.RunError) as e:
         raise UsageError(str(e)) from None
     if resume:
