@@ -197,6 +197,7 @@ def test_invalid_apg_options_are_rejected():
                                objective=OBJECTIVES["reward_to_go"], episodic=True))
 
 
+@pytest.mark.long   # a training run; apg's unbiasedness test stays in make test
 def test_apg_update_in_training_loop_improves_exact_lqr_return():
     cfg = TrainConfig(env=_lqr_env(), policy=_policy(), objective=OBJECTIVES["reward_to_go"],
                       num_envs=64, num_steps=T, num_iterations=30, eval_every=15, eval_envs=8,

@@ -456,9 +456,11 @@ def _best_exact_return():
     return float(tabular.finite_horizon_return(mdp, th, H))
 
 
-@pytest.mark.parametrize("method, objective, fit", [("npg", "gae", False), ("trpo", "gae", False),
+@pytest.mark.parametrize("method, objective, fit", [("npg", "gae", False),
+                                                   pytest.param("trpo", "gae", False, marks=pytest.mark.long),
                                                    pytest.param("trpo", "gae", True, marks=pytest.mark.long),
-                                                   ("empirical", "reward_to_go", False)])
+                                                   pytest.param("empirical", "reward_to_go", False,
+                                                                marks=pytest.mark.long)])
 def test_make_train_with_natural_optimisers_improves_exact_return(method, objective, fit):
     """40 iterations × 32 envs × 10 steps, 2 vmapped seeds: each trained policy closes ≥ 75 % of the
     gap J* − J(0) of the exact J (J* by exact gradient ascent); the per-iteration metrics carry the
@@ -518,6 +520,7 @@ def test_trpo_surrogate_ascends_the_objective_the_step_ascends(weighting):
 
 # ----------------------------------------------------------------------------- (f) the experiment's arms
 
+@pytest.mark.long   # the experiment script's optimisers; the transforms' own tests stay in make test
 def test_experiment_arm_optimizer_takes_each_methods_own_step():
     """``arm_optimizer`` at ``method = i`` gives the params and metrics of ``OPTIMIZERS[i]`` alone
     (one ``gradient_update`` step, extra args from ``natural_optimizer_args``), and ``step_kl`` is

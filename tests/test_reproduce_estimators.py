@@ -89,6 +89,7 @@ def test_alg21_scale_fails_when_delta_is_a_sum_or_the_exact_gradient_is_off(monk
     assert reproduce.eligibility_trace_scale(True)["verdict"] == reproduce.FAILS
 
 
+@pytest.mark.long   # 40,000 episodes twice; ≈ 14 s cold
 def test_exact_critics_holds_and_fails_on_a_gae_that_loses_the_last_reward_or_a_scaled_q(monkeypatch):
     assert reproduce.exact_critics_unbiased(True)["verdict"] == reproduce.HOLDS
     gae = est.gae_advantages

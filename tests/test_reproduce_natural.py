@@ -44,6 +44,7 @@ def _correlated_features_fails_with(monkeypatch, plants):
             assert reproduce.correlated_features(True)["verdict"] == reproduce.FAILS, name
 
 
+@pytest.mark.long   # three natural-gradient paths compiled per plant; ≈ 14 s cold
 def test_correlated_features_holds_and_fails_when_cg_or_the_empirical_fisher_is_planted_wrong(monkeypatch):
     """CG returning g (the matrix-free path), and the empirical transform's scores zeroed, each turn it."""
     assert reproduce.correlated_features(True)["verdict"] == reproduce.HOLDS
@@ -85,6 +86,7 @@ def _cpi_bound_fails_with(monkeypatch, name, wrong):
         jax.clear_caches()      # no planted trace survives for later tests
 
 
+@pytest.mark.long   # the CPI row compiled per plant; ≈ 20 s cold
 def test_cpi_bound_holds_and_fails_when_the_bound_loses_its_penalty(monkeypatch):
     """Theorem 4.1's bound without its −2α′γε/(1 − γ(1 − α′)) term is too large: steps miss it."""
     assert reproduce.cpi_bound(True)["verdict"] == reproduce.HOLDS

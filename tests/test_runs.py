@@ -36,7 +36,8 @@ def reference(tmp_path_factory):
     return out
 
 
-@pytest.mark.parametrize("k, every", [(1, 1), (3, 1), (3, 2)])
+@pytest.mark.parametrize("k, every", [pytest.param(1, 1, marks=pytest.mark.long),   # (3, 2), rows past the
+                                      pytest.param(3, 1, marks=pytest.mark.long), (3, 2)])   # checkpoint: make test
 def test_resume_after_a_crash_is_identical_to_the_uninterrupted_run(reference, tmp_path, monkeypatch, k, every):
     """Crash after chunk k (with --checkpoint-every 2, chunk 3's rows are past the newest
     checkpoint and must be dropped and recomputed); resume; compare bytes and params."""
@@ -91,6 +92,7 @@ def test_a_method_without_a_critic_is_not_refused_on_resume(tmp_path):
     assert again.recipe["settings"] == cfg.recipe["settings"]
 
 
+@pytest.mark.long   # two more processes; ≈ 16 s cold
 def test_a_recorded_run_reruns_and_resumes_under_the_xla_flags_its_seeds_chose(reference, tmp_path, monkeypatch):
     """The scheduler flag for seed-vmapped programs follows the recorded seeds: a one-seed run's
     ``--config`` rerun and ``--resume`` stay without it (they had it, so XLA's persistent cache
@@ -218,6 +220,7 @@ def test_a_diverged_run_is_reported_and_never_scores(tmp_path, capsys):
     assert len(err) == 1 and "iteration" in err[0]
 
 
+@pytest.mark.long   # a Brax compile; the tabular divergence test keeps the NaN guard in make test
 def test_brax_evaluation_of_nan_params_scores_nan_not_the_maximum():
     """NaN physics never terminates a Brax episode: the eval must not report the episode length."""
     import jax.numpy as jnp

@@ -16,9 +16,8 @@ from pgjax import envs
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-# one Brax compile each: spring (the locomotion presets' backend) in make test, the others in test-long
-@pytest.mark.parametrize("backend", [b if b == "spring" else pytest.param(b, marks=pytest.mark.long)
-                                     for b in envs.BRAX_BACKENDS])
+# one Brax compile each, in test-long; make test steps spring through test_rollout's Brax test
+@pytest.mark.parametrize("backend", [pytest.param(b, marks=pytest.mark.long) for b in envs.BRAX_BACKENDS])
 def test_every_brax_backend_builds_and_steps_an_env(backend):
     """mujoco 4.1.0 + brax 0.14.2 fail here for spring/positional/generalized (MjModel.geom_solmix)."""
     env = envs.make("inverted_pendulum", episode_length=10, backend=backend)

@@ -107,6 +107,7 @@ def test_point_estimates_equal_rliables_exactly():
 
 
 @needs_rliable
+@pytest.mark.long   # rliable's bootstrap, ≈ 8 s
 def test_intervals_agree_with_rliables_within_monte_carlo_error(reference):
     """Both are percentile intervals of R = 20,000 resamples of the same 24 scores with replacement (other
     random streams): each endpoint differs by Monte-Carlo error only; tolerance 4 sd of the difference."""

@@ -283,6 +283,7 @@ def _random_logits(by_rotation, mask):
     return jnp.where(per_rotation, logits, -jnp.inf).reshape(-1)
 
 
+@pytest.mark.long   # whole random games in both engines; the env-protocol test stays in make test
 def test_random_policy_lines_per_game_matches_reference_engine():
     env = Tetris(10, 20, "bertsekas")
     sample = lambda obs, k, by_rotation: jax.random.categorical(k, _random_logits(by_rotation, obs["mask"]))
