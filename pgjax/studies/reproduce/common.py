@@ -56,9 +56,6 @@ def _rows(env, methods, ns, batches, **kw):
     return {(diagnostics.label(r), r["N"]): r for r in diagnostics.diagnose(env, methods, ns, batches, **kw)}
 
 
-MC = ("reinforce", "reward_to_go", "baseline", "time_baseline", "eligibility")
-
-
 def _tabular_episode(mdp, theta, T: int, key):
     """One T-step episode of the Gibbs policy θ on ``mdp``, sampled from its tables:
     ``(s, a, r, s_next)`` ``[T]`` each and ``log_probs(θ') -> [T]`` along it."""
