@@ -174,6 +174,23 @@ def test_append_text_cuts_a_short_write_back():
         assert open(p).read() == "a,b\n"
 
 
+def test_tensorstore_errors_logged_after_the_one_line_are_dropped_and_others_kept(caplog):
+    """orbax's worker threads and asyncio may log a failed write's tensorstore error after the save
+    has raised (seen on a real full tmpfs, one run in five): those records are dropped, any other
+    error still shows."""
+    import logging
+    io._drop_leftover_async_errors()
+    spec = "RESOURCE_EXHAUSTED: Failed to write: No space left on device [tensorstore_spec='{}']"
+    with caplog.at_level(logging.ERROR):
+        logging.getLogger("absl").error("_SignalingThread.run() raised an exception: %s", spec)
+        try:
+            raise ValueError(spec)
+        except ValueError:
+            logging.getLogger("asyncio").error("Task exception was never retrieved", exc_info=True)
+        logging.getLogger("absl").error("something else went wrong")
+    assert [r.getMessage() for r in caplog.records] == ["something else went wrong"]
+
+
 def _tmpfs(path, size):
     path.mkdir()
     r = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(path)], capture_output=True)

@@ -244,25 +244,28 @@ def _orbax_errors_unlogged():
         log.disabled = was
 
 
-class _LeftoverTensorstoreFutures(logging.Filter):
-    """asyncio's 'Future exception was never retrieved' for a tensorstore error: the other reads of a
-    failed restore, whose first error was already reported in the command's line."""
+class _LeftoverTensorstoreErrors(logging.Filter):
+    """A tensorstore error logged at ERROR after the failed save or restore has raised (so after
+    ``_orbax_errors_unlogged`` ended): asyncio's 'Task/Future exception was never retrieved' for
+    the other reads or writes in flight, or one of orbax's worker threads (e.g.
+    ``write_metadata_after_commits``) logging through absl. The command's one line reports it."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         e = record.exc_info[1] if record.exc_info else None
-        return not (record.getMessage().startswith("Future exception was never retrieved")
-                    and "tensorstore_spec" in str(e))
+        return not (record.levelno >= logging.ERROR
+                    and ("tensorstore_spec" in record.getMessage() or "tensorstore_spec" in str(e)))
 
 
 def _drop_leftover_async_errors() -> None:
     """Reads or writes a failed restore or save left in flight complete after orbax closed its event
     loop: each completion's ``call_soon_threadsafe`` raises 'Event loop is closed' (printed as a
-    traceback) and each unretrieved error is logged by asyncio, around the command's one line (they
-    can arrive before the failure does, so this is installed before any save or restore). Those,
-    and only those, are dropped."""
-    log = logging.getLogger("asyncio")
-    if not any(isinstance(f, _LeftoverTensorstoreFutures) for f in log.filters):
-        log.addFilter(_LeftoverTensorstoreFutures())
+    traceback), each unretrieved error is logged by asyncio, and a worker thread may log the failure
+    through absl, around the command's one line (they can arrive before the failure does, so this
+    is installed before any save or restore). Those, and only those, are dropped."""
+    for name in ("asyncio", "absl"):
+        log = logging.getLogger(name)
+        if not any(isinstance(f, _LeftoverTensorstoreErrors) for f in log.filters):
+            log.addFilter(_LeftoverTensorstoreErrors())
     previous = sys.unraisablehook
     if getattr(previous, "pgjax_drops_closed_loop", False):
         return
