@@ -29,7 +29,6 @@ import glob
 import json
 import os
 import re
-import socket
 import subprocess
 import sys
 import time
@@ -56,12 +55,6 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
-def _port():
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        return s.getsockname()[1]
-
-
 def _run_side(side, base, work, rule_batch):
     env = dict(os.environ, JAX_PLATFORMS="cpu")
     env.pop("XLA_FLAGS", None)
@@ -70,8 +63,7 @@ def _run_side(side, base, work, rule_batch):
     cmd = base + ["--out", out, "--batch", batch]
     t0 = time.perf_counter()
     if side == "2 processes":
-        port = _port()
-        procs = [subprocess.Popen(cmd + ["--coordinator", f"localhost:{port}", "--num-processes", "2",
+        procs = [subprocess.Popen(cmd + ["--num-processes", "2",
                                          "--process-id", str(i)], env=env, stdout=subprocess.PIPE,
                                   stderr=subprocess.PIPE, text=True) for i in range(2)]
         res = [p.communicate() for p in procs]

@@ -11,7 +11,6 @@ import socket
 import subprocess
 import sys
 import time
-import types
 
 import pytest
 
@@ -329,18 +328,18 @@ def test_a_dead_hosts_lock_still_flocked_by_the_server_is_replaced_once_stale(tm
 def test_a_sweep_out_and_its_run_directories_are_locked_per_process(tmp_path, monkeypatch, capsys):
     """A sweep's OUT: refused while a train or another sweep holds it; process 1 of 2 is refused
     while OUT's own lock is held by anything but process 0 of two processes, and goes on (to
-    jax.distributed) beside that process 0; a second process 1 is refused; a run directory of
+    the rendezvous) beside that process 0; a second process 1 is refused; a run directory of
     the sweep that another process holds is refused before its program is built."""
     out = tmp_path / "sweep"
     out.mkdir()
-    proc1 = ["--num-processes", "2", "--process-id", "1", "--coordinator", "localhost:12345"]
+    proc1 = ["--num-processes", "2", "--process-id", "1"]
 
     class Joined(BaseException):
         pass
 
     def join(*a, **k):
         raise Joined
-    monkeypatch.setattr(sweep_cli, "jax", types.SimpleNamespace(config=types.SimpleNamespace(update=join)))
+    monkeypatch.setattr(sweep_cli.peers, "rendezvous", join)
     _never_compile(monkeypatch)
     other = Holder()
     try:
@@ -351,7 +350,7 @@ def test_a_sweep_out_and_its_run_directories_are_locked_per_process(tmp_path, mo
             assert f"pid {other.pid} on host {HOST}" in err, err
         other.drop(out)
         other.take(out, process=0, num_processes=2)     # process 0 of this two-process sweep
-        with pytest.raises(Joined):                      # past the locks, on to jax.distributed
+        with pytest.raises(Joined):                      # past the locks, on to the rendezvous
             main(_sweep(out, proc1))
         assert lock._held == {}
         other.take(out, f"{lock.LOCK_NAME}-process1", process=1, num_processes=2)   # a process 1 already runs

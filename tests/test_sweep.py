@@ -8,7 +8,6 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 
@@ -176,8 +175,7 @@ def test_a_sweep_begun_before_a_preset_moved_finishes_with_the_settings_it_recor
     (["--grid", "lr=abc"], "'abc' is not a float"),
     (["--grid", "bogus=1"], "unknown setting 'bogus'"),
     (["--batch", "0"], "--batch must be a positive integer or auto"),
-    (["--num-processes", "2"], "needs --coordinator"),
-    (["--coordinator", "localhost"], "needs --num-processes > 1"),
+    (["--num-processes", "2", "--process-id", "2"], "--process-id must be in [0, --num-processes)"),
     (["--method", "reinforce,bogus"], "unknown method"),
     (["--sweep-file", "/nonexistent.json"], "cannot read it"),
 ])
@@ -301,21 +299,14 @@ def _compare(a, b, exact=True):
     return sa, sb
 
 
-def _free_port():
-    with socket.socket() as s:
-        s.bind(("localhost", 0))
-        return s.getsockname()[1]
-
-
 @pytest.mark.long
 def test_two_cpu_devices_and_two_localhost_processes_agree_with_one_process_on_one_device(tmp_path):
     """One reference sweep; the same sweep on 2 simulated CPU devices (each group's run axis
-    split: equal to rtol 1e-5) and as 2 ``jax.distributed`` processes on localhost (merged
+    split: equal to rtol 1e-5) and as 2 processes sharing OUT (``pgjax.runner.peers``; merged
     results identical: every metrics row and ``sweep.csv`` less its wall time)."""
     one, dev2, two = str(tmp_path / "one"), str(tmp_path / "dev2"), str(tmp_path / "two")
     subprocess.run(SUB + ["--out", one], env=_env(), check=True, capture_output=True, timeout=300)
-    port = _free_port()
-    procs = [subprocess.Popen(SUB + ["--out", two, "--coordinator", f"localhost:{port}", "--num-processes", "2",
+    procs = [subprocess.Popen(SUB + ["--out", two, "--num-processes", "2",
                                      "--process-id", str(i)], env=_env(), stdout=subprocess.PIPE,
                               stderr=subprocess.PIPE, text=True) for i in range(2)]
     outs = [p.communicate(timeout=300) for p in procs]

@@ -9,7 +9,7 @@ import threading
 
 from pgjax.cli import diagnose, evaluate, listing, reproduce, sweep, train
 from pgjax.cli._common import Parser, UsageError
-from pgjax.runner import io, lock, runs
+from pgjax.runner import io, lock, peers, runs
 
 SUBCOMMANDS = (train, evaluate, sweep, diagnose, reproduce, listing)
 """Each module adds its parsers (``add_parsers(sub)``) and sets ``run(args) -> exit status``."""
@@ -44,7 +44,8 @@ def _terminate(signum, frame):
 
 def main(argv=None) -> int:
     """Parse ``argv`` and run the subcommand; a bad command line is one line on stderr and status 2,
-    an artefact that could not be written (``io.WriteFailed``: a full disk) one line and status 74.
+    an artefact that could not be written (``io.WriteFailed``: a full disk) one line and status 74,
+    a sweep process whose peer stopped (``peers.PeerLost``) one line and status 75.
     Every run-directory lock the subcommand took is released on the way out, whatever the exit;
     a SIGTERM outside training (which ``runs.run`` handles itself) is one line and 143, like SIGINT's 130,
     so that the locks are released then too."""
@@ -59,6 +60,9 @@ def main(argv=None) -> int:
     except io.WriteFailed as e:   # a full disk: not the input's fault, so not 2
         print(e.line(), file=sys.stderr)
         return io.EXIT_WRITE_FAILED
+    except peers.PeerLost as e:   # another process of a sweep stopped: rerun, not 2
+        print(f"pgjax: {e}", file=sys.stderr)
+        return peers.EXIT_PEER_LOST
     except KeyboardInterrupt:
         print("pgjax: interrupted before training started", file=sys.stderr)
         return runs.EXIT_SIGINT
@@ -76,7 +80,7 @@ def console() -> None:
     (a Ctrl-C during an XLA compile had the teardown crash with SIGSEGV, rc −11, after the run's
     one-line message)."""
     code = main()
-    if code in (runs.EXIT_SIGINT, runs.EXIT_SIGTERM):
+    if code in (runs.EXIT_SIGINT, runs.EXIT_SIGTERM, peers.EXIT_PEER_LOST):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(code)

@@ -1,5 +1,5 @@
 """``pgjax sweep``: a grid of settings × seeds for one env and one or more methods, vmapped, sharded
-over devices and hosts (``jax.distributed``), resumable, with interval statistics."""
+over devices and over processes or hosts sharing one directory, resumable, with interval statistics."""
 from __future__ import annotations
 
 import datetime
@@ -9,14 +9,12 @@ import shutil
 import sys
 
 import jax
-import numpy as np
-from jax.experimental import multihost_utils
 
 from pgjax import envs
 from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_settings_flags, overrides,
                                set_cache, writable_dir)
 from pgjax.registry import methods, presets
-from pgjax.runner import io, lock, runs, stats, sweep
+from pgjax.runner import io, lock, peers, runs, stats, sweep
 from pgjax.runner.xla_cpu import enable_sweep_hang_workaround, multi_device_refusal
 
 
@@ -46,18 +44,17 @@ def add_parsers(sub) -> None:
     w.add_argument("--reps", type=int, default=2000, help="bootstrap resamples of the intervals (default 2000)")
     add_cache_flag(w)
     add_quiet_flag(w, "no progress bars")
-    g = w.add_argument_group("several hosts (jax.distributed; default: $JAX_COORDINATOR_ADDRESS, "
-                             "$JAX_NUM_PROCESSES, $JAX_PROCESS_ID when set)")
-    g.add_argument("--coordinator", default=None, metavar="HOST:PORT", help="address of process 0")
+    g = w.add_argument_group("several processes or hosts sharing OUT (default: $JAX_NUM_PROCESSES, "
+                             "$JAX_PROCESS_ID when set)")
     g.add_argument("--num-processes", type=int, default=None, help="processes in the sweep")
     g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 … P-1")
     w.set_defaults(run=run)
 
 
-def _distributed(a) -> tuple:
-    """``(coordinator, num_processes, process_id)`` from the flags, else JAX's environment variables."""
+def _processes(a) -> tuple:
+    """``(num_processes, process_id)`` from the flags, else the environment variables a
+    ``jax.distributed`` launch script sets. The processes meet in ``--out`` (``pgjax.runner.peers``)."""
     env = os.environ
-    coord = a.coordinator or env.get("JAX_COORDINATOR_ADDRESS")
     try:
         n = a.num_processes if a.num_processes is not None else int(env.get("JAX_NUM_PROCESSES", 1))
         i = a.process_id if a.process_id is not None else int(env.get("JAX_PROCESS_ID", 0))
@@ -65,13 +62,9 @@ def _distributed(a) -> tuple:
         raise UsageError("JAX_NUM_PROCESSES and JAX_PROCESS_ID must be integers") from None
     if n < 1 or not 0 <= i < n:
         raise UsageError(f"--process-id must be in [0, --num-processes) with --num-processes ≥ 1, got {i} of {n}")
-    if n > 1 and not coord:
-        raise UsageError("--num-processes > 1 needs --coordinator HOST:PORT (the address of process 0)")
-    if coord and n == 1:
-        raise UsageError("--coordinator needs --num-processes > 1")
-    if coord and (":" not in coord or not coord.rsplit(":", 1)[1].isdigit()):
-        raise UsageError(f"--coordinator must be HOST:PORT, got {coord!r}")
-    return coord, n, i
+    if n > 1 and not a.out:
+        raise UsageError("--num-processes > 1 needs --out: the one directory every process shares")
+    return n, i
 
 
 def sweep_spec(a) -> dict:
@@ -119,7 +112,7 @@ def run(a) -> int:
     """``pgjax sweep``: validate, (join the processes), choose batches, train this process's share,
     and on process 0 merge everything into ``sweep.csv`` and figures."""
     enable_sweep_hang_workaround()          # before JAX's first computation
-    coord, nproc, pid = _distributed(a)
+    nproc, pid = _processes(a)
     spec = sweep_spec(a)
     plan = spec["plan"]
     if a.out == "":   # e.g. an unset shell variable: not the default directory, silently
@@ -130,9 +123,7 @@ def run(a) -> int:
     old = _recorded_sweep(out, record_path, a.overwrite and pid == 0)
     n_runs = len(plan.configs) * plan.seeds
     say = lambda m: print(m, file=sys.stderr, flush=True)
-    if nproc > 1:
-        jax.config.update("jax_cpu_collectives_implementation", "gloo")
-        jax.distributed.initialize(coord, num_processes=nproc, process_id=pid)
+    attempt = peers.rendezvous(out, pid, nproc) if nproc > 1 else None
     try:
         cache_dir = set_cache(a.cache)
         why = multi_device_refusal(plan.env)
@@ -143,12 +134,11 @@ def run(a) -> int:
             batch = {int(k): v for k, v in old["batch"].items()}
         else:
             batch = _sweep_batches(plan, spec["batch"], devices, cache_dir, say)
-        barrier = os.path.join(out, ".barrier")
-        if pid == 0:                         # before the broadcast below: no process has arrived yet
-            shutil.rmtree(barrier, ignore_errors=True)
         if nproc > 1:                        # every process must cut the same groups: process 0's batches
-            vec = multihost_utils.broadcast_one_to_all(np.asarray([batch[g.index] for g in plan.programs]))
-            batch = {g.index: int(v) for g, v in zip(plan.programs, vec)}
+            if pid == 0:
+                peers.hand_over(out, "batch", {str(k): v for k, v in batch.items()}, attempt)
+            else:
+                batch = {int(k): int(v) for k, v in peers.receive(out, "batch", attempt).items()}
         plan, record = sweep.reconcile(old, plan, spec["swept"], spec["fixed"], batch, out, say,
                                        num_processes=nproc, fixed=spec["fixed"], total_steps=spec["steps"],
                                        versions=io.package_versions(), argv=sys.argv[1:])
@@ -162,12 +152,10 @@ def run(a) -> int:
             say(f"pgjax: sweep interrupted; rerun the same command to continue ({out})")
             return code
         if nproc > 1:
-            io.file_barrier(barrier, "trained", pid, nproc)
+            peers.barrier(out, "trained", pid, nproc, attempt)
         if pid == 0:
             rows = stats.summarise_sweep(out, record, reps=a.reps)
             _print_sweep(rows, spec["swept"], out)
-        if nproc > 1:
-            jax.distributed.shutdown()
         return 0
     except runs.RunError as e:
         raise UsageError(str(e)) from None
@@ -188,7 +176,7 @@ def _lock_out(out: str, pid: int, nproc: int) -> None:
             if first is not None and (first.get("process"), first.get("num_processes")) != (0, nproc):
                 raise lock.LockHeld(f"--out {out}", first, os.path.join(out, lock.LOCK_NAME))
         lock.acquire(out, f"--out {out}" + (f" (process {pid} of {nproc})" if nproc > 1 else ""),
-                     name=lock.LOCK_NAME if pid == 0 else f"{lock.LOCK_NAME}-process{pid}",
+                     name=peers.lock_name(pid),
                      process=pid, num_processes=nproc)
     except lock.LockHeld as e:
         raise UsageError(str(e)) from None

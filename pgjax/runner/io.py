@@ -397,19 +397,3 @@ def set_aside_after(run_dir: str, step: int) -> List[str]:
             os.replace(step_dir(run_dir, s), dst)
             moved.append(dst)
     return moved
-
-
-def file_barrier(directory: str, name: str, process: int, num_processes: int, poll_s: float = 1.0,
-                 timeout_s: float = 7 * 24 * 3600.0) -> None:
-    """Wait until all ``num_processes`` processes have reached barrier ``name``: each writes
-    ``directory/name.<process>`` and polls for the others' files (the processes of a sweep share its
-    output directory, so no collective — and no timeout shorter than the slowest share — is
-    involved). ``TimeoutError`` after ``timeout_s``."""
-    os.makedirs(directory, exist_ok=True)
-    with open(os.path.join(directory, f"{name}.{process}"), "w") as f:
-        f.write(str(os.getpid()))
-    deadline = time.monotonic() + timeout_s
-    while not all(os.path.exists(os.path.join(directory, f"{name}.{i}")) for i in range(num_processes)):
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"barrier {name!r}: not all {num_processes} processes arrived in {timeout_s:.0f} s")
-        time.sleep(poll_s)

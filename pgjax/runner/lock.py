@@ -284,6 +284,18 @@ def holder(directory: str, name: str = LOCK_NAME) -> Optional[dict]:
         os.close(fd)
 
 
+def record(directory: str, name: str = LOCK_NAME) -> Optional[dict]:
+    """The record in ``directory/name`` whether or not its holder still runs (None: absent or empty)."""
+    try:
+        fd = os.open(os.path.join(directory, name), os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        return _read(fd)
+    finally:
+        os.close(fd)
+
+
 def release(directory: str, name: str = LOCK_NAME) -> None:
     """Release this process's lock on ``directory`` (nothing if it holds none)."""
     with _guard:
@@ -302,4 +314,4 @@ def release_all() -> None:
 
 
 __all__ = ["LOCK_NAME", "HEARTBEAT_S", "STALE_AFTER_S", "LockHeld", "Lock", "acquire", "alive", "holder",
-           "release", "release_all"]
+           "record", "release", "release_all"]

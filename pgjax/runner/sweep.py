@@ -11,7 +11,7 @@ On disk (``pgjax sweep``): ``plan`` resolves every point of a grid (any setting 
 into *programs*: configs whose non-``HParams`` settings (network sizes, batch shape, backend …)
 agree share one compiled program, their numeric ``HParams`` leaves vmapped together with the
 seeds. A program's run axis is cut into groups of ``batch`` runs (``choose_batch``: a measured
-rule); the (program, group) units are dealt round-robin to the processes of ``jax.distributed``
+rule); the (program, group) units are dealt round-robin to the processes of the sweep (``pgjax.runner.peers``)
 (one process: all of them), and each process trains its share of a program in one run directory
 with ``pgjax.runner.runs.run`` (streamed ``metrics.csv`` rows labelled by config and seed, whole-state
 checkpoints, exact resume). ``pgjax.runner.stats.summarise_sweep`` merges the directories into
@@ -19,7 +19,6 @@ checkpoints, exact resume). ``pgjax.runner.stats.summarise_sweep`` merges the di
 """
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import itertools
 import json
@@ -516,23 +515,6 @@ def reconcile(old: Optional[Mapping], p: Plan, swept: Sequence[str], stated: Seq
     return p, record
 
 
-@contextlib.contextmanager
-def _local_devices_only(on: bool):
-    """While building an env under ``jax.distributed``: ``jax.devices()`` answers this process's
-    devices. MJX's ``put_model`` places the model on ``jax.devices()[0]`` — process 0's device — so
-    on every other process the model's arrays were non-addressable and compiling the run failed
-    ("Closing over jax.Array that spans non-addressable devices")."""
-    if not on:
-        yield
-        return
-    saved = jax.devices
-    jax.devices = lambda backend=None: jax.local_devices(backend=backend)
-    try:
-        yield
-    finally:
-        jax.devices = saved
-
-
 def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, num_processes: int = 1,
             checkpoint_every: int = 1, quiet: bool = False,
             say: Callable[[str], None] = lambda m: None) -> int:
@@ -553,8 +535,7 @@ def execute(p: Plan, out: str, batch: Mapping[int, int], process_id: int = 0, nu
         opts = runs.RunOptions(out=d, seed_batch=batch[prog.index], checkpoint_every=checkpoint_every,
                                quiet=quiet, resume=resume)
         runs.prepare_out_dir(opts)
-        with _local_devices_only(num_processes > 1):
-            cfg = presets.build(p.env, prog.method, p.configs[prog.configs[0]].settings)
+        cfg = presets.build(p.env, prog.method, p.configs[prog.configs[0]].settings)
         axis = program_axis(p, prog, spans)
         if not resume:
             io.write_json(os.path.join(d, "labels.json"), axis.labels)
