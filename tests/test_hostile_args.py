@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from pgjax.cli import main
 from pgjax.cli.command import parser
 from pgjax.registry import methods, presets
-from pgjax.runner import io, memory, runs
+from pgjax.runner import io, memory, peers, runs
 from pgjax.runner import sweep as runner_sweep
 from pgjax.studies import diagnostics
 
@@ -144,7 +144,7 @@ def check(argv_template: list) -> None:
         open(os.path.join(root, "afile"), "w").close()
         argv = [a.replace("{root}", root) for a in argv_template]
         for obj, name in [(runs, "run"), (runs, "evaluate_run"), (runner_sweep, "execute"),
-                          (diagnostics, "diagnose"), (jax.distributed, "initialize")]:
+                          (diagnostics, "diagnose"), (peers, "rendezvous")]:
             mp.setattr(obj, name, _stop)
         mp.setattr("pgjax.cli.sweep._sweep_batches", _stop)   # its batch probes compile
         if argv[0] == "eval":   # a recorded run with a checkpoint (faked: eval stops before restoring it)

@@ -283,9 +283,9 @@ SUB = [sys.executable, "-m", "pgjax", "sweep", "--env", "tabular", "--method", "
        "--seeds", "2", "--batch", "2", "--quiet", "--cache", ""]
 
 
-def _compare(a, b, exact=True):
+def _compare(a, b, exact=True, rows=6 * 4):
     ra, rb = _sweep_metrics(a), _sweep_metrics(b)
-    assert ra.keys() == rb.keys() and len(ra) == 6 * 4
+    assert ra.keys() == rb.keys() and len(ra) == rows
     for k in ra:
         for col in ("loss", "entropy", "eval_return"):
             if exact:

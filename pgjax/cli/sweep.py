@@ -48,6 +48,9 @@ def add_parsers(sub) -> None:
                              "$JAX_PROCESS_ID when set)")
     g.add_argument("--num-processes", type=int, default=None, help="processes in the sweep")
     g.add_argument("--process-id", type=int, default=None, help="this process's index, 0 … P-1")
+    g.add_argument("--rendezvous-timeout", type=float, default=peers.RENDEZVOUS_TIMEOUT_S, metavar="SECONDS",
+                   help=f"how long each process waits for all the others to start "
+                        f"(default {peers.RENDEZVOUS_TIMEOUT_S:.0f})")
     w.set_defaults(run=run)
 
 
@@ -62,6 +65,8 @@ def _processes(a) -> tuple:
         raise UsageError("JAX_NUM_PROCESSES and JAX_PROCESS_ID must be integers") from None
     if n < 1 or not 0 <= i < n:
         raise UsageError(f"--process-id must be in [0, --num-processes) with --num-processes ≥ 1, got {i} of {n}")
+    if not a.rendezvous_timeout > 0 or a.rendezvous_timeout == float("inf"):
+        raise UsageError(f"--rendezvous-timeout must be a positive number of seconds, got {a.rendezvous_timeout}")
     if n > 1 and not a.out:
         raise UsageError("--num-processes > 1 needs --out: the one directory every process shares")
     return n, i
@@ -123,7 +128,7 @@ def run(a) -> int:
     old = _recorded_sweep(out, record_path, a.overwrite and pid == 0)
     n_runs = len(plan.configs) * plan.seeds
     say = lambda m: print(m, file=sys.stderr, flush=True)
-    attempt = peers.rendezvous(out, pid, nproc) if nproc > 1 else None
+    attempt = peers.rendezvous(out, pid, nproc, a.rendezvous_timeout) if nproc > 1 else None
     try:
         cache_dir = set_cache(a.cache)
         why = multi_device_refusal(plan.env)
