@@ -15,13 +15,17 @@ def add_parsers(sub) -> None:
 
 
 def list_text(presets_too: bool = False, settings_too: bool = False) -> str:
-    """What ``pgjax list`` prints: the env table, the method table, each env's refused methods (and
-    the presets and settings tables when asked)."""
+    """What ``pgjax list`` prints: the env table (rows registered in this process included; names
+    registered with Brax that have no row yet on one line), the method table, each env's refused
+    methods (and the presets and settings tables when asked)."""
     lines = ["envs:"]
     for name, e in envs.ENVS.items():
         backends = f"; backends: {', '.join(e.backends)}" if e.backends else ""
         policy = e.policy.__name__.removesuffix("_for")
         lines.append(f"  {name:25s} {e.help}\n  {'':25s} actions: {e.action_space}; policy: {policy}{backends}")
+    later = envs.brax_registered()
+    if later:
+        lines.append(f"  also registered with Brax (each gets a row when first used): {', '.join(later)}")
     lines.append("methods (--method):")
     for name, m in methods.METHODS.items():
         lines.append(f"  {name:14s} {m.help} — {m.lecture}")

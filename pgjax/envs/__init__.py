@@ -8,7 +8,11 @@ record (``pgjax.envs.wrappers``); the rollout batches it with ``jax.vmap``.
 """
 from __future__ import annotations
 
+import difflib
+import functools
+import hashlib
 import importlib
+import inspect
 from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 
 import jax
@@ -23,6 +27,8 @@ from pgjax.lecture.lqr import LQRProblem, gaussian_policy_gradient
 import_mjx_quietly()  # before brax pulls in mujoco.mjx
 
 from brax import envs as brax_envs  # noqa: E402
+
+from brax.envs.base import State, Wrapper  # noqa: E402
 
 from pgjax.envs.differentiable import differentiable as make_differentiable  # noqa: E402
 from pgjax.envs.wrappers import RecordNextObs, wrap_for_training  # noqa: E402
@@ -180,11 +186,81 @@ def env_names():
     return tuple(ENVS)
 
 
+def brax_registered() -> Dict[str, type]:
+    """The names registered with Brax (``brax.envs.register_environment``) that ``ENVS`` lacks: each
+    gets a row on first use (``spec``). Brax keeps its registry in the module's ``_envs`` dict."""
+    return {n: c for n, c in getattr(brax_envs, "_envs", {}).items() if n not in ENVS}
+
+
 def spec(name: str) -> EnvSpec:
-    """The env table row of ``name`` (``ValueError`` naming the valid envs otherwise)."""
-    if name not in ENVS:
-        raise ValueError(f"unknown env {name!r}; valid envs: {', '.join(ENVS)}")
-    return ENVS[name]
+    """The env table row of ``name``; a name registered with Brax but not in ``ENVS`` gets its row
+    derived and registered here (``brax_row_for``). ``ValueError`` naming the close matches
+    (or the valid envs) otherwise."""
+    if name in ENVS:
+        return ENVS[name]
+    foreign = brax_registered()
+    if isinstance(name, str) and name in foreign:
+        return _register(name, brax_row_for(name, foreign[name]), _source_digest(foreign[name]))
+    known = list(ENVS) + list(foreign)
+    by_lower = {n.lower(): n for n in known}
+    close = [by_lower[c] for c in difflib.get_close_matches(str(name).lower(), by_lower, n=3, cutoff=0.7)]
+    if close:
+        raise ValueError(f"unknown env {name!r}; close matches: {', '.join(close)} (`pgjax list` shows every env)")
+    raise ValueError(f"unknown env {name!r}; valid envs: {', '.join(known)}")
+
+
+def brax_row_for(name: str, cls: type) -> EnvSpec:
+    """The row of a class registered with Brax as ``name``: a continuous Gaussian MLP policy over
+    Brax's [-1, 1] box (``box_gaussian_for``). A class whose constructor takes ``backend`` (a
+    ``PipelineEnv``) lists Brax's backends, its own default first, and is differentiable as pgjax's
+    Brax rows are; any other builds as ``brax.envs.get_environment(name)`` does, with no backend to
+    choose and not differentiable, since pgjax cannot know what its step is made of."""
+    try:
+        default = inspect.signature(cls).parameters.get("backend")
+    except (TypeError, ValueError):   # no inspectable signature: build it as Brax would
+        default = None
+    where = f"{cls.__module__}.{cls.__qualname__}"
+    if default is None:
+        return EnvSpec(functools.partial(brax_envs.get_environment, name), CONTINUOUS, box_gaussian_for, (),
+                       False, True, f"registered with Brax ({where}); its own physics")
+    first = default.default if default.default in BRAX_BACKENDS else BRAX_BACKENDS[0]
+    return EnvSpec(_brax(name), CONTINUOUS, box_gaussian_for,
+                   (first,) + tuple(b for b in BRAX_BACKENDS if b != first), True, True,
+                   f"registered with Brax ({where})")
+
+
+_FOREIGN: Dict[str, Tuple[EnvSpec, Optional[str]]] = {}
+"""Rows whose code lives outside pgjax (``register``, ``spec``'s Brax rows, ``adopt``): the row and a
+sha256 of the file that defines it (None: none can be read, or an env object)."""
+
+
+def _source_digest(obj) -> Optional[str]:
+    """sha256 of the source file defining ``obj`` (a class, function or ``functools.partial``), else None."""
+    obj = obj.func if isinstance(obj, functools.partial) else obj
+    try:
+        with open(inspect.getsourcefile(obj), "rb") as f:
+            return hashlib.sha256(f.read()).hexdigest()
+    except (TypeError, OSError):
+        return None
+
+
+def _register(name: str, row: EnvSpec, digest: Optional[str]) -> EnvSpec:
+    ENVS[name] = row
+    _FOREIGN[name] = (row, digest)
+    return row
+
+
+def foreign(name: str) -> bool:
+    """``name``'s row was registered from outside pgjax (``register``, a Brax-registered name, an env
+    object): ``check_protocol`` checks it at the door and its code joins the cache key."""
+    entry = _FOREIGN.get(name)
+    return entry is not None and entry[0] is ENVS.get(name)
+
+
+def code_digest(name: str) -> Optional[str]:
+    """sha256 of the file defining a ``foreign`` row's env (what the program cache key adds to pgjax's
+    own source digest); None for an env object, whose constructor's arguments no key can hold."""
+    return _FOREIGN[name][1] if foreign(name) else None
 
 
 def register(name: str, spec_row: EnvSpec) -> EnvSpec:
@@ -197,8 +273,110 @@ def register(name: str, spec_row: EnvSpec) -> EnvSpec:
         raise ValueError(f"env {name!r}: expected an EnvSpec row, got {type(spec_row).__name__}")
     if spec_row.action_space not in (FEATURES, DISCRETE, CONTINUOUS):
         raise ValueError(f"env {name!r}: action_space must be FEATURES, DISCRETE or CONTINUOUS")
-    ENVS[name] = spec_row
-    return spec_row
+    return _register(name, spec_row, _source_digest(spec_row.build))
+
+
+def _given(env, **kw):
+    if kw:
+        raise ValueError(f"an env object is built already and takes no arguments, got {sorted(kw)}")
+    return env
+
+
+def adopt(env) -> str:
+    """The name of a row for the env *object* ``env`` (a bare env in Brax's protocol), registering one
+    the first time: ``type(env).__name__`` (``-2``, ``-3``, … when taken), a Gaussian MLP policy over
+    Brax's box, no backends, not differentiable. ``ValueError`` for what is not a bare env."""
+    if not (callable(getattr(env, "reset", None)) and callable(getattr(env, "step", None))):
+        raise ValueError("expected an env name or an env object with reset(key) and step(state, action); "
+                         f"got {type(env).__name__}")
+    if isinstance(env, Wrapper):
+        raise ValueError(f"pass the bare env, not a {type(env).__name__}: pgjax adds the time limit and "
+                         "auto-reset itself (pgjax.envs.wrap_for_training)")
+    for name, row in ENVS.items():
+        b = row.build
+        if isinstance(b, functools.partial) and b.func is _given and b.args[0] is env:
+            return name
+    base = type(env).__name__
+    taken = set(ENVS) | set(brax_registered())
+    name = next(n for n in (base if i == 1 else f"{base}-{i}" for i in range(1, len(taken) + 2)) if n not in taken)
+    where = f"{type(env).__module__}.{type(env).__qualname__}"
+    _register(name, EnvSpec(functools.partial(_given, env), CONTINUOUS, box_gaussian_for, (), False, True,
+                            f"an env object ({where}) given to make_config"), None)
+    return name
+
+
+class ProtocolError(ValueError):
+    """An env that does not speak Brax's protocol: one line saying what is wrong, found before compiling."""
+
+
+def _show(x) -> str:
+    leaves = jax.tree.leaves(x)
+    if len(leaves) == 1 and hasattr(leaves[0], "shape") and x is leaves[0]:
+        return f"{leaves[0].dtype}{list(leaves[0].shape)}"
+    return str(jax.tree.map(lambda v: f"{v.dtype}{list(v.shape)}" if hasattr(v, "shape") else type(v).__name__, x))
+
+
+def _first_line(e: Exception) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0] if text else ''}".rstrip(": ")
+
+
+def _check_state(name: str, what: str, s) -> None:
+    if not isinstance(s, State):
+        raise ProtocolError(f"env {name!r}: {what} must return a brax.envs.State (pipeline_state, obs, reward, "
+                            f"done, metrics, info), got {type(s).__name__}")
+    for field in ("reward", "done"):
+        v = getattr(s, field)
+        if not (hasattr(v, "shape") and v.shape == () and jnp.issubdtype(v.dtype, jnp.floating)):
+            raise ProtocolError(f"env {name!r}: {what}'s {field} must be a float scalar (one env, unbatched), "
+                                f"got {_show(v)}")
+    for field in ("info", "metrics"):
+        if not isinstance(getattr(s, field), dict):
+            raise ProtocolError(f"env {name!r}: {what}'s {field} must be a dict (Brax's wrappers write into "
+                                f"it), got {type(getattr(s, field)).__name__}")
+    obs = jax.tree.leaves(s.obs)
+    if not obs or not all(hasattr(x, "shape") and x.size > 0 and (jnp.issubdtype(x.dtype, jnp.number)
+                                                                  or x.dtype == jnp.bool_) for x in obs):
+        raise ProtocolError(f"env {name!r}: {what}'s obs must be an array of numbers (or a pytree of them) "
+                            f"with no empty dimension, got {_show(s.obs)}")
+
+
+def check_reset(env, name: str, continuous: bool = False):
+    """The shapes of ``env.reset(key)`` (``jax.eval_shape``: nothing compiles), once checked: a
+    ``brax.envs.State`` whose reward and done are float scalars, info and metrics dicts and obs arrays
+    of numbers (and, for ``continuous`` actions, a positive integer ``env.action_size``).
+    ``ProtocolError`` (one line) otherwise; ``check_step`` checks the step."""
+    size = getattr(env, "action_size", None)
+    if continuous and (isinstance(size, bool) or not isinstance(size, int) or size < 1):
+        raise ProtocolError(f"env {name!r}: action_size must be a positive integer (the length of the "
+                            f"action step takes), got {size!r}")
+    try:
+        out = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    except Exception as e:   # the env's own code: whatever it raises is the reason
+        raise ProtocolError(f"env {name!r}: reset(key) fails when traced: {_first_line(e)}") from None
+    _check_state(name, "reset(key)", out)
+    return out
+
+
+def check_step(env, name: str, state, action) -> None:
+    """``env.step(state, action)`` traced (``jax.eval_shape``) from ``check_reset``'s ``state`` with the
+    policy's ``action``: it must run and return a state of the reset's structure, shapes and dtypes
+    (the rollout's ``lax.scan`` carries it). ``ProtocolError`` (one line) otherwise."""
+    try:
+        out = jax.eval_shape(env.step, state, action)
+    except Exception as e:   # the env's own code: whatever it raises is the reason
+        raise ProtocolError(f"env {name!r}: step(state, action) fails when traced with an action of "
+                            f"{_show(action)}: {_first_line(e)}") from None
+    _check_state(name, "step(state, action)", out)
+    before = dict(jax.tree_util.tree_flatten_with_path(state)[0])
+    after = dict(jax.tree_util.tree_flatten_with_path(out)[0])
+    for path in list(before) + [p for p in after if p not in before]:
+        a, b = before.get(path), after.get(path)
+        if a is None or b is None or a.shape != b.shape or a.dtype != b.dtype:
+            show = lambda v: "missing" if v is None else f"{v.dtype}{list(v.shape)}"
+            raise ProtocolError(f"env {name!r}: step(state, action) must return a state like reset's (the "
+                                f"rollout's lax.scan carries it): {jax.tree_util.keystr(path)} is "
+                                f"{show(a)} after reset, {show(b)} after step")
 
 
 def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optional[str] = None,
@@ -225,4 +403,5 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
 
 __all__ = ["make", "spec", "env_names", "register", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
            "BRAX_ENVS", "BRAX_BACKENDS", "SQUASHES", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
-           "box_gaussian_for", "linear_gaussian_for"]
+           "box_gaussian_for", "linear_gaussian_for", "brax_registered", "brax_row_for", "adopt", "foreign",
+           "code_digest", "check_reset", "check_step", "ProtocolError"]

@@ -18,6 +18,9 @@ import dataclasses
 import math
 from typing import Any, Dict, Mapping, Optional
 
+import jax
+import jax.numpy as jnp
+
 from pgjax import envs
 from pgjax.agents.train import HParams, TrainConfig
 from pgjax.registry import settings as table
@@ -193,18 +196,49 @@ def resolve(env: str, method: str, total_steps: Optional[int] = None, **override
     return s
 
 
-def make_config(env: str, method: str, total_steps: Optional[int] = None, **overrides) -> TrainConfig:
+def make_config(env, method: str, total_steps: Optional[int] = None, **overrides) -> TrainConfig:
     """``TrainConfig`` for ``method`` on ``env`` from the presets with ``overrides`` applied.
 
-    Raises ``ConfigError`` (one line) for an unknown name, a setting the run would not use, a bad
-    value or a method that cannot apply to the env — before anything is traced or compiled.
+    ``env`` is a name of the env table (or one registered with Brax) or a bare env *object* in Brax's
+    protocol, which gets a row of its own (``pgjax.envs.adopt``: the generic preset, a Gaussian MLP
+    policy over Brax's box) and then runs as that name would. Raises ``ConfigError`` (one line) for an
+    unknown name, a setting the run would not use, a bad value, a method that cannot apply to the env,
+    or a registered env that does not speak the protocol — before anything is compiled.
     """
+    if not isinstance(env, str):
+        try:
+            env = envs.adopt(env)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
     return build(env, method, resolve(env, method, total_steps, **overrides))
+
+
+def _door(name: str, what: str, fn):
+    """``fn()``; a foreign env's failure in it as one ``ConfigError`` line (its own code: any exception)."""
+    try:
+        return fn()
+    except envs.ProtocolError as e:
+        raise ConfigError(str(e)) from None
+    except Exception as e:
+        first = (str(e).strip().splitlines() or [""])[0]
+        raise ConfigError(f"env {name!r}: {what} fails: {type(e).__name__}: {first}") from None
+
+
+def _action_example(policy, act, obs):
+    """The shape of the action the rollout hands to ``step`` (the policy's sample, through ``act``)."""
+    def sample(key):
+        a = policy.sample(policy.init(key), jax.tree.map(lambda x: jnp.zeros(x.shape, x.dtype), obs), key)
+        return act(a) if act is not None else a
+    return jax.eval_shape(sample, jax.random.PRNGKey(0))
 
 
 def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
     """``TrainConfig`` from settings ``resolve`` returned (what ``config.json`` records); not checked
-    again here (``make_train`` checks the ``TrainConfig`` it is given).
+    again here (``make_train`` checks the ``TrainConfig`` it is given), except that an env registered
+    from outside pgjax (``envs.foreign``) is checked at the door: built, then ``reset`` and ``step``
+    traced by ``jax.eval_shape`` (``envs.check_reset``, ``envs.check_step``), each failure one
+    ``ConfigError`` line; its recipe records ``env_code`` (``envs.code_digest``), which the program
+    cache's key then holds.
 
     Each setting goes to the ``HParams`` field or ``TrainConfig`` field of its name, or to the env's
     policy factory (``policy_arg`` rows); the rest is derived here: the rollout length (Monte Carlo
@@ -212,11 +246,22 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
     e, m = envs.spec(env), method_row(method)
     s = dict(settings)
     hidden = s.get("hidden", defaults(env, method)["hidden"])
-    bare = envs.make(env, wrap=False, backend=s.get("backend"),
-                     differentiable=DIFFERENTIABLE in m.needs and bool(e.backends))
-    policy, act = e.policy(bare, hidden, **{k: v for k, v in s.items() if SETTINGS[k].policy_arg})
+    door = envs.foreign(env)
+    check = (lambda what, fn: _door(env, what, fn)) if door else (lambda what, fn: fn())
+    bare = check("building it", lambda: envs.make(env, wrap=False, backend=s.get("backend"),
+                                                  differentiable=DIFFERENTIABLE in m.needs and bool(e.backends)))
+    if door:
+        state = check("reset", lambda: envs.check_reset(bare, env, e.action_space == envs.CONTINUOUS))
+    policy, act = check(f"its policy factory {getattr(e.policy, '__name__', 'policy')}", lambda: e.policy(
+        bare, hidden, **{k: v for k, v in s.items() if SETTINGS[k].policy_arg}))
+    if door:
+        action = check("its policy's sample", lambda: _action_example(policy, act, state.obs))
+        check("step", lambda: envs.check_step(bare, env, state, action))
     epochs, minibatches = (s[k] for k in m.epochs_from) if m.epochs_from else (1, 1)
     fields = {k: v for k, v in s.items() if k in _CONFIG_FIELDS and k not in _DERIVED_FIELDS}
+    recipe = {"env": env, "method": method, "settings": _jsonable(s)}
+    if door:
+        recipe["env_code"] = envs.code_digest(env)
     return TrainConfig(**dict(
         fields, env=envs.wrap_for_training(bare, s["episode_length"]), policy=policy, objective=m.objective,
         num_steps=s["episode_length"] if m.episodic else s["num_steps"], eval_steps=s["episode_length"],
@@ -224,7 +269,7 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
         value_hidden=tuple(s.get("critic_hidden", hidden)), action_to_env=act,
         optimizer=m.optimizer, optimizer_args=m.optimizer_args, update=m.update,
         hparams=HParams(**{k: v for k, v in s.items() if k in HParams._fields}),
-        recipe={"env": env, "method": method, "settings": _jsonable(s)}))
+        recipe=recipe))
 
 
 def _jsonable(s: Mapping[str, Any]) -> Dict[str, Any]:

@@ -8,8 +8,10 @@ step dominates a warm start otherwise (``benchmarks/compile_time.py`` measures i
 
 An artefact is found only under the same key: the program's label and ``recipe`` (the run's
 resolved settings), the input tree and avals, the versions of jax, jaxlib, brax, mujoco,
-mujoco-mjx, optax, chex and flax, and a digest of every pgjax source file. Code outside those —
-a monkeypatch, a custom env or policy — is not in the key; the CLI turns the cache on (its
+mujoco-mjx, optax, chex and flax, and a digest of every pgjax source file; an env registered from
+outside pgjax adds the digest of the file defining it (the recipe's ``env_code``), and an env
+object's programs are not kept. Other code outside those — a monkeypatch, a custom policy, a module
+the env's file imports — is not in the key; the CLI turns the cache on (its
 ``--cache`` directory), library callers pass ``directory`` themselves. One default device only:
 with several devices, or on any error, it is plain ``jax.jit`` (a warning says why).
 """
@@ -112,11 +114,13 @@ def _single_device(leaves) -> bool:
 def compile_cached(fn: Callable, args: tuple, *, label: str, recipe: Any, directory: Optional[str],
                    donate_argnums: Sequence[int] = ()) -> Callable:
     """``jax.jit(fn, donate_argnums).lower(*args).compile()``, its lowered program read from or
-    written to ``directory`` (None, no ``recipe``, or several devices: not kept). Returns a callable
-    of arguments shaped like ``args``; outputs as ``fn``'s."""
+    written to ``directory`` (None, no ``recipe``, a recipe whose ``env_code`` is None — an env object,
+    which no key can hold — or several devices: not kept). Returns a callable of arguments shaped
+    like ``args``; outputs as ``fn``'s."""
     def plain():
         return jax.jit(fn, donate_argnums=tuple(donate_argnums)).lower(*args).compile()
-    if directory is None or recipe is None:
+    if directory is None or recipe is None or (isinstance(recipe, dict) and "env_code" in recipe
+                                                and recipe["env_code"] is None):
         return plain()
     leaves, in_tree = jax.tree.flatten(args)
     leaves = _as_arrays(leaves)
