@@ -17,9 +17,13 @@ PAGE = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
 NEW = {"setting": "sigma", "env": "lqr_noisy", "method": "reward_to_go_sgd"}
 
 
-def page_code() -> list:
+def page_code(section: str = "## From research code") -> list:
+    """The python blocks of the page's ``section`` (up to the next ``## `` heading)."""
     with open(PAGE) as f:
-        return re.findall(r"```python\n(.*?)```", f.read(), re.S)
+        text = f.read()
+    text = text[text.index(section):]
+    end = text.find("\n## ", 1)
+    return re.findall(r"```python\n(.*?)```", text if end < 0 else text[:end], re.S)
 
 
 def absent() -> bool:

@@ -157,3 +157,20 @@ def test_an_env_objects_programs_are_not_kept_and_a_registered_envs_code_is_in_t
     leaves, tree = jax.tree.flatten(args)
     keys = {programs.program_key("f", dict(recipe, env_code=c), leaves, tree) for c in ("a" * 64, "b" * 64)}
     assert len(keys) == 2                                        # the env's file changed: another program
+
+
+def test_the_pages_bring_your_own_env_block_runs_as_it_says():
+    from test_extending import page_code
+    (block,) = page_code("## Bring your own env")
+    try:
+        with registry.scratch():
+            ns = {}
+            exec(compile(block, "docs/extending.md", "exec"), ns)   # the block's own asserts run here
+            assert {"drift", "drift_brax", "Drift"} <= set(envs.ENVS)
+            assert envs.ENVS["Drift"].backends == () and not envs.ENVS["Drift"].differentiable
+            with pytest.raises(presets.ConfigError, match="apg needs differentiable dynamics"):
+                presets.make_config("drift_brax", "apg")
+            with pytest.raises(presets.ConfigError, match="backend is not used by reinforce on drift_brax"):
+                presets.make_config("drift_brax", "reinforce", backend="mjx")
+    finally:
+        brax_envs._envs.pop("drift_brax", None)
