@@ -124,6 +124,10 @@ def test_an_env_that_does_not_speak_the_protocol_is_one_line_before_compiling(cl
         assert time.perf_counter() - t < 10
         with pytest.raises(presets.ConfigError, match="env 'broken'"):    # the library: the same line
             presets.make_config("broken", "reinforce")
+        assert main(["sweep", "--env", "broken", "--method", "reinforce", "--grid", "lr=1e-3,3e-4", "--seeds", "1",
+                     "--out", str(tmp_path / "s")] + TINY) == 2                  # and the sweep's door
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and expect in err[0], err
 
 
 def test_an_env_object_that_is_not_a_bare_env_is_refused():

@@ -100,6 +100,9 @@ def sweep_spec(a) -> dict:
         if steps is not None and ("num_iterations" in fixed or "num_iterations" in swept):
             raise UsageError("give steps (--steps) or num_iterations, not both: steps sets the iterations")
         plan = sweep.plan(env, methods, points, seeds, seed, steps, **fixed)
+        if envs.foreign(plan.env):   # a registered env's door (reset and step traced) before any work
+            first = plan.programs[0]
+            presets.build(plan.env, first.method, plan.configs[first.configs[0]].settings)
     except presets.ConfigError as e:
         raise UsageError(str(e)) from None
     batch = a.batch if a.batch is not None else spec.get("batch", "auto")
