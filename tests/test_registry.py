@@ -178,3 +178,18 @@ def test_the_pages_bring_your_own_env_block_runs_as_it_says():
                 presets.make_config("drift_brax", "reinforce", backend="mjx")
     finally:
         brax_envs._envs.pop("drift_brax", None)
+
+
+def test_a_sweep_of_a_registered_env_measures_its_batching_rule_in_this_process(monkeypatch):
+    """The isolated probe's child rebuilds the config by name and cannot see this process's rows."""
+    from pgjax.cli import sweep as sweep_cli
+    from pgjax.runner import sweep
+    def isolated(cfg, batches, **kw):
+        raise AssertionError("the isolated probe's child cannot see an env registered in this process")
+    monkeypatch.setattr(sweep, "probe_costs_isolated", isolated)
+    monkeypatch.setattr(sweep, "probe_costs", lambda cfg, batches, **kw: {b: 1.0 / b for b in batches})
+    with registry.scratch():
+        envs.register("drift", _row(env_plugin.Drift))
+        plan = sweep.plan("drift", ["reinforce"], [{"lr": 1e-3}, {"lr": 3e-4}], 2, 0, None, num_envs=2,
+                          episode_length=8, num_iterations=2, eval_every=1)
+        assert set(sweep_cli._sweep_batches(plan, "auto", 1, "", say=lambda m: None).values()) == {4}

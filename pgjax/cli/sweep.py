@@ -226,7 +226,9 @@ def _sweep_batches(plan, batch, devices: int, cache_dir: str, say) -> dict:
             shape = {k: v for k, v in prog.structure.items() if k not in ("num_iterations", "eval_every")}
             key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
             rule = os.path.join(cache_dir, "batch_rule.json") if cache_dir else None
-            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=sweep.probe_costs_isolated)
+            # a child process cannot rebuild an env registered in this one: that probe runs here
+            probe = sweep.probe_costs if envs.foreign(plan.env) else sweep.probe_costs_isolated
+            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=probe)
             say(f"batching rule for program {prog.index} ({key}): seconds per run "
                 + ", ".join(f"{k}: {v:.3g}" for k, v in rec["seconds_per_run"].items()) + f" -> {b}")
         else:
