@@ -48,6 +48,7 @@ def test_an_env_from_outside_the_package_trains_through_pgjax_train_both_ways(br
             # the env's code is in the program cache's key: the digest of the file defining it
             assert rec["env_code"] == (digest if name == brax_name else
                                        hashlib.sha256(open(__file__, "rb").read()).hexdigest())
+        assert main(["eval", str(tmp_path / brax_name), "--episodes", "2"]) == 0   # rebuilt by name
         row = envs.ENVS[brax_name]      # derived on first use, then a row like any other
         assert row.backends == () and row.policy is envs.box_gaussian_for and not row.differentiable
         text = list_text()
