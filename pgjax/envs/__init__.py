@@ -403,5 +403,5 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
 
 __all__ = ["make", "spec", "env_names", "register", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
            "BRAX_ENVS", "BRAX_BACKENDS", "SQUASHES", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
-           "box_gaussian_for", "linear_gaussian_for", "brax_registered", "brax_row_for", "adopt", "foreign",
+           "box_gaussian_for", "linear_gaussian_for", "brax_registered", "adopt", "foreign",
            "code_digest", "check_reset", "check_step", "ProtocolError"]
