@@ -26,7 +26,7 @@ def add_parsers(sub) -> None:
                                    "methods: numeric HParams vmapped together, other settings as separate "
                                    "programs; writes OUT/sweep.json, OUT/runs/*/metrics.csv, OUT/sweep.csv "
                                    "and OUT/figures. Rerun the same command to continue an interrupted sweep.")
-    w.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}")
+    w.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}, or a name registered with Brax")
     w.add_argument("--method", "--methods", dest="method", default=None,
                    help=f"method(s), comma-separated, each its own programs (default gae): "
                         f"{', '.join(methods.METHODS)}")

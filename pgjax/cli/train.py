@@ -41,7 +41,7 @@ def _add_run_flags(p: argparse.ArgumentParser, demo: bool) -> None:
 def add_parsers(sub) -> None:
     t = sub.add_parser("train", help="train N seeds vmapped in one jitted program",
                        description="Train N seeds vmapped in one jitted program and write artefacts.")
-    t.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}")
+    t.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}, or a name registered with Brax")
     t.add_argument("--method", "--estimator", dest="method", default=None,
                    help=f"method (default gae): {', '.join(methods.METHODS)}")
     t.add_argument("--config", default=None, metavar="PATH",
