@@ -24,7 +24,7 @@ def add_parsers(sub) -> None:
                                    "methods: numeric HParams vmapped together, other settings as separate "
                                    "programs; writes OUT/sweep.json, OUT/runs/*/metrics.csv, OUT/sweep.csv "
                                    "and OUT/figures. Rerun the same command to continue an interrupted sweep.")
-    w.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}")
+    w.add_argument("--env", default=None, help=f"environment: {', '.join(envs.ENVS)}, or a name registered with Brax")
     w.add_argument("--method", "--methods", dest="method", default=None,
                    help=f"method(s), comma-separated, each its own programs (default gae): "
                         f"{', '.join(methods.METHODS)}")
@@ -98,6 +98,9 @@ def sweep_spec(a) -> dict:
         if steps is not None and ("num_iterations" in fixed or "num_iterations" in swept):
             raise UsageError("give steps (--steps) or num_iterations, not both: steps sets the iterations")
         plan = sweep.plan(env, methods, points, seeds, seed, steps, **fixed)
+        if envs.foreign(plan.env):   # a registered env's door (reset and step traced) before any work
+            first = plan.programs[0]
+            presets.build(plan.env, first.method, plan.configs[first.configs[0]].settings)
     except presets.ConfigError as e:
         raise UsageError(str(e)) from None
     batch = a.batch if a.batch is not None else spec.get("batch", "auto")
@@ -216,7 +219,9 @@ def _sweep_batches(plan, batch, devices: int, cache_dir: str, say) -> dict:
             shape = {k: v for k, v in prog.structure.items() if k not in ("num_iterations", "eval_every")}
             key = f"{plan.env}|{prog.method}|{dev.platform}:{dev.device_kind}|{json.dumps(shape, sort_keys=True)}"
             rule = os.path.join(cache_dir, "batch_rule.json") if cache_dir else None
-            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=sweep.probe_costs_isolated)
+            # a child process cannot rebuild an env registered in this one: that probe runs here
+            probe = sweep.probe_costs if envs.foreign(plan.env) else sweep.probe_costs_isolated
+            b, rec = sweep.choose_batch(cfg, r, key, rule, say=say, probe=probe)
             say(f"batching rule for program {prog.index} ({key}): seconds per run "
                 + ", ".join(f"{k}: {v:.3g}" for k, v in rec["seconds_per_run"].items()) + f" -> {b}")
         else:
