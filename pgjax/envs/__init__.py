@@ -174,6 +174,17 @@ ENVS: Dict[str, EnvSpec] = {
 
 BRAX_ENVS = tuple(n for n, s in ENVS.items() if s.backends)
 
+from pgjax.envs import playground  # noqa: E402  (imports no Playground module until a row is built)
+
+
+def _playground_row(name: str, what: str) -> EnvSpec:
+    """MuJoCo Playground's DM Control task ``name``; its backends are MJX implementations."""
+    return EnvSpec(playground.builder(name), CONTINUOUS, box_gaussian_for, playground.IMPLS, False, True,
+                   f"DM Control {what} (MuJoCo Playground)", playground.not_installed_reason())
+
+
+ENVS.update({name: _playground_row(name, what) for name, what in playground.TASKS.items()})
+
 
 def env_names():
     """All names ``make`` accepts."""

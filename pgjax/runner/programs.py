@@ -8,7 +8,8 @@ step dominates a warm start otherwise (``benchmarks/compile_time.py`` measures i
 
 An artefact is found only under the same key: the program's label and ``recipe`` (the run's
 resolved settings), the input tree and avals, the versions of jax, jaxlib, brax, mujoco,
-mujoco-mjx, optax, chex and flax, and a digest of every pgjax source file. Code outside those —
+mujoco-mjx, optax, chex, flax and playground (a DM Control row runs its code), and a digest of every
+pgjax source file. Code outside those —
 a monkeypatch, a custom env or policy — is not in the key; the CLI turns the cache on (its
 ``--cache`` directory), library callers pass ``directory`` themselves. One default device only:
 with several devices, or on any error, it is plain ``jax.jit`` (a warning says why).
@@ -30,7 +31,7 @@ import jax.numpy as jnp
 from jax import export as jax_export
 
 SUFFIX = ".pgx"
-_PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "flax")
+_PACKAGES = ("jax", "jaxlib", "brax", "mujoco", "mujoco-mjx", "optax", "chex", "flax", "playground")
 
 
 def default_cache_dir() -> str:
