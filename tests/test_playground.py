@@ -96,6 +96,19 @@ def test_presets_are_playgrounds_published_ppo_settings_scaled_to_the_cpu():
 
 
 @needs_playground
+def test_warp_installed_with_playground_leaves_mjx_on_its_jax_implementation_on_the_cpu():
+    """Playground brings warp-lang; MJX (what Brax's mjx backend builds on) still defaults to its jax
+    implementation on a CPU, and a Brax MJX env builds a jax-implementation model."""
+    import mujoco
+    from mujoco import mjx
+    import mujoco.mjx.warp as mjx_warp
+    assert mjx_warp.WARP_INSTALLED
+    m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>")
+    assert mjx.put_model(m).impl.value == "jax"
+    assert envs.make("inverted_pendulum", wrap=False).sys.impl.value == "jax"
+
+
+@needs_playground
 def test_a_row_builds_a_config_whose_env_speaks_brax_protocol():
     """``make_config`` on a Playground row: the adapted env's reset/step trace (eval_shape only) to a
     Brax ``State`` with Playground's ``data`` as ``pipeline_state``, on MJX's jax implementation."""
