@@ -25,6 +25,49 @@ def _nan_qvel(data, t):
     return data.replace(qvel=jnp.where(bad[:, None], jnp.nan, data.qvel))
 
 
+class _Walk:
+    """Playground's env interface on a 1-D walk, x ← x + a from x = 0 (``data`` = {"x"}), ending when
+    x ≥ 3: the adapter and pgjax's wrappers without MJX's compile."""
+    action_size, observation_size = 1, 1
+
+    def reset(self, rng):
+        from mujoco_playground import State   # deferred like the adapter's import: the optional suite
+        return State(data={"x": jnp.zeros(())}, obs=jnp.zeros((1,)), reward=jnp.zeros(()), done=jnp.zeros(()),
+                     metrics={"x": jnp.zeros(())}, info={"rng": rng})
+
+    def step(self, state, action):
+        x = state.data["x"] + action[0]
+        return state.replace(data={"x": x}, obs=x[None], reward=x, done=(x >= 3).astype(jnp.float32),
+                             metrics={"x": x})
+
+
+@needs_playground
+def test_the_adapter_keeps_termination_and_truncation_apart_on_a_toy_playground_env():
+    """Env 0 walks (a = 1) and ends its episode at step 3 each time (terminated); env 1 stands (a = 0)
+    and is cut at the time limit 4 (truncated); a Python counter is the reference, and the true final
+    observation survives the auto-reset in ``info["next_obs"]``."""
+    env = envs.wrap_for_training(playground.PlaygroundEnv(_Walk()), 4)
+    acts = jnp.array([[1.0], [0.0]])
+
+    def roll(s, _):
+        s = jax.vmap(env.step)(s, acts)
+        return s, (s.done, s.info["truncation"], s.info["next_obs"][:, 0], s.obs[:, 0])
+    s0 = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    done, trunc, next_x, x = map(np.asarray, jax.jit(lambda s: jax.lax.scan(roll, s, None, 9)[1])(s0))
+    t = np.arange(1, 10)
+    np.testing.assert_array_equal(done[:, 0], t % 3 == 0)
+    np.testing.assert_array_equal(trunc[:, 0], np.zeros(9))
+    np.testing.assert_array_equal(done[:, 1], t % 4 == 0)
+    np.testing.assert_array_equal(trunc[:, 1], t % 4 == 0)
+    np.testing.assert_array_equal(next_x[:, 0], (t - 1) % 3 + 1)       # 1, 2, 3, 1, 2, 3, …: s' before reset
+    np.testing.assert_array_equal(x[:, 0], np.where(t % 3 == 0, 0, t % 3))  # the reset observation at an end
+    assert isinstance(s0.pipeline_state, dict) and set(s0.info) >= {"rng", "truncation", "next_obs"}
+
+
+# Compiles two MJX rollouts: about 24 s cold, 12 s warm on 2 cores, so `make test-long`;
+# test_the_adapter_keeps_termination_and_truncation_apart_on_a_toy_playground_env keeps the promise
+# in make test (the same adapter and wrappers, no MJX).
+@pytest.mark.long
 @needs_playground
 def test_adapter_matches_playgrounds_own_wrappers_and_keeps_truncation_apart():
     """pgjax's wrapped env against Playground's ``wrap_for_brax_training`` (same reset keys, same
@@ -169,7 +212,7 @@ def test_a_task_whose_models_must_be_fetched_is_refused_in_one_line_offline(monk
 @needs_playground
 def test_a_shrunk_dm_control_run_trains_through_the_cli(tmp_path):
     """`pgjax train --env CartpoleBalance` shrunk (2 envs, 2 iterations): it compiles and writes its
-    artefacts. Long: about 100 s on 2 cores from a cold cache (MJX-style physics compiles slowly);
+    artefacts. Long: about 110 s on 2 cores from a cold cache, 15 s warm (MJX compiles slowly);
     test_a_row_builds_a_config_whose_env_speaks_brax_protocol and
     test_adapter_matches_playgrounds_own_wrappers_and_keeps_truncation_apart keep the promise in make test."""
     argv = ["train", "--env", "CartpoleBalance", "--method", "ppo", "--out", str(tmp_path / "r"), "--quiet",
