@@ -47,14 +47,15 @@ row adds the backend that is fastest for it on a CPU (README "Envs" table)."""
 _DM_CONTROL: Dict[str, Any] = dict(
     normalize_obs=True, squash="tanh", gamma=0.995, lam=0.95, lr=1e-3, ent_coef=0.01, reward_scale=10.0,
     clip_eps=0.3, max_grad_norm=1.0, anneal_lr=False, episode_length=1000, num_steps=30, num_epochs=16,
-    hidden=(32, 32, 32, 32),
-    critic_hidden=(256, 256, 256, 256, 256), num_envs=64, num_minibatches=4, num_iterations=520, eval_every=52,
-    backend="jax")
+    hidden=(32, 32, 32, 32), critic_hidden=(256, 256, 256, 256, 256), backend="jax",
+    num_envs=64, num_minibatches=4, num_iterations=520, eval_every=52)
 """MuJoCo Playground's DM Control tasks: Playground's published Brax PPO settings
-(``mujoco_playground.config.dm_control_suite_params.brax_ppo_config``, Brax PPO's default networks and
-clip ε) scaled to a 2-core CPU: 64 envs instead of 2048, each unrolled once per update (Brax's PPO
-unrolls each 16 times), so 4 minibatches of 16 envs instead of 32 of 1024 unrolls; 520 updates
-(998,400 env steps, 10 evaluations) instead of 60M steps; global-norm clip 1 (Brax's clips nothing)."""
+(``mujoco_playground.config.dm_control_suite_params.brax_ppo_config``: γ, learning rate, entropy
+cost, reward scaling, observation normalisation, unroll 30, 16 epochs, 1000-step episodes; Brax
+PPO's default networks, clip ε and GAE λ, its constant learning rate and tanh-squashed Gaussian)
+scaled to a 2-core CPU: 64 envs instead of 2048, each unrolled once per update (Brax's PPO unrolls
+each 16 times), so 4 minibatches of 16 envs instead of 32 of 1024 unrolls; 520 updates (998,400 env
+steps, 10 evaluations) instead of 60M steps; global-norm clip 1 (Brax's clips nothing)."""
 
 
 def _refined(row: Dict[str, Any], **by_method: Dict[str, Any]) -> Dict[str, Any]:
