@@ -224,6 +224,22 @@ def test_a_run_beyond_memory_is_refused_before_compiling(capsys, tmp_path,
     assert main(argv[:3] + ["--num-envs", "8", "--num-steps", "16"] + argv[7:]) == 0 and compiled
 
 
+def test_a_sweep_beyond_memory_is_refused_before_compiling_for_one_run_and_for_its_batch(capsys, tmp_path,
+                                                                                          monkeypatch):
+    monkeypatch.setattr(runner_sweep, "execute", _stop)
+    monkeypatch.setattr(memory, "physical_memory", lambda: 2**30)   # a 1 GiB machine
+    base = ["sweep", "--env", "tabular", "--method", "ppo", "--num-steps", "4096", "--seeds", "4", "--quiet",
+            "--cache", ""]
+    assert main(base + ["--num-envs", "65536", "--batch", "1", "--out", str(tmp_path / "a")]) == 2   # ≈ 9 GiB a run
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert err.startswith("pgjax: error: ppo (program 0): this run needs at least") and "1 seed(s)" in err, err
+    assert main(base + ["--num-envs", "256", "--batch", "4", "--out", str(tmp_path / "b")]) == 2   # ≈ 0.34 GiB × 4
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert "4 seed(s)" in err and "lower num_envs, num_steps or --batch" in err, err
+    with pytest.raises(Accepted):
+        main(base + ["--num-envs", "256", "--batch", "1", "--out", str(tmp_path / "c")])
+
+
 def test_the_memory_estimate_counts_the_rollout_and_env_states_of_every_vmapped_seed():
     cfg = presets.build("tabular", "gae", presets.resolve("tabular", "gae", None, num_envs=8, num_steps=16))
     one = memory.estimate_bytes(cfg, 1)

@@ -14,7 +14,7 @@ from pgjax import envs
 from pgjax.cli._common import (UsageError, add_cache_flag, add_quiet_flag, add_settings_flags, overrides,
                                set_cache, writable_dir)
 from pgjax.registry import methods, presets
-from pgjax.runner import io, lock, peers, runs, stats, sweep
+from pgjax.runner import io, lock, memory, peers, runs, stats, sweep
 from pgjax.runner.xla_cpu import enable_sweep_hang_workaround, multi_device_refusal
 
 
@@ -131,6 +131,7 @@ def run(a) -> int:
     old = _recorded_sweep(out, record_path, a.overwrite and pid == 0)
     n_runs = len(plan.configs) * plan.seeds
     say = lambda m: print(m, file=sys.stderr, flush=True)
+    _check_memory(plan, {g.index: 1 for g in plan.programs})   # one run of each must fit, before any wait
     attempt = peers.rendezvous(out, pid, nproc, a.rendezvous_timeout) if nproc > 1 else None
     try:
         cache_dir = set_cache(a.cache)
@@ -142,6 +143,7 @@ def run(a) -> int:
             batch = {int(k): v for k, v in old["batch"].items()}
         else:
             batch = _sweep_batches(plan, spec["batch"], devices, cache_dir, say)
+        _check_memory(plan, batch)
         if nproc > 1:                        # every process must cut the same groups: process 0's batches
             if pid == 0:
                 peers.hand_over(out, "batch", {str(k): v for k, v in batch.items()}, attempt)
@@ -204,6 +206,17 @@ def _recorded_sweep(out: str, record_path: str, overwrite: bool):
             shutil.rmtree(path) if os.path.isdir(path) else os.path.exists(path) and os.remove(path)
         old = None
     return old
+
+
+def _check_memory(plan, batch) -> None:
+    """Refuse in one line a program whose ``batch[k]`` runs vmapped at once cannot fit in this
+    machine's memory (``pgjax.runner.memory``), before anything compiles."""
+    for prog in plan.programs:
+        cfg = presets.build(plan.env, prog.method, plan.configs[prog.configs[0]].settings)
+        try:
+            memory.check_fits(cfg, batch[prog.index], lower="num_envs, num_steps or --batch")
+        except runs.RunError as e:
+            raise UsageError(f"{prog.method} (program {prog.index}): {e}") from None
 
 
 def _sweep_batches(plan, batch, devices: int, cache_dir: str, say) -> dict:

@@ -45,9 +45,11 @@ def _gib(n: int) -> str:
     return f"{n / 2**30:,.1f} GiB"
 
 
-def check_fits(cfg, seeds_at_once: int, available: Optional[int] = None) -> None:
+def check_fits(cfg, seeds_at_once: int, available: Optional[int] = None,
+               lower: str = "num_envs, num_steps or --seed-batch") -> None:
     """``RunError`` in one line, with the estimate and how it was made, when ``estimate_bytes``
-    exceeds ``available`` (default: ``physical_memory()``; no check when unknown)."""
+    exceeds ``available`` (default: ``physical_memory()``; no check when unknown); ``lower`` names
+    what to lower."""
     available = physical_memory() if available is None else available
     if available is None:
         return
@@ -55,7 +57,7 @@ def check_fits(cfg, seeds_at_once: int, available: Optional[int] = None) -> None
     if need > available:
         raise RunError(f"this run needs at least {_gib(need)} (one rollout of {seeds_at_once} seed(s) × "
                        f"num_envs {cfg.num_envs:,} × num_steps {cfg.num_steps:,}, and the env states) but "
-                       f"the machine has {_gib(available)}; lower num_envs, num_steps or --seed-batch")
+                       f"the machine has {_gib(available)}; lower {lower}")
 
 
 __all__ = ["estimate_bytes", "check_fits", "physical_memory"]
