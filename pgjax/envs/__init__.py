@@ -14,7 +14,7 @@ from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 import jax
 import jax.numpy as jnp
 
-from pgjax.core.policies import (clip_to_box, gaussian_mlp_policy, gibbs, gibbs_policy, linear_gaussian_policy,
+from pgjax.core.policies import (categorical_mlp_policy, clip_to_box, gaussian_mlp_policy, gibbs, gibbs_policy, linear_gaussian_policy,
                                  tanh_to_box)
 from pgjax.envs._quiet import import_mjx_quietly
 from pgjax.lecture.exact import finite_horizon_gradient
@@ -92,6 +92,11 @@ def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
     """u = Kx + σε from K = 0 (the LQR policy class, u = Kx as in §11.3)."""
     n = _obs_shape(env).shape[-1]
     return linear_gaussian_policy(jnp.zeros((env.action_size, n), jnp.float32), sigma), None
+
+
+def categorical_for(env, hidden: Sequence[int] = (64, 64)):
+    """Categorical MLP policy over the env's ``action_size`` discrete actions, from its flat obs."""
+    return categorical_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden)), None
 
 
 def tabular_exact_gradient(env, theta, horizon: int, gamma):
@@ -172,6 +177,10 @@ ENVS: Dict[str, EnvSpec] = {
 }
 """The env table: ``pgjax list``, the CLI, validation and the README's env table derive from it."""
 
+from pgjax.envs import gymnax as _gymnax  # noqa: E402  (its rows need the names above)
+
+ENVS.update(_gymnax.rows())
+
 BRAX_ENVS = tuple(n for n, s in ENVS.items() if s.backends)
 
 
@@ -225,4 +234,4 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
 
 __all__ = ["make", "spec", "env_names", "register", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
            "BRAX_ENVS", "BRAX_BACKENDS", "SQUASHES", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
-           "box_gaussian_for", "linear_gaussian_for"]
+           "box_gaussian_for", "linear_gaussian_for", "categorical_for"]
