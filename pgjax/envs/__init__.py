@@ -14,8 +14,8 @@ from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 import jax
 import jax.numpy as jnp
 
-from pgjax.core.policies import (categorical_mlp_policy, clip_to_box, gaussian_mlp_policy, gibbs, gibbs_policy, linear_gaussian_policy,
-                                 tanh_to_box)
+from pgjax.core.policies import (categorical_mlp_policy, clip_to_box, gaussian_mlp_policy, gibbs, gibbs_policy,
+                                 linear_gaussian_policy, tanh_to_box)
 from pgjax.envs._quiet import import_mjx_quietly
 from pgjax.lecture.exact import finite_horizon_gradient
 from pgjax.lecture.lqr import LQRProblem, gaussian_policy_gradient
