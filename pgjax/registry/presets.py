@@ -90,10 +90,21 @@ PRESETS: Dict[str, Dict[str, Any]] = {
 _REJAX_CLASSIC = dict(num_envs=5, num_steps=100, num_epochs=5, num_minibatches=5, lr=7.5e-4, gamma=0.99,
                       lam=0.95, ent_coef=0.01, max_grad_norm=0.5, hidden=(64, 64), eval_every=20,
                       num_iterations=200, episode_length=500)
-PRESETS.update({
+# MinAtar: pgjax's own choice (no published peer config was found to read): 64 envs × 128 steps, 4 epochs of 8
+# minibatches, 120 iterations (≈ 1M steps). npg_empirical keeps a dense P×P Fisher (P ≤ 4096), so on
+# every gymnax task it takes one 4-unit hidden layer (P = 2,819 on Freeway's 700 inputs).
+_MINATAR = dict(num_envs=64, num_steps=128, num_epochs=4, num_minibatches=8, lr=5e-4, gamma=0.99, lam=0.95,
+                ent_coef=0.01, max_grad_norm=0.5, hidden=(64, 64), eval_every=10, num_iterations=120,
+                episode_length=1000)
+_SMALL_FOR_DENSE_FISHER = dict(npg_empirical=dict(hidden=(4,)))
+PRESETS.update({name: _refined(row, **_SMALL_FOR_DENSE_FISHER) for name, row in {
     "CartPole-v1": dict(_REJAX_CLASSIC),
     "Acrobot-v1": dict(_REJAX_CLASSIC, normalize_obs=True),
-})
+    "Breakout-MinAtar": dict(_MINATAR),
+    "SpaceInvaders-MinAtar": dict(_MINATAR),
+    "Asterix-MinAtar": dict(_MINATAR),
+    "Freeway-MinAtar": dict(_MINATAR, episode_length=2500),
+}.items()})
 
 
 def defaults(env: str, method: str) -> Dict[str, Any]:
