@@ -12,7 +12,7 @@ import pytest
 from pgjax import envs
 from pgjax.cli import main
 from pgjax.envs import gymnax as gx
-from pgjax.registry import methods
+from pgjax.registry import methods, presets
 
 gymnax = pytest.importorskip("gymnax")  # the `gymnax` extra (make venv installs it)
 
@@ -137,3 +137,31 @@ def test_cartpole_preset_reaches_500(tmp_path):
     assert main(["train", "--env", "CartPole-v1", "--method", "ppo", "--out", str(out), "--quiet"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["eval_return_mean"] == 500.0, summary
+
+
+def _trace_every_method(env):
+    """Trace (no XLA compile) init and one chunk of every accepted method on ``env``, shrunk."""
+    from pgjax.agents.train import make_parts
+    for m in methods.METHODS:
+        if methods.refusal(m, env):
+            continue
+        kw = dict(num_envs=2, num_iterations=1, eval_every=1, eval_envs=1, episode_length=8)
+        keys = presets.applicable(env, m)
+        kw.update({k: v for k, v in dict(num_steps=4, num_epochs=1, num_minibatches=1, critic_epochs=1,
+                                         critic_minibatches=1).items() if k in keys})
+        cfg = presets.make_config(env, m, **kw)
+        init, run_chunk = make_parts(cfg)
+        runner = jax.eval_shape(init, jax.random.PRNGKey(0), cfg.hparams)
+        _, metrics = jax.eval_shape(run_chunk, runner, cfg.hparams)
+        assert metrics["eval_return"].shape == (1,), m
+
+
+def test_every_accepted_method_traces_on_cartpole():
+    _trace_every_method("CartPole-v1")
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("env", [e for e in gx.TASKS if e != "CartPole-v1"])
+def test_every_accepted_method_traces_on_the_other_gymnax_tasks(env):
+    """About 20-40 s each on 2 cores (MinAtar's steps trace slower); make test's sibling traces CartPole-v1."""
+    _trace_every_method(env)

@@ -6,13 +6,15 @@ import jax
 import pytest
 
 from pgjax import envs
+from pgjax.envs import gymnax as gymnax_tasks
 from pgjax.registry import methods
 from pgjax.registry import presets
 from pgjax.cli import main
 from pgjax.cli.listing import list_text
 
 ALL_PAIRS = os.environ.get("PGJAX_ALL_PAIRS") == "1"  # every Brax pair too (slow: each compiles a Brax env)
-OWN_ENVS = [n for n, e in envs.ENVS.items() if not e.backends]
+# gymnax's tasks trace and train every method in tests/test_gymnax.py (CartPole-v1 in make test)
+OWN_ENVS = [n for n, e in envs.ENVS.items() if not e.backends and n not in gymnax_tasks.TASKS]
 TINY = dict(num_envs=2, num_iterations=1, eval_every=1, eval_envs=1)
 
 

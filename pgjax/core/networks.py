@@ -45,3 +45,31 @@ def value_init(key: jax.Array, obs_size: int, hidden: Sequence[int] = (64, 64)) 
 def value_apply(params: Params, obs: jax.Array) -> jax.Array:
     """V(s) for one flat observation ``[obs_size]``; returns a scalar."""
     return mlp_apply(params, obs)[0]
+
+
+def conv_init(key: jax.Array, image_shape: Sequence[int], channels: Sequence[int], hidden: Sequence[int],
+              out: int, kernel: int = 3, final_scale: float = 1.0) -> dict:
+    """A small conv net over one image ``[H, W, C]``: ``len(channels)`` stride-1 ``kernel``×``kernel``
+    ReLU convolutions ('SAME' padding), flattened into an MLP ``(H·W·channels[-1], *hidden, out)``.
+
+    Params ``{"conv": [{"w": [k, k, c_in, c_out], "b": [c_out]}, ...], "mlp": <mlp_init params>}``;
+    orthogonal weights (gain sqrt(2)) as ``mlp_init``."""
+    h, w, c = (int(n) for n in image_shape)
+    keys = jax.random.split(key, len(channels) + 1)
+    conv, c_in = [], c
+    for k, c_out in zip(keys[:-1], channels):
+        wk = jax.nn.initializers.orthogonal(scale=jnp.sqrt(2.0), column_axis=-1)(
+            k, (kernel, kernel, c_in, int(c_out)), jnp.float32)
+        conv.append({"w": wk, "b": jnp.zeros((int(c_out),), jnp.float32)})
+        c_in = int(c_out)
+    return {"conv": conv, "mlp": mlp_init(keys[-1], (h * w * c_in, *hidden, out), final_scale)}
+
+
+def conv_apply(params: dict, x: jax.Array, image_shape: Sequence[int]) -> jax.Array:
+    """Apply ``conv_init``'s net to one flat observation ``x [H·W·C]`` (reshaped to ``image_shape``)."""
+    x = jnp.reshape(x, (1, *image_shape))
+    for layer in params["conv"]:
+        x = jax.lax.conv_general_dilated(x, layer["w"], (1, 1), "SAME",
+                                         dimension_numbers=("NHWC", "HWIO", "NHWC"))
+        x = jax.nn.relu(x + layer["b"])
+    return mlp_apply(params["mlp"], jnp.reshape(x, (-1,)), activation=jax.nn.relu)

@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from pgjax.core import checks as ck
+from pgjax.core import networks
 from pgjax.core.policies import categorical, gaussian, gibbs, linear_gaussian
 
 
@@ -97,6 +98,23 @@ def categorical_mlp_policy(obs_size: int, num_actions: int, hidden: Sequence[int
         log_prob_entropy=categorical.log_prob_entropy)
 
 
+def categorical_conv_policy(image_shape: Sequence[int], num_actions: int, channels: Sequence[int] = (16,),
+                            hidden: Sequence[int] = (128,)) -> Policy:
+    """Categorical policy whose logits come from a small conv net (``networks.conv_init``) over a flat
+    observation holding one ``image_shape`` image (MinAtar's 10×10×C)."""
+    shape = tuple(int(n) for n in image_shape)
+    logits = lambda p, o: networks.conv_apply(p, o, shape)
+    logp = lambda p, o: jax.nn.log_softmax(logits(p, o))
+    ent = lambda lp: -jnp.sum(jnp.exp(lp) * lp)
+    return Policy(
+        init=lambda key: networks.conv_init(key, shape, channels, hidden, num_actions, final_scale=0.01),
+        log_prob=lambda p, o, a: logp(p, o)[a],
+        sample=lambda p, o, k: jax.random.categorical(k, logits(p, o)).astype(jnp.int32),
+        entropy=lambda p, o: ent(logp(p, o)), mode=lambda p, o: jnp.argmax(logits(p, o)).astype(jnp.int32),
+        dist=logits, discrete=True,
+        log_prob_entropy=lambda p, o, a: (lambda lp: (lp[a], ent(lp)))(logp(p, o)))
+
+
 def gaussian_mlp_policy(obs_size: int, action_size: int, hidden: Sequence[int] = (64, 64),
                         init_log_std: float = 0.0, bounded_mean: bool = False,
                         tanh_squashed: bool = False) -> Policy:
@@ -126,4 +144,4 @@ def linear_gaussian_policy(K0, sigma) -> Policy:
 
 __all__ = ["Policy", "log_prob_and_entropy", "entropy_estimate", "clip_to_box", "tanh_to_box", "gibbs",
            "categorical", "gaussian", "linear_gaussian", "gibbs_policy", "categorical_mlp_policy",
-           "gaussian_mlp_policy", "linear_gaussian_policy"]
+           "categorical_conv_policy", "gaussian_mlp_policy", "linear_gaussian_policy"]
