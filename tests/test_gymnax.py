@@ -110,7 +110,7 @@ def test_a_missing_gymnax_is_one_line_saying_how_to_install_it(monkeypatch, caps
     assert why == f"six is not installed; install with: {gx.INSTALL}"
     monkeypatch.setitem(sys.modules, "gymnax", None)
     assert gx.missing() == f"gymnax and six are not installed; install with: {gx.INSTALL}"
-    monkeypatch.setitem(envs.ENVS, "CartPole-v1", gx.rows()["CartPole-v1"])
+    monkeypatch.setitem(envs.ENVS, "CartPole-v1", envs._gymnax_row("CartPole-v1", gx.TASKS["CartPole-v1"]))
     assert main(["train", "--env", "CartPole-v1", "--method", "ppo", "--out", str(tmp_path / "r")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and gx.INSTALL in err[0] and "Traceback" not in err[0], err

@@ -24,6 +24,7 @@ import_mjx_quietly()  # before brax pulls in mujoco.mjx
 
 from brax import envs as brax_envs  # noqa: E402
 
+from pgjax.envs import gymnax as _gymnax  # noqa: E402
 from pgjax.envs.differentiable import differentiable as make_differentiable  # noqa: E402
 from pgjax.envs.wrappers import RecordNextObs, wrap_for_training  # noqa: E402
 
@@ -177,9 +178,13 @@ ENVS: Dict[str, EnvSpec] = {
 }
 """The env table: ``pgjax list``, the CLI, validation and the README's env table derive from it."""
 
-from pgjax.envs import gymnax as _gymnax  # noqa: E402  (its rows need the names above)
 
-ENVS.update(_gymnax.rows())
+def _gymnax_row(name: str, help: str) -> EnvSpec:
+    """gymnax task ``name``'s row; refused with how to install gymnax where it is missing."""
+    return EnvSpec(_gymnax.builder(name), DISCRETE, categorical_for, (), False, True, help, _gymnax.missing())
+
+
+ENVS.update({name: _gymnax_row(name, help) for name, help in _gymnax.TASKS.items()})
 
 BRAX_ENVS = tuple(n for n, s in ENVS.items() if s.backends)
 

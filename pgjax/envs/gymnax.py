@@ -19,20 +19,17 @@ auto-reset does not restore.
 
 Observations are flattened to ``float32 [obs_size]`` (MinAtar's 10×10×C images become 100·C
 inputs; ``image_shape`` keeps the shape). gymnax is imported when an env is built (its import
-pulls in matplotlib, seaborn and gymnasium, about 2 s); its rows are in the table either way and,
-where gymnax is missing, say how to install it (``unavailable``).
+pulls in matplotlib, seaborn and gymnasium, about 2 s); ``pgjax.envs`` lists its rows either way and,
+where gymnax is missing, they say how to install it (``unavailable`` = ``missing()``).
 """
 from __future__ import annotations
 
 import importlib.util
 import math
-from typing import Dict, Optional
 
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State
-
-from pgjax.envs import DISCRETE, EnvSpec, categorical_for
 
 TASKS = {
     "CartPole-v1": "gymnax CartPole-v1: balance a pole on a cart, +1 a step, 500-step limit",
@@ -117,19 +114,12 @@ class GymnaxEnv(Env):
         return "gymnax"
 
 
-def _build(name: str):
+def builder(name: str):
+    """The env-table ``build`` of task ``name``: ``(params=None) -> GymnaxEnv(name, params)``."""
     def build(params=None):
         return GymnaxEnv(name, params)
     build.__name__ = f"gymnax_{name}"
     return build
 
 
-def rows(unavailable: Optional[str] = None) -> Dict:
-    """The env-table rows of ``TASKS`` (``EnvSpec``, ``DISCRETE``, categorical policy, no physics
-    backend, not differentiable); ``unavailable`` (default ``missing()``) is every row's refusal."""
-    why = missing() if unavailable is None else unavailable
-    return {name: EnvSpec(_build(name), DISCRETE, categorical_for, (), False, True, help, why)
-            for name, help in TASKS.items()}
-
-
-__all__ = ["GymnaxEnv", "TASKS", "INSTALL", "missing", "rows"]
+__all__ = ["GymnaxEnv", "TASKS", "INSTALL", "missing", "builder"]
