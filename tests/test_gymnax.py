@@ -131,7 +131,7 @@ def test_shrunk_cartpole_ppo_trains_from_the_cli(tmp_path):
 
 @pytest.mark.long
 def test_cartpole_preset_reaches_500(tmp_path):
-    """The CartPole-v1 preset (rejax's PPO settings, 100k steps): about 45 s cold on 2 cores; the
+    """The CartPole-v1 preset (rejax's PPO settings, 100k steps): 30 s cold, 12 s warm on 2 cores; the
     cheap sibling in make test is test_shrunk_cartpole_ppo_trains_from_the_cli."""
     out = tmp_path / "run"
     assert main(["train", "--env", "CartPole-v1", "--method", "ppo", "--out", str(out), "--quiet"]) == 0
@@ -163,5 +163,5 @@ def test_every_accepted_method_traces_on_cartpole():
 @pytest.mark.long
 @pytest.mark.parametrize("env", [e for e in gx.TASKS if e != "CartPole-v1"])
 def test_every_accepted_method_traces_on_the_other_gymnax_tasks(env):
-    """About 20-40 s each on 2 cores (MinAtar's steps trace slower); make test's sibling traces CartPole-v1."""
+    """6-25 s each on 2 cores (MinAtar's steps trace slower); make test's sibling traces CartPole-v1."""
     _trace_every_method(env)
