@@ -14,9 +14,10 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1] / "pgjax"
 SOURCES = sorted(ROOT.rglob("*.py"))
 
-DEFERRABLE = {"matplotlib", "tensorboardX", "tqdm", "orbax", "brax", "mujoco", "scipy"}
+DEFERRABLE = {"matplotlib", "tensorboardX", "tqdm", "orbax", "brax", "mujoco", "scipy", "gymnax"}
 """Top-level modules a function may import: heavy to import and needed only by some paths (figures,
-TensorBoard, progress bars, checkpoints, Brax/MJX envs, independent references)."""
+TensorBoard, progress bars, checkpoints, Brax/MJX envs, independent references, the optional gymnax
+suite)."""
 
 STANDALONE = {"pgjax/runner/machine.py": {"jax", "pgjax"}}
 """Modules loaded by file path from venvs without pgjax (the Brax-PPO worker): standard library only
