@@ -165,3 +165,26 @@ def test_every_accepted_method_traces_on_cartpole():
 def test_every_accepted_method_traces_on_the_other_gymnax_tasks(env):
     """6-25 s each on 2 cores (MinAtar's steps trace slower); make test's sibling traces CartPole-v1."""
     _trace_every_method(env)
+
+
+def test_the_conv_policy_is_a_distribution_over_the_actions_of_a_numpy_convolution():
+    """``categorical_conv_policy`` (benchmarks/minatar_policy.py's other side): its logits equal a
+    direct numpy 'SAME' convolution + ReLU + MLP, and its probabilities sum to 1."""
+    from pgjax.core import networks
+    from pgjax.core.policies import categorical_conv_policy
+    shape, actions = (5, 4, 3), 4
+    pol = categorical_conv_policy(shape, actions, channels=(2,), hidden=(6,))
+    params = pol.init(jax.random.PRNGKey(0))
+    obs = jax.random.uniform(jax.random.PRNGKey(1), (int(np.prod(shape)),))
+    x = np.pad(np.asarray(obs).reshape(shape), ((1, 1), (1, 1), (0, 0)))
+    w, b = (np.asarray(params["conv"][0][k]) for k in ("w", "b"))
+    h = np.array([[np.einsum("ijc,ijco->o", x[r:r + 3, c:c + 3], w) for c in range(shape[1])]
+                  for r in range(shape[0])]) + b
+    z = np.maximum(h, 0).reshape(-1)
+    (l1, l2) = params["mlp"]
+    ref = np.maximum(z @ np.asarray(l1["w"]) + np.asarray(l1["b"]), 0) @ np.asarray(l2["w"]) + np.asarray(l2["b"])
+    np.testing.assert_allclose(pol.dist(params, obs), ref, rtol=1e-5, atol=1e-6)
+    logp = np.array([pol.log_prob(params, obs, a) for a in range(actions)])
+    np.testing.assert_allclose(np.exp(logp).sum(), 1.0, rtol=1e-6)
+    assert 0 <= int(pol.sample(params, obs, jax.random.PRNGKey(2))) < actions
+    assert networks.conv_apply(params, obs, shape).shape == (actions,)
