@@ -18,8 +18,8 @@ from typing import Callable, Dict, NamedTuple, Optional, Sequence, Tuple
 import jax
 import jax.numpy as jnp
 
-from pgjax.core.policies import (clip_to_box, gaussian_mlp_policy, gibbs, gibbs_policy, linear_gaussian_policy,
-                                 tanh_to_box)
+from pgjax.core.policies import (categorical_mlp_policy, clip_to_box, gaussian_mlp_policy, gibbs, gibbs_policy,
+                                 linear_gaussian_policy, tanh_to_box)
 from pgjax.envs._quiet import import_mjx_quietly
 from pgjax.lecture.exact import finite_horizon_gradient
 from pgjax.lecture.lqr import LQRProblem, gaussian_policy_gradient
@@ -30,6 +30,7 @@ from brax import envs as brax_envs  # noqa: E402
 
 from brax.envs.base import Wrapper  # noqa: E402
 
+from pgjax.envs import gymnax as _gymnax  # noqa: E402
 from pgjax.envs.differentiable import differentiable as make_differentiable  # noqa: E402
 from pgjax.envs.protocol import ProtocolError, check_reset, check_step  # noqa: E402
 from pgjax.envs.wrappers import RecordNextObs, wrap_for_training  # noqa: E402
@@ -99,6 +100,11 @@ def linear_gaussian_for(env, hidden: Sequence[int] = (), sigma: float = 0.5):
     """u = Kx + σε from K = 0 (the LQR policy class, u = Kx as in §11.3)."""
     n = _obs_shape(env).shape[-1]
     return linear_gaussian_policy(jnp.zeros((env.action_size, n), jnp.float32), sigma), None
+
+
+def categorical_for(env, hidden: Sequence[int] = (64, 64)):
+    """Categorical MLP policy over the env's ``action_size`` discrete actions, from its flat obs."""
+    return categorical_mlp_policy(_obs_shape(env).shape[-1], env.action_size, tuple(hidden)), None
 
 
 def tabular_exact_gradient(env, theta, horizon: int, gamma):
@@ -178,6 +184,14 @@ ENVS: Dict[str, EnvSpec] = {
                       "10×20 Tetris with afterstate features (Bertsekas–Ioffe / Dellacherie)"),
 }
 """The env table: ``pgjax list``, the CLI, validation and the README's env table derive from it."""
+
+
+def _gymnax_row(name: str, help: str) -> EnvSpec:
+    """gymnax task ``name``'s row; refused with how to install gymnax where it is missing."""
+    return EnvSpec(_gymnax.builder(name), DISCRETE, categorical_for, (), False, True, help, _gymnax.missing())
+
+
+ENVS.update({name: _gymnax_row(name, help) for name, help in _gymnax.TASKS.items()})
 
 BRAX_ENVS = tuple(n for n, s in ENVS.items() if s.backends)
 
@@ -341,5 +355,5 @@ def make(name: str, episode_length: int = DEFAULT_EPISODE_LENGTH, backend: Optio
 
 __all__ = ["make", "spec", "env_names", "register", "wrap_for_training", "RecordNextObs", "ENVS", "EnvSpec",
            "BRAX_ENVS", "BRAX_BACKENDS", "SQUASHES", "FEATURES", "DISCRETE", "CONTINUOUS", "gibbs_for",
-           "box_gaussian_for", "linear_gaussian_for", "brax_registered", "adopt", "foreign",
+           "box_gaussian_for", "linear_gaussian_for", "categorical_for", "brax_registered", "adopt", "foreign",
            "code_digest", "check_reset", "check_step", "ProtocolError"]
