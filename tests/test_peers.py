@@ -140,3 +140,17 @@ def test_pgjax_sweep_exits_75_in_one_line_when_a_peer_is_lost(tmp_path, monkeypa
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["pgjax: process 1 (pid 7 on h) stopped before barrier 'trained'; rerun the same command"]
     assert not os.path.exists(os.path.join(tmp_path, "o", lock.LOCK_NAME))   # its lock released on the way out
+
+
+def test_a_killed_peer_its_parent_has_not_reaped_yet_counts_as_gone(two):
+    """A SIGKILLed process stays a zombie until its parent waits for it, and ``kill(pid, 0)`` still
+    finds it: the lock check reads its state instead."""
+    out, peer, attempt = two
+    peer.p.kill()                             # no wait(): a zombie
+    deadline = time.monotonic() + 5
+    while not lock._zombie(peer.pid) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    assert lock._zombie(peer.pid)
+    t, res = _in_thread(peers.barrier, out, "trained", 0, 2, attempt, 0.05)
+    t.join(10)
+    assert not t.is_alive() and isinstance(res.get("error"), peers.PeerLost), res

@@ -131,7 +131,6 @@ def run(a) -> int:
     old = _recorded_sweep(out, record_path, a.overwrite and pid == 0)
     n_runs = len(plan.configs) * plan.seeds
     say = lambda m: print(m, file=sys.stderr, flush=True)
-    _check_memory(plan, {g.index: 1 for g in plan.programs})   # one run of each must fit, before any wait
     attempt = peers.rendezvous(out, pid, nproc, a.rendezvous_timeout) if nproc > 1 else None
     try:
         cache_dir = set_cache(a.cache)
@@ -139,11 +138,13 @@ def run(a) -> int:
         if why:
             raise UsageError(why)
         devices = len(jax.local_devices())
+        cfgs = {g.index: presets.build(plan.env, g.method, plan.configs[g.configs[0]].settings) for g in plan.programs}
+        _check_memory(plan, cfgs, {g.index: 1 for g in plan.programs})   # one run of each, before any probe
         if old is not None and not a.overwrite:
             batch = {int(k): v for k, v in old["batch"].items()}
         else:
             batch = _sweep_batches(plan, spec["batch"], devices, cache_dir, say)
-        _check_memory(plan, batch)
+        _check_memory(plan, cfgs, batch)
         if nproc > 1:                        # every process must cut the same groups: process 0's batches
             if pid == 0:
                 peers.hand_over(out, "batch", {str(k): v for k, v in batch.items()}, attempt)
@@ -208,13 +209,12 @@ def _recorded_sweep(out: str, record_path: str, overwrite: bool):
     return old
 
 
-def _check_memory(plan, batch) -> None:
-    """Refuse in one line a program whose ``batch[k]`` runs vmapped at once cannot fit in this
-    machine's memory (``pgjax.runner.memory``), before anything compiles."""
+def _check_memory(plan, cfgs, batch) -> None:
+    """Refuse in one line a program (config ``cfgs[k]``) whose ``batch[k]`` runs vmapped at once
+    cannot fit in this machine's memory (``pgjax.runner.memory``), before anything compiles."""
     for prog in plan.programs:
-        cfg = presets.build(plan.env, prog.method, plan.configs[prog.configs[0]].settings)
         try:
-            memory.check_fits(cfg, batch[prog.index], lower="num_envs, num_steps or --batch")
+            memory.check_fits(cfgs[prog.index], batch[prog.index], lower="num_envs, num_steps or --batch")
         except runs.RunError as e:
             raise UsageError(f"{prog.method} (program {prog.index}): {e}") from None
 

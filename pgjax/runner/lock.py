@@ -77,6 +77,16 @@ def _start_time(pid: int) -> Optional[str]:
         return None
 
 
+def _zombie(pid: int) -> bool:
+    """Whether the process has exited and only waits for its parent to reap it (Linux ``/proc``
+    state Z): a killed holder whose parent has not called ``wait`` yet, which ``kill(pid, 0)`` still finds."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except (OSError, IndexError):
+        return False
+
+
 def _command() -> str:
     argv = list(sys.argv)
     if argv and os.path.basename(argv[0]) == "__main__.py":   # python -m pgjax
@@ -123,6 +133,8 @@ def alive(record: dict, directory: str, mtime: float) -> bool:
         return False
     except PermissionError:   # alive, another user's process
         pass
+    if _zombie(pid):
+        return False
     started = record.get("proc_start")
     return started is None or _start_time(pid) in (None, started)
 
