@@ -240,6 +240,20 @@ def test_a_sweep_beyond_memory_is_refused_before_compiling_for_one_run_and_for_i
         main(base + ["--num-envs", "256", "--batch", "1", "--out", str(tmp_path / "c")])
 
 
+def test_a_policy_too_large_for_the_dense_empirical_fisher_is_one_line_before_compiling(capsys, tmp_path,
+                                                                                          monkeypatch):
+    """npg_empirical's P×P Fisher refuses P > 4,096 in its optax init, which ran inside the compile
+    (a traceback); the method row's ``max_policy_params`` refuses it when the config is built."""
+    monkeypatch.setattr(runs, "run", _stop)
+    argv = ["train", "--env", "CartPole-v1", "--method", "npg_empirical", "--iterations", "2", "--eval-every", "2",
+            "--out", str(tmp_path / "r"), "--quiet"]
+    assert main(argv + ["--hidden", "128,128"]) == 2
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert "at most 4,096; this policy on CartPole-v1 has 17,410" in err, err
+    with pytest.raises(Accepted):
+        main(argv + ["--hidden", "8"])
+
+
 def test_the_memory_estimate_counts_the_rollout_and_env_states_of_every_vmapped_seed():
     cfg = presets.build("tabular", "gae", presets.resolve("tabular", "gae", None, num_envs=8, num_steps=16))
     one = memory.estimate_bytes(cfg, 1)

@@ -47,6 +47,8 @@ class Method(NamedTuple):
     not_diagnosed   why ``pgjax diagnose`` cannot measure its estimate ("" = it can: the update
                     steps on the objective's own gradient)
     why_not         ``{setting: reason}`` for a refused setting whose refusal needs a reason
+    max_policy_params the most policy parameters its update can hold (a dense P×P matrix); a larger
+                    policy is refused when the config is built
     """
     objective: Objective
     help: str
@@ -61,6 +63,7 @@ class Method(NamedTuple):
     min_envs: int = 1
     not_diagnosed: str = ""
     why_not: Tuple[Tuple[str, str], ...] = ()
+    max_policy_params: Optional[int] = None
 
     @property
     def episodic(self) -> bool:
@@ -143,7 +146,8 @@ METHODS: Dict[str, Method] = {
         "KL-normalised step, on baselined reward-to-go", "Eqs. 11.10.11–11.10.12",
         "`natural_updates.empirical_natural_gradient`, `empirical_npg_optimizer`",
         SGD | LOOP_OBS | NATURAL | W | {"fisher_beta"}, optimizer=natural_updates.empirical_npg_optimizer,
-        optimizer_args=natural_updates.empirical_npg_optimizer_args, min_envs=2),
+        optimizer_args=natural_updates.empirical_npg_optimizer_args, min_envs=2,
+        max_policy_params=natural_updates.DENSE_FISHER_MAX_PARAMS),
     "apg": Method(  # the objective only shapes the loop's own rollout (metrics); apg re-simulates
         OBJECTIVES["gae"], "analytic policy gradient through the differentiable env",
         "§11.3 (back-propagation through the dynamics)", "`apg.apg_update`, `apg_loss`", SGD | STEPS | CRITIC,

@@ -295,6 +295,12 @@ def build(env: str, method: str, settings: Mapping[str, Any]) -> TrainConfig:
     if door:
         action = check("its policy's sample", lambda: _action_example(policy, act, state.obs))
         check("step", lambda: envs.check_step(bare, env, state, action))
+    if m.max_policy_params is not None:   # e.g. a dense Fisher: refused here, not at init inside the compile
+        size = sum(x.size for x in jax.tree.leaves(jax.eval_shape(policy.init, jax.random.PRNGKey(0))))
+        if size > m.max_policy_params:
+            raise ConfigError(f"{method} keeps a dense P×P matrix of the policy's parameters, at most "
+                              f"{m.max_policy_params:,}; this policy on {env} has {size:,} (hidden {list(hidden)}): "
+                              f"give a smaller --hidden, or use npg (matrix-free)")
     epochs, minibatches = (s[k] for k in m.epochs_from) if m.epochs_from else (1, 1)
     fields = {k: v for k, v in s.items() if k in _CONFIG_FIELDS and k not in _DERIVED_FIELDS}
     recipe = {"env": env, "method": method, "settings": _jsonable(s)}
