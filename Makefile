@@ -12,7 +12,7 @@ BRAX_VENV := benchmarks/.venv-brax
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -c constraints.txt -e '.[test,gymnax]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[test,gymnax,playground]'
 	touch $(STAMP)
 
 venv: $(STAMP)
