@@ -208,6 +208,13 @@ def test_a_task_whose_models_must_be_fetched_is_refused_in_one_line_offline(monk
         playground.load("CartpoleBalanse")
 
 
+def test_a_playground_task_without_a_row_is_refused_in_one_line_naming_the_rows(capsys, tmp_path):
+    assert main(["train", "--env", "Go1JoystickFlatTerrain", "--out", str(tmp_path / "o")]) == 2
+    (err,) = capsys.readouterr().err.strip().splitlines()
+    assert "is a MuJoCo Playground task without a pgjax row" in err and "CartpoleBalance" in err, err
+    assert not (tmp_path / "o").exists()
+
+
 @pytest.mark.long
 @needs_playground
 def test_a_shrunk_dm_control_run_trains_through_the_cli(tmp_path):

@@ -146,7 +146,7 @@ def test_an_unknown_env_lists_the_close_matches_in_one_line(argv, capsys, tmp_pa
     assert main(argv + ["--out", str(tmp_path / "x"), "--quiet", "--cache", ""]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pgjax: error: ") and err[0].endswith(
-        "unknown env 'hoper'; close matches: hopper (`pgjax list` shows every env)"), err
+        "unknown env 'hoper'; close matches: hopper, HopperHop (`pgjax list` shows every env)"), err
     with pytest.raises(ValueError, match="close matches: drift_brax"):   # Brax's names too, case aside
         envs.spec("Drift_Brx")
     with pytest.raises(ValueError, match="valid envs: .*tetris.*drift_brax"):

@@ -227,6 +227,10 @@ def spec(name: str) -> EnvSpec:
     foreign = brax_registered()
     if isinstance(name, str) and name in foreign:
         return _register(name, brax_row_for(name, foreign[name]), _source_digest(foreign[name]))
+    if isinstance(name, str) and playground.other_task(name):
+        raise ValueError(f"env {name!r} is a MuJoCo Playground task without a pgjax row (only the DM Control "
+                         f"tasks {', '.join(playground.TASKS)} have one); build it with pgjax.envs.playground.load "
+                         f"and register it (docs/extending.md)")
     known = list(ENVS) + list(foreign)
     by_lower = {n.lower(): n for n in known}
     close = [by_lower[c] for c in difflib.get_close_matches(str(name).lower(), by_lower, n=3, cutoff=0.7)]

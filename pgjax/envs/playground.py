@@ -83,6 +83,13 @@ def _fetch_models(pg, name: str) -> None:
                          " run it once online, or use a DM Control task (their models ship in the wheel)") from None
 
 
+def other_task(name: str) -> bool:
+    """Whether ``name`` is one of Playground's tasks without a pgjax row (its locomotion and
+    manipulation sets, the DM Control tasks not in ``TASKS``); imports Playground, so it is asked only
+    of a name the env table does not know."""
+    return installed() and name not in TASKS and name in _playground().registry.ALL_ENVS
+
+
 def load(name: str, impl: str = IMPLS[0], **config_overrides):
     """Playground's env ``name`` (its registry's name) with MJX implementation ``impl`` and any other
     config overrides (e.g. ``episode_length``); a task whose models must be fetched first is fetched,
