@@ -1,0 +1,6 @@
+# Top-level pins of the rejax PPO comparison venv (sourced by setup_rejax_venv.sh).
+# rejax 0.1.3 unpacks five values from gymnax's step, so it crashes on gymnax 1.x (six values):
+# gymnax 0.0.9 is the release it runs on. jax/jaxlib equal pgjax's constraints.txt, so both
+# sides compile with the same XLA. distrax is rejax's undeclared import. The full resolved set is
+# benchmarks/constraints-rejax.txt.
+REJAX_PINS="jax==0.10.2 jaxlib==0.10.2 rejax==0.1.3 gymnax==0.0.9 distrax==0.1.9"

@@ -1,0 +1,107 @@
+"""rejax's PPO on one gymnax task and seed, timed eval by eval; JSON out.
+
+Runs under ``benchmarks/.venv-rejax`` (rejax 0.1.3, gymnax 0.0.9; ``benchmarks/setup_rejax_venv.sh``),
+so it imports nothing from pgjax. ``benchmarks/suites.py`` starts it as a subprocess with the
+settings as one JSON object (``--config``: rejax's own ``PPO.create`` keyword arguments) and reads
+the JSON it writes.
+
+The one change to rejax's run is its evaluation, made to measure what pgjax's measures: the
+deterministic policy (the most likely action, where rejax's own callback samples) on ``--eval-envs``
+fresh episodes of at most the task's time limit, undiscounted return averaged. Each evaluation
+also reports the host's clock through ``jax.debug.callback``, so the wall time to every eval is
+known although rejax trains in one compiled program. Compile is timed apart (ahead-of-time
+``lower().compile()``); train env steps/s = env steps ÷ (run wall − evals × one eval's time,
+that eval timed separately after the run).
+
+    benchmarks/.venv-rejax/bin/python benchmarks/rejax_ppo_worker.py --config '{"env": "CartPole-v1", ...}' \
+        --seed 0 --eval-envs 16 --json out.json
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+import common  # standard library at import (no pgjax in this venv)
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--config", required=True, help="rejax PPO.create keyword arguments as JSON")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--eval-envs", type=int, default=16)
+    p.add_argument("--json", default=None, help="write the result here (default: stdout)")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    a = parse_args(argv)
+    config = json.loads(a.config)
+    import jax
+    import jax.numpy as jnp
+    from rejax import PPO
+    from rejax.evaluate import evaluate
+
+    stamps = []   # (host clock, mean eval return) per evaluation, in the order they ran
+
+    def record(ret):
+        stamps.append((time.perf_counter(), float(ret)))
+
+    def eval_callback(algo, ts, rng):
+        def act(obs, rng):
+            if getattr(algo, "normalize_observations", False):
+                obs = algo.normalize_obs(ts.obs_rms_state, obs)
+            dist = algo.actor.apply(ts.actor_ts.params, jnp.expand_dims(obs, 0), method="_action_dist")
+            return jnp.squeeze(dist.mode())
+        lengths, returns = evaluate(act, rng, algo.env, algo.env_params, a.eval_envs,
+                                    algo.env_params.max_steps_in_episode)
+        jax.debug.callback(record, returns.mean())
+        return lengths, returns
+
+    algo = PPO.create(**config).replace(eval_callback=eval_callback)
+    rng = jax.random.PRNGKey(a.seed)
+    t0 = time.perf_counter()
+    compiled = jax.jit(algo.train).lower(rng).compile()
+    compile_s = time.perf_counter() - t0
+    t_run = time.perf_counter()
+    ts, (_, returns) = jax.block_until_ready(compiled(rng))
+    run_s = time.perf_counter() - t_run
+    n_evals = len(stamps)
+
+    # One evaluation alone (compiled first, then timed), to take the evals out of the train rate;
+    # the final policy's episodes are the longest, so this overstates eval time, not train time.
+    ev = jax.jit(lambda ts, r: eval_callback(algo, ts, r)[1].mean())
+    jax.block_until_ready(ev(ts, rng))
+    t = time.perf_counter()
+    jax.block_until_ready(ev(ts, jax.random.fold_in(rng, 1)))
+    eval_s = time.perf_counter() - t
+    del stamps[n_evals:]
+
+    iter_steps = algo.num_envs * algo.num_steps
+    per_eval = -(-algo.eval_freq // iter_steps) * iter_steps   # rejax rounds eval_freq up to iterations
+    initial = 0 if algo.skip_initial_evaluation else 1
+    env_steps = (n_evals - initial) * per_eval
+    curve = [{"env_steps": (i + 1 - initial) * per_eval, "wall_s": compile_s + (s - t_run), "eval_return": r}
+             for i, (s, r) in enumerate(stamps)]
+    result = {
+        "side": "rejax_ppo", "env": config["env"], "seed": a.seed, "settings": config,
+        "eval_envs": a.eval_envs, "curve": curve, "compile_s": compile_s, "run_s": run_s,
+        "total_wall_s": compile_s + run_s, "env_steps": env_steps, "eval_s": eval_s,
+        "final_returns_per_episode_mean": float(returns[-1].mean()),
+        "train_steps_per_s": env_steps / max(run_s - n_evals * eval_s, 1e-9),
+        "hardware": common.hardware_record(measure_speed=False),   # versions: this venv's
+    }
+    text = json.dumps(result, indent=1)
+    if a.json:
+        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
+        with open(a.json, "w") as f:
+            f.write(text)
+    else:
+        print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
