@@ -5,6 +5,7 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
 BRAX_VENV := benchmarks/.venv-brax
+REJAX_VENV := benchmarks/.venv-rejax
 
 .PHONY: venv test test-long demo bench bench-fast clean lock lint results
 
@@ -35,7 +36,11 @@ demo: $(STAMP)
 $(BRAX_VENV)/.installed: benchmarks/setup_brax_venv.sh benchmarks/brax_pins.sh benchmarks/constraints-brax.txt
 	PYTHON=$(PYTHON) bash benchmarks/setup_brax_venv.sh
 
-bench: $(STAMP) $(BRAX_VENV)/.installed
+# rejax 0.1.3 (the gymnax peer) runs only on gymnax 0.0.9: a separate venv.
+$(REJAX_VENV)/.installed: benchmarks/setup_rejax_venv.sh benchmarks/rejax_pins.sh benchmarks/constraints-rejax.txt
+	PYTHON=$(PYTHON) bash benchmarks/setup_rejax_venv.sh
+
+bench: $(STAMP) $(BRAX_VENV)/.installed $(REJAX_VENV)/.installed
 	$(PY) benchmarks/rollout.py
 	$(PY) benchmarks/progress_overhead.py
 	$(PY) benchmarks/seed_sweep.py
@@ -47,12 +52,14 @@ bench: $(STAMP) $(BRAX_VENV)/.installed
 	$(PY) benchmarks/profile_iteration.py --env hopper
 	$(PY) benchmarks/compile_time.py
 	$(PY) benchmarks/locomotion.py   # hours on 2 cores; resumable: finished runs are skipped
+	$(PY) benchmarks/suites.py       # hours on 2 cores; resumable: finished runs are skipped
 
-bench-fast: $(STAMP) $(BRAX_VENV)/.installed
+bench-fast: $(STAMP) $(BRAX_VENV)/.installed $(REJAX_VENV)/.installed
 	$(PY) benchmarks/seed_sweep.py --fast
 	$(PY) benchmarks/sweep.py --fast
 	$(PY) benchmarks/vs_brax_ppo.py --fast
 	$(PY) benchmarks/locomotion.py --fast --envs hopper --seeds 2
+	$(PY) benchmarks/suites.py --fast
 
 # docs/results/<study>.md from the JSON files each study wrote (standard library only: no venv needed).
 results:
@@ -65,4 +72,4 @@ lock:
 	PYTHON=$(PYTHON) bash .ci/lock.sh $(LOCK)
 
 clean:
-	rm -rf $(VENV) $(BRAX_VENV) runs .pytest_cache
+	rm -rf $(VENV) $(BRAX_VENV) $(REJAX_VENV) runs .pytest_cache

@@ -11,7 +11,7 @@ fresh episodes of at most the task's time limit, undiscounted return averaged. E
 also reports the host's clock through ``jax.debug.callback``, so the wall time to every eval is
 known although rejax trains in one compiled program. Compile is timed apart (ahead-of-time
 ``lower().compile()``); train env steps/s = env steps ÷ (run wall − evals × one eval's time,
-that eval timed separately after the run).
+that eval timed separately after the run; None where that leaves under half the run).
 
     benchmarks/.venv-rejax/bin/python benchmarks/rejax_ppo_worker.py --config '{"env": "CartPole-v1", ...}' \
         --seed 0 --eval-envs 16 --json out.json
@@ -90,7 +90,9 @@ def main(argv=None):
         "eval_envs": a.eval_envs, "curve": curve, "compile_s": compile_s, "run_s": run_s,
         "total_wall_s": compile_s + run_s, "env_steps": env_steps, "eval_s": eval_s,
         "final_returns_per_episode_mean": float(returns[-1].mean()),
-        "train_steps_per_s": env_steps / max(run_s - n_evals * eval_s, 1e-9),
+        # None where the evals (as timed) take the whole run: a tiny run's rate is not measurable
+        "train_steps_per_s": env_steps / (run_s - n_evals * eval_s) if run_s > 2 * n_evals * eval_s else None,
+        "steps_per_s_with_evals": env_steps / run_s,
         "hardware": common.hardware_record(measure_speed=False),   # versions: this venv's
     }
     text = json.dumps(result, indent=1)

@@ -576,6 +576,55 @@ def _float(text):
         return None
 
 
+def _iv(t, spec=",.1f") -> str:
+    """An ``[IQM, low, high]`` as ``IQM [low, high]``."""
+    return "–" if not t else f"{num(t[0], spec)} [{num(t[1], spec)}, {num(t[2], spec)}]"
+
+
+def suites(root):
+    summary = load(root, "suites/summary.json")
+    runs = load(root, "suites/*.json", exclude=("suites/summary.json",))
+    body = []
+    for _, s in summary:
+        if s.get("fast"):
+            body += ["## A `--fast` run: tiny budgets, its numbers mean nothing", ""]
+        if s.get("skipped"):
+            body += [table(["task skipped", "why"], list(s["skipped"].items())), ""]
+        for task, row in (s.get("tasks") or {}).items():
+            body += [f"## {task} ({row.get('suite')}; peer {row.get('peer')}, its final IQM "
+                     f"{num(row.get('peer_final_iqm'), ',.1f')})", ""]
+            rows = [(side, num(r.get("seeds")), num(r.get("env_steps")), _iv(r.get("final_iqm")),
+                     _iv(r.get("last10_iqm")), num(r.get("wall_s"), ",.1f"), num(r.get("wall_to_peer_final_s"), ",.1f"),
+                     f"{num(r.get('wall_to_threshold_s'), ',.1f')} (≥ {num(r.get('threshold'), 'g')})"
+                     if r.get("threshold") is not None else "–", num(r.get("train_steps_per_s")))
+                    for side, r in (row.get("sides") or {}).items()]
+            body += [table(["side", "seeds", "env steps", "final IQM [95% CI]",
+                            f"last {num(100 * (s.get('last_fraction') or 0), 'g')}% IQM [95% CI]",
+                            "wall per run (s)", "wall to peer's final IQM (s)", "wall to threshold (s)",
+                            "train env steps/s"], rows), ""]
+        g = s.get("goals") or {}
+        if g:
+            r, w, c = g.get("return_ge_peer", {}), g.get("wall_to_peer_final_le_half", {}), g.get(
+                "cartpole_500_under_60s", {})
+            body += ["## Goals", "",
+                     table(["goal", "measured", "met"], [
+                         ("final return ≥ the peer's at equal env steps, every task (tie: 95% intervals overlap)",
+                          ", ".join(f"{t}: {v}" for t, v in (r.get("per_task") or {}).items()) or "not measured",
+                          num(r.get("met"))),
+                         ("wall to the peer's final ≤ 0.5 × the peer's wall, every task",
+                          ", ".join(f"{t}: {num(v, '.2f')}" for t, v in (w.get("per_task") or {}).items())
+                          or "not measured", num(w.get("met"))),
+                         ("CartPole-v1 at 500 in under 60 s of wall", f"{num(c.get('wall_s'), ',.1f')} s",
+                          num(c.get("met")))]), ""]
+    if not summary:
+        body += no_run("python benchmarks/suites.py")
+    if runs:
+        rows = [(link(name), r.get("env"), r.get("side"), r.get("seed"), num(curve_stats(r)[0], ",.1f"),
+                 num(r.get("train_steps_per_s"))) for name, r in runs]
+        body += ["## Runs", "", table(["file", "task", "side", "seed", "final eval", "train env steps/s"], rows), ""]
+    return summary + runs, body
+
+
 # page, title, what the study measures (the page's one fixed sentence), renderer
 STUDIES = (
     ("locomotion.md", "Locomotion: pgjax beside Brax's PPO on the MuJoCo tasks",
@@ -601,6 +650,10 @@ STUDIES = (
      "N·tr Cov and the mean cosine.", diagnostics),
     ("throughput.md", "Throughput", "Bare env steps/s per physics backend, where one training iteration's "
      "time goes, short side-by-side training runs, and Fisher-vector products against one gradient.", throughput),
+    ("suites.md", "Suites: pgjax's PPO beside Brax's PPO (DM Control) and rejax's PPO (gymnax)",
+     "Final and last-10% eval returns (IQM over seeds, 95% bootstrap intervals), wall time to the peer's "
+     "final and to a threshold, and training throughput, each side with its own published settings at "
+     "equal env steps.", suites),
     ("tune.md", "Tuning sweeps", "The short sweeps and single runs behind the locomotion presets.", tune),
 )
 

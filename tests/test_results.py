@@ -356,7 +356,7 @@ def test_provenance_names_the_command_and_commit():
 
 def test_each_json_writer_records_its_provenance():
     writers = ["benchmarks/seed_sweep.py", "benchmarks/tetris.py", "benchmarks/compile_time.py",
-               "benchmarks/vs_brax_ppo.py", "benchmarks/backends.py", "benchmarks/fisher.py",
+               "benchmarks/vs_brax_ppo.py", "benchmarks/backends.py", "benchmarks/fisher.py", "benchmarks/suites.py",
                "experiments/cpi.py", "experiments/cpi_tetris.py"]
     for rel in writers:
         src = open(os.path.join(ROOT, rel)).read()

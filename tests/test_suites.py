@@ -1,0 +1,107 @@
+"""``benchmarks/suites.py``: pgjax's PPO beside Brax's PPO (DM Control) and rejax's PPO (gymnax).
+
+Cheap checks (make test): an unknown task is refused in one line naming the valid ones; the
+summary of hand-made run files calls overlapping 95% intervals a tie and apart ones higher/lower,
+times the peer's final and the CartPole-v1 level from the curves, and states each goal; a rerun
+skips the runs whose JSON exists. The ``long`` test runs ``--fast`` end to end with both peer venvs.
+"""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from experiment_scripts import ROOT, load_benchmark
+
+suites = load_benchmark("suites")
+
+
+def test_an_unknown_task_is_refused_naming_the_valid_ones(capsys):
+    with pytest.raises(SystemExit) as e:
+        suites.parse_args(["--tasks", "CartPole-v1,Pong"])
+    assert e.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "unknown Pong" in err and "CartpoleBalance" in err and "SpaceInvaders-MinAtar" in err
+
+
+def _run(task, side, seed, returns, wall_per_eval=10.0):
+    curve = [{"env_steps": 1000 * i, "wall_s": 5.0 + wall_per_eval * i, "eval_return": r}
+             for i, r in enumerate(returns)]
+    return {"side": side, "env": task, "seed": seed, "curve": curve, "train_steps_per_s": 100.0}
+
+
+def _summary(tmp_path, runs):
+    for r in runs:
+        (tmp_path / f"{r['env']}-{r['side']}-seed{r['seed']}.json").write_text(json.dumps(r))
+    a = suites.parse_args(["--out", str(tmp_path), "--summary"])
+    a.argv, a.skipped = [], {}
+    return suites.summarise(a, {"cpu_model": "Fixture CPU"})
+
+
+def test_the_summary_calls_a_tie_a_tie_and_times_the_levels(tmp_path):
+    # CartPole-v1: both sides reach 500 on every seed -> the intervals coincide: a tie. pgjax's IQM
+    # curve reaches the peer's final (500) at its third eval: wall 5 + 2 × 4 = 13 s; the peer's wall 35 s.
+    cart = [_run("CartPole-v1", "pgjax_ppo", s, [10, 200, 500, 500], wall_per_eval=4.0) for s in range(5)]
+    cart += [_run("CartPole-v1", "rejax_ppo", s, [10, 100, 300, 500]) for s in range(5)]
+    # Acrobot-v1: pgjax's finals (−80 ± 1) are apart from rejax's (−200 ± 1): higher
+    acro = [_run("Acrobot-v1", "pgjax_ppo", s, [-500, -80 - s]) for s in range(5)]
+    acro += [_run("Acrobot-v1", "rejax_ppo", s, [-500, -200 + s]) for s in range(5)]
+    # Breakout: IQM 14 beside 15, the intervals overlap: a tie, not "lower"
+    brk = [_run("Breakout-MinAtar", "pgjax_ppo", s, [0, 10 + 2 * s]) for s in range(5)]
+    brk += [_run("Breakout-MinAtar", "rejax_ppo", s, [0, 11 + 2 * s]) for s in range(5)]
+    out = _summary(tmp_path, cart + acro + brk)
+    c, r = out["tasks"]["CartPole-v1"], out["tasks"]["Acrobot-v1"]
+    assert c["return_vs_peer"] == "tie" and r["return_vs_peer"] == "higher"
+    b = out["tasks"]["Breakout-MinAtar"]
+    assert b["sides"]["pgjax_ppo"]["final_iqm"][0] == 14.0 and b["return_vs_peer"] == "tie"
+    assert c["peer_final_iqm"] == 500.0
+    assert c["sides"]["pgjax_ppo"]["wall_to_peer_final_s"] == 13.0 and c["sides"]["rejax_ppo"]["wall_s"] == 35.0
+    assert c["wall_ratio_to_peer_final"] == pytest.approx(13.0 / 35.0)
+    assert c["sides"]["pgjax_ppo"]["wall_to_threshold_s"] == 13.0            # CartPole-v1 at 500
+    assert out["goals"]["cartpole_500_under_60s"] == {"wall_s": 13.0, "met": True}
+    assert out["goals"]["return_ge_peer"]["met"] is True
+    # the last 10% of env steps of a 4-eval curve (0..3000) is the final eval alone
+    assert c["sides"]["rejax_ppo"]["last10_iqm"][0] == 500.0
+    assert (tmp_path / "summary.json").exists()
+
+
+def test_a_lower_return_fails_the_goal(tmp_path):
+    runs = [_run("CartPole-v1", "pgjax_ppo", s, [10, 100 + s]) for s in range(5)]
+    runs += [_run("CartPole-v1", "rejax_ppo", s, [10, 500 - s]) for s in range(5)]
+    out = _summary(tmp_path, runs)
+    assert out["tasks"]["CartPole-v1"]["return_vs_peer"] == "lower"
+    assert out["goals"]["return_ge_peer"]["met"] is False
+    assert out["goals"]["wall_to_peer_final_le_half"]["per_task"] == {"CartPole-v1": None}
+    assert out["goals"]["cartpole_500_under_60s"]["met"] is False
+
+
+def test_a_rerun_skips_finished_runs(tmp_path, monkeypatch):
+    done = [_run("CartPole-v1", side, 0, [10, 500]) for side in ("pgjax_ppo", "rejax_ppo")]
+    for r in done:
+        (tmp_path / f"CartPole-v1-{r['side']}-seed0.json").write_text(json.dumps(r))
+    calls = []
+    monkeypatch.setattr(suites, "missing_row", lambda task: "")
+    monkeypatch.setattr(suites, "pgjax_config", lambda task, fast: (None, 1000))
+    monkeypatch.setattr(suites, "run_pgjax", lambda a, t, s: calls.append(("pgjax", s)) or _run(t, "pgjax_ppo",
+                                                                                               s, [1]))
+    monkeypatch.setattr(suites, "run_rejax", lambda a, t, s, b: calls.append(("rejax", s)) or _run(t, "rejax_ppo",
+                                                                                                  s, [1]))
+    monkeypatch.setattr(suites.common, "hardware_record", lambda measure_speed: {})
+    monkeypatch.setattr(suites.common, "hardware_line", lambda hw: "fixture hardware")
+    assert suites.main(["--tasks", "CartPole-v1", "--seeds", "2", "--out", str(tmp_path)]) == 0
+    assert calls == [("pgjax", 1), ("rejax", 1)]
+
+
+@pytest.mark.long   # both peer venvs, cold compiles: about 5-6 minutes on 2 cores; the cheap siblings above
+def test_fast_run_end_to_end(tmp_path):   # keep the summary's promises (ties, levels, resumption)
+    for py in (suites.BRAX_PY, suites.REJAX_PY):
+        if not os.path.exists(py):
+            pytest.skip(f"no {py}: `bash benchmarks/setup_brax_venv.sh` and `bash benchmarks/setup_rejax_venv.sh`")
+    proc = subprocess.run([sys.executable, os.path.join(ROOT, "benchmarks", "suites.py"), "--fast", "--seeds", "1",
+                           "--out", str(tmp_path)], capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["fast"] is True
+    for task, row in summary["tasks"].items():
+        assert set(row["sides"]) == {"pgjax_ppo", row["peer"]}, task
