@@ -9,8 +9,8 @@ in the venv that runs them, and recorded as ``published`` — with the keys of `
 object: the CPU scaling, e.g. num_envs, batch_size, num_timesteps, num_evals) put over them; the
 env is ``registry.load(env, config_overrides={"impl": "jax"})`` wrapped by Playground's
 ``wrapper.wrap_for_brax_training``, as Playground's own training scripts do. Timing and the curve
-follow ``brax_ppo_worker.py`` (wall from ``ppo.train`` called; train env steps/s is Brax's
-``training/sps`` after the first epochs; the eval is deterministic).
+follow ``brax_ppo_worker.py`` (wall from ``ppo.train`` called; the eval is deterministic); train
+env steps/s is env steps ÷ Brax's training wall time between evals, after the first interval.
 
     benchmarks/.venv-brax/bin/python benchmarks/playground_ppo_worker.py --env CartpoleBalance \
         --scale '{"num_envs": 64, "batch_size": 16, "num_minibatches": 4}' --json out.json
@@ -61,17 +61,19 @@ def main(argv=None):
               progress_fn=progress, seed=a.seed, deterministic_eval=True, **settings)
     total_wall = time.perf_counter() - t_start[0]
 
+    # The train rate from Brax's own counters: env steps over training wall time between evals,
+    # the first interval (compiles) left out where there are more. Not ``training/sps``: Brax
+    # multiplies each call's steps by num_resets_per_eval again (10 published), so it reads 10x high.
     train_cum = [r["train_walltime_s"] for r in curve]
     epoch_s = [b - c for b, c in zip(train_cum[1:], train_cum[:-1])]
-    steady_sps = [r["train_sps"] for r in curve[3:] if r["train_sps"]]
-    steps_per_epoch = (curve[1]["env_steps"] - curve[0]["env_steps"]) if len(curve) > 1 else 0
+    rates = [(b["env_steps"] - c["env_steps"]) / (b["train_walltime_s"] - c["train_walltime_s"])
+             for b, c in zip(curve[1:], curve[:-1]) if b["train_walltime_s"] > c["train_walltime_s"]]
     result = {
         "side": "brax_ppo", "env": a.env, "seed": a.seed, "published": published, "scale": scale,
         "settings": settings, "curve": curve, "total_wall_s": total_wall,
         "env_steps": curve[-1]["env_steps"] if curve else 0, "epoch_s": epoch_s,
         "steady_epoch_s": _steady(epoch_s),
-        "train_steps_per_s": _median(steady_sps) if steady_sps
-        else (steps_per_epoch / min(epoch_s) if epoch_s else None),
+        "train_steps_per_s": _median(rates[1:] or rates) if rates else None,
         "hardware": common.hardware_record(measure_speed=False),
     }
     with open(a.json, "w") if a.json else open(os.devnull, "w") as f:

@@ -5,13 +5,14 @@ and the same env-step budget, eval interval and eval (deterministic policy, ``EV
 episodes, undiscounted return):
   * pgjax: ``pgjax.registry.presets.make_config(task, "ppo", total_steps=budget)`` — what
     ``pgjax train --env TASK --method ppo`` runs — with ``EVAL_ENVS`` eval envs and ten evals per
-    run; each seed is its own run (``pgjax.runner.sweep.run_sweep`` over key
-    ``seed_keys(0, S)[s]``, as ``pgjax train --seeds S`` trains it), training and eval timed apart;
+    run (DM Control: ``DM_CONTROL_BUDGET`` env steps, not the preset's 998,400); each seed is its
+    own run (``pgjax.runner.sweep.run_sweep`` over key ``seed_keys(0, S)[s]``, as ``pgjax train
+    --seeds S`` trains it), training and eval timed apart;
   * DM Control (MuJoCo Playground): Brax's ``ppo.train`` in ``benchmarks/.venv-brax``
     (``playground_ppo_worker.py``) with Playground's published settings,
     ``dm_control_suite_params.brax_ppo_config(task)``, read in that venv, scaled to the CPU the way
     pgjax's DM Control preset is (``DM_CONTROL_SCALE``: 64 envs, each unrolled 30 steps once per
-    update, 4 minibatches, ``DM_CONTROL_BUDGET`` env steps, 10 evals);
+    update, 4 minibatches, 10 evals), both sides ``DM_CONTROL_BUDGET`` env steps;
   * gymnax: rejax 0.1.3's PPO in ``benchmarks/.venv-rejax`` (``rejax_ppo_worker.py``) with rejax's
     published configs (``REJAX``; rejax publishes none for MinAtar, so its PPO class defaults run
     there), its ``eval_freq`` set to the shared eval interval.
@@ -66,8 +67,10 @@ SUITES = {
 PEER = {"dm_control": "brax_ppo", "gymnax": "rejax_ppo"}
 FAST_TASKS = ("CartpoleBalance", "CartPole-v1")
 
-DM_CONTROL_BUDGET = 998_400
-"""pgjax's DM Control preset budget (520 updates of 64 × 30 env steps), for both sides."""
+DM_CONTROL_BUDGET = 1_152_000
+"""Both sides' DM Control budget: 600 updates of 64 × 30 env steps (pgjax's preset runs 520), the
+nearest that Brax's PPO runs exactly with the published 10 resets per eval (10 evals × 10 resets ×
+6 updates): Brax rounds each eval's updates up to a multiple of its resets."""
 DM_CONTROL_SCALE = dict(num_envs=64, batch_size=16, num_minibatches=4, num_timesteps=DM_CONTROL_BUDGET,
                         num_evals=EVALS + 1, num_eval_envs=EVAL_ENVS)
 """Playground's published Brax PPO settings scaled to a 2-core CPU as pgjax's DM Control preset is:
@@ -148,7 +151,7 @@ def pgjax_config(task, fast):
         over.update(episode_length=100, num_envs=8, num_steps=4, num_epochs=2, num_minibatches=4)
     s = presets.resolve(task, "ppo", **over)
     per_iter = s["num_envs"] * s["num_steps"]
-    iters = 8 if fast else s["num_iterations"]
+    iters = 8 if fast else (DM_CONTROL_BUDGET // per_iter if suite_of(task) == "dm_control" else s["num_iterations"])
     over["eval_every"] = max(1, iters // (2 if fast else EVALS))
     budget = iters * per_iter
     return presets.make_config(task, "ppo", total_steps=budget, **over), budget
