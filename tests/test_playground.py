@@ -2,7 +2,9 @@
 protocol and keeps termination and truncation apart (checked against Playground's own wrappers),
 the presets are Playground's published settings scaled as stated, a missing install and a failed
 model fetch are each one line."""
+import os
 import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -13,6 +15,8 @@ from pgjax import envs
 from pgjax.cli import main
 from pgjax.envs import playground
 from pgjax.registry import methods, presets
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 needs_playground = pytest.mark.skipif(not playground.installed(), reason=f"MuJoCo Playground: {playground.INSTALL}")
 
@@ -140,12 +144,17 @@ def test_presets_are_playgrounds_published_ppo_settings_scaled_to_the_cpu():
 
 @needs_playground
 def test_warp_installed_with_playground_leaves_mjx_on_its_jax_implementation_on_the_cpu():
-    """Playground brings warp-lang; MJX (what Brax's mjx backend builds on) still defaults to its jax
-    implementation on a CPU, and a Brax MJX env builds a jax-implementation model."""
+    """Playground brings warp-lang; pgjax keeps it out of MJX's import (2 s of every command:
+    ``envs._quiet``), warp stays importable, and MJX (what Brax's mjx backend builds on) builds
+    jax-implementation models."""
     import mujoco
     from mujoco import mjx
     import mujoco.mjx.warp as mjx_warp
-    assert mjx_warp.WARP_INSTALLED
+    assert not mjx_warp.WARP_INSTALLED
+    r = subprocess.run([sys.executable, "-c", "import sys, pgjax.envs; print('warp' in sys.modules)"],
+                       capture_output=True, text=True, env=dict(os.environ, PYTHONPATH=ROOT), check=True)
+    assert r.stdout.strip() == "False" and "Failed to import" not in r.stdout + r.stderr
+    import warp  # noqa: F401   (installed, and importable once MJX has been imported)
     m = mujoco.MjModel.from_xml_string("<mujoco><worldbody><body><joint/><geom size='.1'/></body></worldbody></mujoco>")
     assert mjx.put_model(m).impl.value == "jax"
     assert envs.make("inverted_pendulum", wrap=False).sys.impl.value == "jax"
