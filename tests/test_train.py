@@ -86,6 +86,8 @@ def test_importing_pgjax_leaves_xla_flags_settable():
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True, timeout=120)
 
 
+@pytest.mark.long   # ≈ 15 s cold; make test keeps the promise through the runner's vmap over HParams:
+# test_sweep.py::test_each_run_of_a_sweep_equals_that_run_trained_alone_and_a_diverged_config_scores_nan
 def test_hyperparameter_sweep_by_vmap_equals_single_runs():
     train = make_train(_cfg())
     hps = HParams(lr=jnp.array([0.03, 0.3]), gamma=1.0)
