@@ -21,9 +21,7 @@ the compile of the training env's reset).
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import os
 import statistics
 import sys
 import time
@@ -157,13 +155,7 @@ def main(argv=None):
         else (steps_per_epoch / min(epoch_s) if epoch_s else None),
         "hardware": common.hardware_record(measure_speed=False),   # versions: this venv's
     }
-    text = json.dumps(result, indent=1)
-    if a.json:
-        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
-        with open(a.json, "w") as f:
-            f.write(text)
-    else:
-        print(text)
+    common.emit_json(result, a.json)
     return 0
 
 

@@ -11,8 +11,12 @@ without pgjax loads that one file by path and records its machine the same way.
 """
 from __future__ import annotations
 
+import glob
 import importlib.util
+import json
 import os
+import sys
+import time
 
 # pgjax/runner/machine.py by path, not ``import pgjax``: importing the package would start jax
 # before a script sets XLA_FLAGS, and the Brax-PPO worker's venv has no pgjax at all
@@ -77,3 +81,47 @@ def setting_value(text: str):
         except ValueError:
             pass
     return text
+
+
+def emit_json(result, path=None) -> None:
+    """A worker's result: JSON written to ``path`` (its folder created) or, with no path, printed."""
+    text = json.dumps(result, indent=1)
+    if path:
+        os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+        with open(path, "w") as f:
+            f.write(text)
+    else:
+        print(text)
+
+
+def run_resumable(main, name: str) -> None:
+    """``sys.exit(main())`` for a resumable benchmark, with its wall time on stderr; Ctrl-C exits 130
+    in one line (finished runs' files are complete, written atomically; the current run is lost)."""
+    t0 = time.perf_counter()
+    try:
+        rc = main()
+    except KeyboardInterrupt:
+        print(f"{name} benchmark: interrupted; rerun to continue (finished runs are skipped)", file=sys.stderr)
+        sys.exit(130)
+    print(f"{name} benchmark: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    sys.exit(rc)
+
+
+def load_runs(out: str) -> dict:
+    """``{env: {side: [result, ...]}}`` from a resumable benchmark's ``OUT/*-seed*.json`` files."""
+    runs = {}
+    for path in sorted(glob.glob(os.path.join(out, "*-seed*.json"))):
+        with open(path) as f:
+            r = json.load(f)
+        runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
+    return runs
+
+
+def write_json_atomic(path: str, obj) -> None:
+    """``obj`` as JSON at ``path`` (its folder created), through a temporary file and a rename, so a
+    killed benchmark leaves each result complete or absent."""
+    os.makedirs(os.path.dirname(path), exist_ok=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=1)
+    os.replace(tmp, path)

@@ -26,14 +26,12 @@ is computed from whatever files exist, so the benchmark can run env by env, sess
 from __future__ import annotations
 
 import argparse
-import glob
 import json
 import math
 import os
 import statistics
 import subprocess
 import sys
-import time
 
 import common
 import jax
@@ -88,14 +86,6 @@ def parse_args(argv=None):
 
 def _path(a, env, side, seed):
     return os.path.join(a.out, f"{env}-{side}-seed{seed}.json")
-
-
-def _write(path, obj):
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
 
 
 # --- pgjax side ---------------------------------------------------------------------------------
@@ -169,15 +159,6 @@ def run_brax(a, env, seed, budget, backend):
 
 # --- summary ------------------------------------------------------------------------------------
 
-def _load(out):
-    runs = {}
-    for path in sorted(glob.glob(os.path.join(out, "*-seed*.json"))):
-        with open(path) as f:
-            r = json.load(f)
-        runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
-    return runs
-
-
 def _mean_curve(runs):
     """(env_steps, mean wall, mean return) over seeds at the evals all seeds share; NaN if any seed diverged."""
     n = min(len(r["curve"]) for r in runs)
@@ -199,7 +180,7 @@ def _final_best(runs):
 
 
 def summarise(a):
-    runs = _load(a.out)
+    runs = common.load_runs(a.out)
     table, summary = [], {}
     for env, sides in runs.items():
         brax = sides.get("brax_ppo")
@@ -238,7 +219,7 @@ def summarise(a):
               "compile s", "steps to Brax final", "wall to Brax final", "wall / Brax wall",
               "steps / wall to goal level (mean curve)"]
     print(common.markdown_table(header, table))
-    _write(os.path.join(a.out, "summary.json"), {"envs": summary, "hardware": common.hardware_record(
+    common.write_json_atomic(os.path.join(a.out, "summary.json"), {"envs": summary, "hardware": common.hardware_record(
         measure_speed=not a.fast)})
     return summary
 
@@ -293,22 +274,15 @@ def main(argv=None):
                 for method in a.methods.split(",") if a.side in ("both", "pgjax") else []:
                     path = _path(a, env, f"pgjax_{method}", s)
                     if a.redo or not os.path.exists(path):
-                        _write(path, run_pgjax(a, env, method, s, budget))
+                        common.write_json_atomic(path, run_pgjax(a, env, method, s, budget))
                 if a.side in ("both", "brax"):
                     path = _path(a, env, "brax_ppo", s)
                     if a.redo or not os.path.exists(path):
                         backend = presets.resolve(env, "ppo")["backend"]
-                        _write(path, run_brax(a, env, s, budget, backend))
+                        common.write_json_atomic(path, run_brax(a, env, s, budget, backend))
     summarise(a)
     return 0
 
 
 if __name__ == "__main__":
-    t0 = time.perf_counter()
-    try:
-        rc = main()
-    except KeyboardInterrupt:   # finished runs' files are complete (atomic writes); the current run is lost
-        print("locomotion benchmark: interrupted; rerun to continue (finished runs are skipped)", file=sys.stderr)
-        sys.exit(130)
-    print(f"locomotion benchmark: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    sys.exit(rc)
+    common.run_resumable(main, "locomotion")

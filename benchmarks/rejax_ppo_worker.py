@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
@@ -95,13 +94,7 @@ def main(argv=None):
         "steps_per_s_with_evals": env_steps / run_s,
         "hardware": common.hardware_record(measure_speed=False),   # versions: this venv's
     }
-    text = json.dumps(result, indent=1)
-    if a.json:
-        os.makedirs(os.path.dirname(os.path.abspath(a.json)), exist_ok=True)
-        with open(a.json, "w") as f:
-            f.write(text)
-    else:
-        print(text)
+    common.emit_json(result, a.json)
     return 0
 
 

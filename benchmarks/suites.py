@@ -31,7 +31,6 @@ from whatever files exist, so the benchmark can run task by task, session by ses
 from __future__ import annotations
 
 import argparse
-import glob
 import importlib.util
 import json
 import math
@@ -39,7 +38,6 @@ import os
 import statistics
 import subprocess
 import sys
-import time
 
 import common
 
@@ -123,14 +121,6 @@ def suite_of(task):
 
 def _path(out, task, side, seed):
     return os.path.join(out, f"{task}-{side}-seed{seed}.json")
-
-
-def _write(path, obj):
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    tmp = path + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(obj, f, indent=1)
-    os.replace(tmp, path)
 
 
 def missing_row(task):
@@ -235,15 +225,6 @@ def _finish(part, task, seed, budget):
 
 # --- summary ------------------------------------------------------------------------------------
 
-def _load(out):
-    runs = {}
-    for path in sorted(glob.glob(os.path.join(out, "*-seed*.json"))):
-        with open(path) as f:
-            r = json.load(f)
-        runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
-    return runs
-
-
 def _interval(xs, seed):
     from pgjax.runner.stats import interval_estimates
     return list(interval_estimates([math.nan if x is None else x for x in xs], seed=seed)["iqm"])
@@ -297,7 +278,7 @@ def _compare(p, q):
 
 
 def summarise(a, hw):
-    runs = _load(a.out)
+    runs = common.load_runs(a.out)
     tasks = {}
     for k, (task, sides) in enumerate(sorted(runs.items())):
         peer = PEER[suite_of(task)]
@@ -328,7 +309,7 @@ def summarise(a, hw):
     summary = {**provenance(__file__, a.argv), "fast": a.fast, "hardware": hw, "eval_envs": 8 if a.fast else EVAL_ENVS,
                "last_fraction": LAST_FRACTION, "dm_control_scale": DM_CONTROL_SCALE, "rejax_published": REJAX,
                "skipped": a.skipped, "tasks": tasks, "goals": goals}
-    _write(os.path.join(a.out, "summary.json"), summary)
+    common.write_json_atomic(os.path.join(a.out, "summary.json"), summary)
     for task, row in tasks.items():
         for side, s in row["sides"].items():
             f, lt = s["final_iqm"], s["last10_iqm"]
@@ -360,23 +341,16 @@ def main(argv=None):
                 if a.side in ("both", "pgjax"):
                     path = _path(a.out, task, "pgjax_ppo", s)
                     if a.redo or not os.path.exists(path):
-                        _write(path, {**provenance(__file__, a.argv), **run_pgjax(a, task, s)})
+                        common.write_json_atomic(path, {**provenance(__file__, a.argv), **run_pgjax(a, task, s)})
                 if a.side in ("both", "peer"):
                     peer = PEER[suite_of(task)]
                     path = _path(a.out, task, peer, s)
                     if a.redo or not os.path.exists(path):
                         run = run_brax if peer == "brax_ppo" else run_rejax
-                        _write(path, {**provenance(__file__, a.argv), **run(a, task, s, budget)})
+                        common.write_json_atomic(path, {**provenance(__file__, a.argv), **run(a, task, s, budget)})
     summarise(a, hw)
     return 0
 
 
 if __name__ == "__main__":
-    t0 = time.perf_counter()
-    try:
-        rc = main()
-    except KeyboardInterrupt:   # finished runs' files are complete (atomic writes); the current run is lost
-        print("suites benchmark: interrupted; rerun to continue (finished runs are skipped)", file=sys.stderr)
-        sys.exit(130)
-    print(f"suites benchmark: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    sys.exit(rc)
+    common.run_resumable(main, "suites")

@@ -23,6 +23,10 @@ markdown_table = _impl.markdown_table
 pyplot = _impl.pyplot
 use_compilation_cache = _impl.use_compilation_cache
 setting_value = _impl.setting_value
+emit_json = _impl.emit_json
+run_resumable = _impl.run_resumable
+load_runs = _impl.load_runs
+write_json_atomic = _impl.write_json_atomic
 
 # ``benchmarks/results.provenance`` (the command line and git commit a JSON record carries), loaded
 # the same way so that experiments and benchmarks record it field for field.

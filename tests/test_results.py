@@ -360,7 +360,7 @@ def test_each_json_writer_records_its_provenance():
                "experiments/cpi.py", "experiments/cpi_tetris.py"]
     for rel in writers:
         src = open(os.path.join(ROOT, rel)).read()
-        dumps = src.count("json.dump(")
+        dumps = src.count("json.dump(") + src.count("write_json_atomic(")
         assert dumps and src.count("provenance(") >= dumps, rel
 
 
