@@ -194,7 +194,7 @@ def validate_hparams(hp: HParams) -> None:
         v = getattr(hp, name)
         if isinstance(v, jax.core.Tracer):
             continue
-        concrete = np.asarray(v, np.float64)   # host values: no JAX computation (jax.distributed may not be up yet)
+        concrete = np.asarray(v, np.float64)   # host values: no JAX computation (XLA's flags may not be set yet)
         if concrete.ndim == 0:
             if float(concrete) not in bounds:
                 raise ValueError(f"{name} must be {bounds}, got {float(concrete)}")

@@ -213,9 +213,9 @@ def plot_learning_curve(path: str, eval_returns: np.ndarray, steps_per_chunk: in
 # --------------------------------------------------------------------------- checkpoints (orbax)
 
 def _manager(run_dir: str, max_to_keep: int = 2):
-    """An orbax manager of this process's own run directory. Under ``jax.distributed`` (a sweep
-    over several processes) each process checkpoints a different directory, so orbax's
-    cross-process barriers are turned off: the process is its own primary host."""
+    """An orbax manager of this process's own run directory. Each process checkpoints its own
+    directories, so orbax's cross-process barriers are off (the process is its own primary host)
+    even when library code calls this under ``jax.distributed``; ``pgjax sweep`` does not use it."""
     import orbax.checkpoint as ocp   # deferred: slow to import; commands that never checkpoint skip it
     me = jax.process_index()
     return ocp.CheckpointManager(
@@ -293,8 +293,8 @@ def save_state(run_dir: str, step: int, state: Any, meta: dict) -> None:
     mgr, failed = _manager(run_dir), None
     try:
         with _orbax_errors_unlogged():
-            # host numpy copies: orbax refuses process-local jax.Arrays once jax.distributed is up (a
-            # sweep over several processes), and a run's state is small
+            # host numpy copies: orbax refuses process-local jax.Arrays once jax.distributed is up
+            # (library code may run one), and a run's state is small
             mgr.save(step, args=ocp.args.Composite(
                 state=ocp.args.StandardSave(_nonempty(jax.device_get(state))),
                 meta=ocp.args.JsonSave(_finite_or_none(meta))))
