@@ -324,7 +324,8 @@ def test_transforms_equal_the_core_steps_and_critic_takes_one_adam_step(setup):
         assert not np.allclose(jax.tree.leaves(new["value"])[0], jax.tree.leaves(params["value"])[0])
 
 
-@pytest.mark.parametrize("method", ["npg", "trpo"])
+@pytest.mark.parametrize("method", ["npg", pytest.param("trpo", marks=pytest.mark.long)])   # trpo: ≈ 13 s
+# more in make test-long; npg keeps the promise of natural_update's step order in make test
 def test_natural_update_takes_one_policy_step_then_the_critics_own_minibatch_steps(method):
     """``natural_update`` (the npg / trpo methods' rule). At 1 × 1 it equals ``gradient_update``'s one
     combined step. At E × M = 3 × 2 the policy is that same natural step on the whole batch (the

@@ -63,6 +63,9 @@ def test_reset_rejects_nonpositive_batch():
         reset(_tabular(), jax.random.PRNGKey(0), 0)
 
 
+@pytest.mark.long   # ≈ 23 s cold (an MJX compile); make test keeps the wrappers' promise through the same
+# wrap_for_training chain: test_gymnax.py::test_an_episode_truncated_at_the_limit_matches_gymnax and
+# ::test_terminating_on_the_limit_step_is_termination_as_in_brax
 def test_brax_inverted_pendulum_termination_vs_truncation():
     env = envs.make("inverted_pendulum", episode_length=20, backend="spring")  # the wrappers, not MJX, are tested
     pol = gaussian_mlp_policy(env.observation_size, env.action_size, (8,), init_log_std=-1.5)
