@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from pgjax.cli import main
+from pgjax.runner import runs
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -69,7 +70,8 @@ def test_an_unwritable_out_or_cache_is_one_line_before_any_work(argv, capsys, tm
     assert time.perf_counter() - t < 30
 
 
-def test_steps_that_round_up_say_so(capsys, tmp_path):
+def test_steps_that_round_up_say_so(capsys, tmp_path, monkeypatch):
+    monkeypatch.setattr(runs, "run", lambda *a, **k: (None, 0))   # the line is printed before training starts
     assert main(["train", "--env", "tabular", "--method", "reinforce", "--num-envs", "8", "--eval-every", "2",
                  "--steps", "100", "--out", str(tmp_path / "r"), "--cache", ""]) == 0
     err = capsys.readouterr().err

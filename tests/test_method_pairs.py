@@ -82,8 +82,8 @@ def test_methods_of_each_code_path_train_one_iteration_on_the_tabular_mdp(tmp_pa
             _trace("tabular", m)
 
 
-# tetris and the Brax pendulum cost about 40 s each on 2 cores from a cold cache: `make test-long`.
-_SLOW_TO_TRACE = {"tetris", "inverted_pendulum"}
+# tetris and the Brax pendulum cost about 40 s each on 2 cores from a cold cache, lqr 15 s: `make test-long`.
+_SLOW_TO_TRACE = {"tetris", "inverted_pendulum", "lqr"}   # lqr: ≈ 15 s; test_normalize trains lqr in make test
 
 
 @pytest.mark.parametrize("env", [pytest.param(e, marks=pytest.mark.long) if e in _SLOW_TO_TRACE else e
