@@ -224,13 +224,11 @@ def test_a_playground_task_without_a_row_is_refused_in_one_line_naming_the_rows(
     assert not (tmp_path / "o").exists()
 
 
-@pytest.mark.long
 @needs_playground
 def test_a_shrunk_dm_control_run_trains_through_the_cli(tmp_path):
     """`pgjax train --env CartpoleBalance` shrunk (2 envs, 2 iterations): it compiles and writes its
-    artefacts. Long: about 110 s on 2 cores from a cold cache, 15 s warm (MJX compiles slowly);
-    test_a_row_builds_a_config_whose_env_speaks_brax_protocol and
-    test_adapter_matches_playgrounds_own_wrappers_and_keeps_truncation_apart keep the promise in make test."""
+    artefacts. About 37 s on 2 cores from a cold cache with make test's LLVM -O0 (110 s at XLA's
+    default; MJX compiles slowly), so it is make test's one DM Control run."""
     argv = ["train", "--env", "CartpoleBalance", "--method", "ppo", "--out", str(tmp_path / "r"), "--quiet",
             "--num-envs", "2", "--num-steps", "4", "--num-iterations", "2", "--eval-every", "1",
             "--eval-envs", "1", "--episode-length", "8", "--num-minibatches", "1", "--num-epochs", "1",
