@@ -228,6 +228,13 @@ def locomotion(root):
     if not summary:
         body += no_run("python benchmarks/locomotion.py")
     if runs:
+        body += ["## What the sides differed in", "",
+                 "- **Not a fair comparison:** the Brax side ran one untuned configuration per env (on hopper "
+                 "and walker2d, Brax's ant settings); pgjax's presets were tuned on these envs with these seeds; "
+                 "the ± above are population SDs with no interval or test; the sides ran different jax versions. "
+                 "Read the tables above as the runs' record, not as a ranking. Each run's own settings:", "",
+                 table(["env", "side", "γ", "env steps at the second eval", "jax", "seeds"],
+                       _locomotion_settings(runs)), ""]
         rows = []
         for name, r in runs:
             final, best = curve_stats(r)
@@ -236,6 +243,18 @@ def locomotion(root):
         body += ["## Runs", "", table(["env", "side", "seed", "final eval", "best eval", "train env steps/s",
                                        "load average at start"], rows), ""]
     return summary + runs, body
+
+
+def _locomotion_settings(runs):
+    """One row per (env, side): discount, eval spacing, jax version, seeds, from the runs' own fields."""
+    seen = {}
+    for _, r in runs:
+        st, c = r.get("settings") or {}, r.get("curve") or []
+        row = (r.get("env"), r.get("side"), num(st.get("gamma", st.get("discounting")), "g"),
+               num(c[1].get("env_steps") if len(c) > 1 else None),
+               ((r.get("hardware") or {}).get("versions") or {}).get("jax", "–"))
+        seen.setdefault(row, []).append(str(r.get("seed")))
+    return [row + (", ".join(seeds),) for row, seeds in sorted(seen.items(), key=lambda kv: tuple(map(str, kv[0])))]
 
 
 def vs_brax_ppo(root):

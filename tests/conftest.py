@@ -14,3 +14,19 @@ if os.environ.get("PGJAX_TEST_XLA_OPT", "0") != "default":
 from pgjax.runner.xla_cpu import enable_sweep_hang_workaround  # noqa: E402
 
 enable_sweep_hang_workaround()
+
+
+_TIMELINE = os.environ.get("PGJAX_TEST_TIMELINE")   # a file: each test's worker, start, end (make test's balance)
+
+
+if _TIMELINE:
+    import time
+
+    import pytest
+
+    @pytest.hookimpl(hookwrapper=True)
+    def pytest_runtest_protocol(item, nextitem):   # runs where the test runs, setup to teardown
+        t0 = time.time()
+        yield
+        with open(_TIMELINE, "a") as f:
+            f.write(f"{os.environ.get('PYTEST_XDIST_WORKER', 'main')}\t{t0!r}\t{time.time()!r}\t{item.nodeid}\n")

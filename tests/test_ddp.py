@@ -79,13 +79,16 @@ def test_ddp_models_the_cost_of_a_step_to_third_order_and_ilqr_to_second():
         x = ddp.rollout(pendulum, jnp.zeros(2), u)
         J = ddp.trajectory_cost(effort, upright, x, u)
         ratios = {}
+        # jitted: eagerly, every primitive of the T-step Jacobians and scans compiles on its own (18 s)
+        backward = jax.jit(ddp.backward_pass, static_argnums=(0, 1, 2, 6))
+        cost_of_step = jax.jit(lambda k, K, a: ddp.trajectory_cost(effort, upright,
+                                                                   *ddp.forward_pass(pendulum, x, u, k, K, a)))
         for so in (False, True):
-            k, K, dv, ok = ddp.backward_pass(pendulum, effort, upright, x, u, 0.0, so)
+            k, K, dv, ok = backward(pendulum, effort, upright, x, u, 0.0, so)
             assert bool(ok)
             err = []
             for a in (1e-2, 5e-3, 2.5e-3):
-                xs, us = ddp.forward_pass(pendulum, x, u, k, K, a)
-                err.append(abs(float(ddp.trajectory_cost(effort, upright, xs, us) - J - a * dv[0] - a * a * dv[1])))
+                err.append(abs(float(cost_of_step(k, K, a) - J - a * dv[0] - a * a * dv[1])))
             ratios[so] = (err[0] / err[1], err[1] / err[2])
         assert all(3.6 < r < 4.4 for r in ratios[False]), ratios
         assert all(7.2 < r < 8.8 for r in ratios[True]), ratios

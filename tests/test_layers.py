@@ -8,6 +8,8 @@ Three checks, each able to fail on its own:
 * no import cycle between pgjax modules at module level.
 """
 import ast
+import functools
+import json
 import os
 import pathlib
 import subprocess
@@ -112,10 +114,27 @@ def _loaded_after_import(modules):
     return set(out.stdout.split())
 
 
+@functools.cache
+def _loaded_bottom_up():
+    """{layer: modules loaded once it and every layer below it are imported}, in one subprocess:
+    importing the layers bottom up, whatever of a higher layer is loaded after layer k came from
+    layers ≤ k (nothing imported it yet), as in a fresh process per layer, for one start of jax.
+    A defect shows in its own layer and every layer above; the lowest failing one names it."""
+    code = ["import json, sys", "out = {}"]
+    for k, layer in enumerate(LAYERS[:-1]):
+        code += [f"import {m}" for m in sorted(m for m in MODULES if layer_of(m) == k)]
+        code.append(f"out[{layer!r}] = sorted(sys.modules)")
+    code.append("print(json.dumps(out))")
+    out = subprocess.run([sys.executable, "-c", "\n".join(code)], capture_output=True, text=True, timeout=300,
+                         env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    assert out.returncode == 0, out.stderr[-2000:]
+    return {k: set(v) for k, v in json.loads(out.stdout.splitlines()[-1]).items()}
+
+
 @pytest.mark.parametrize("layer", LAYERS[:-1])
 def test_a_layer_loads_nothing_above_it(layer):
     mine = LAYERS.index(layer)
-    loaded = _loaded_after_import(sorted(m for m in MODULES if layer_of(m) == mine))
+    loaded = _loaded_bottom_up()[layer]
     above = sorted(m for m in loaded if m.startswith("pgjax.") and layer_of(m) is not None
                    and layer_of(m) > mine)
     assert not above, f"importing pgjax.{layer} loaded higher layers: {above}"
