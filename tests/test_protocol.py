@@ -1,0 +1,90 @@
+"""``benchmarks/protocol.py``: held-out seeds never meet tuning seeds, the choice is frozen, and the
+statistics match independent references (hand enumeration, the Welch formula, ``statistics.stdev``)."""
+import json
+import math
+import statistics
+
+import numpy as np
+import pytest
+
+from experiment_scripts import load_benchmark
+
+protocol = load_benchmark("protocol")
+
+
+def _curve(last):
+    return [{"env_steps": 1000 * i, "eval_return": r} for i, r in enumerate([0.0] * 9 + [last])]
+
+
+def test_held_out_seeds_meet_no_tuning_or_earlier_seed():
+    assert not set(protocol.HELDOUT_SEEDS) & (set(protocol.TUNING_SEEDS) | set(protocol.SEEN_BEFORE))
+    with pytest.raises(ValueError, match=r"held-out seeds \[100\] were seen by tuning"):
+        protocol.check_seeds((100,), (100, 1000))
+    with pytest.raises(ValueError, match=r"\[1\] were seen"):
+        protocol.check_seeds((100,), (1, 1000))
+    with pytest.raises(ValueError, match="repeat"):
+        protocol.check_seeds((100,), (1000, 1000))
+    protocol.check_seeds((100,), (1000, 1001))
+
+
+def test_a_held_out_run_is_refused_on_a_seed_a_tuning_run_recorded(tmp_path):
+    (tmp_path / "tuning").mkdir()
+    (tmp_path / "tuning" / "hopper-pgjax_ppo-config3-seed7.json").write_text(json.dumps({"seed": 7}))
+    with pytest.raises(ValueError, match="seed 7 was seen by tuning"):
+        protocol.refuse_seen_seed(str(tmp_path), 7)
+    with pytest.raises(ValueError, match="seed 0 was seen"):
+        protocol.refuse_seen_seed(str(tmp_path), 0)
+    protocol.refuse_seen_seed(str(tmp_path), 1000)
+
+
+def test_the_choice_is_the_best_tuning_run_and_a_nan_never_wins():
+    runs = [{"config": 0, "settings": {"lr": 1}, "curve": _curve(10.0)},
+            {"config": 1, "settings": {"lr": 2}, "curve": _curve(math.nan)},
+            {"config": 2, "settings": {"lr": 3}, "curve": _curve(30.0)},
+            {"config": 3, "settings": {"lr": 4}, "curve": _curve(30.0)}]
+    assert protocol.choose(runs)["config"] == 2          # highest; the tie goes to the lower id
+    assert protocol.choose(runs[:2])["config"] == 0
+
+
+def test_a_frozen_choice_is_not_overwritten_and_moved_settings_are_refused(tmp_path):
+    run = {"config": 2, "settings": {"lr": 3e-4, "gamma": 0.995}, "curve": _curve(5.0)}
+    protocol.freeze(str(tmp_path), "hopper", "brax_ppo", run)
+    protocol.freeze(str(tmp_path), "hopper", "brax_ppo", run)    # the same choice again: fine
+    with pytest.raises(ValueError, match="already freezes config 2"):
+        protocol.freeze(str(tmp_path), "hopper", "brax_ppo", {**run, "config": 4, "settings": {"lr": 1e-3}})
+    assert protocol.frozen_settings(str(tmp_path), "hopper", "brax_ppo", run["settings"]) == run["settings"]
+    with pytest.raises(ValueError, match="moved since they were frozen"):
+        protocol.frozen_settings(str(tmp_path), "hopper", "brax_ppo", {"lr": 3e-4, "gamma": 0.97})
+    with pytest.raises(ValueError, match="run the tuning phase first"):
+        protocol.frozen_settings(str(tmp_path), "ant", "brax_ppo")
+
+
+def test_side_statistics_use_the_sample_sd_and_an_iqm_interval_around_its_point():
+    x = [1.0, 2.0, 4.0, 8.0, 16.0]
+    s = protocol.side_statistics(x, x)
+    assert s["final"]["sd"] == pytest.approx(statistics.stdev(x))        # n − 1, not the population SD
+    assert s["final"]["sd"] != pytest.approx(statistics.pstdev(x))
+    p, lo, hi = s["final"]["iqm"]
+    assert lo <= p <= hi and p == pytest.approx(np.mean([2.0, 4.0, 8.0]))   # 25 % trimmed from each end
+
+
+def test_pairwise_matches_the_welch_formula_and_calls_overlap_a_tie():
+    from scipy.stats import t as student_t
+    a, b = [10.0, 12.0, 11.0, 13.0, 12.5], [9.0, 14.0, 8.0, 15.0, 10.0]
+    va, vb, na, nb = statistics.variance(a), statistics.variance(b), len(a), len(b)
+    tstat = (statistics.fmean(a) - statistics.fmean(b)) / math.sqrt(va / na + vb / nb)
+    df = (va / na + vb / nb) ** 2 / ((va / na) ** 2 / (na - 1) + (vb / nb) ** 2 / (nb - 1))
+    r = protocol.pairwise(a, b, (11.8, 11.0, 12.5), (10.0, 8.5, 14.0))
+    assert r["welch_p"] == pytest.approx(2 * student_t.sf(abs(tstat), df), rel=1e-9)
+    assert r["verdict"] == "tie" and 0 < r["mann_whitney_p"] <= 1
+    assert protocol.pairwise(a, b, (20.0, 19.0, 21.0), (10.0, 8.5, 14.0))["verdict"] == "ahead"
+    assert protocol.pairwise(a, b, (5.0, 4.0, 6.0), (10.0, 8.5, 14.0))["verdict"] == "behind"
+
+
+def test_probability_of_improvement_is_the_pair_count_averaged_over_envs():
+    xs, ys = [[1.0, 3.0], [5.0, 5.0, 5.0]], [[2.0], [5.0, 4.0]]
+    # env 0: pairs (1,2) lose, (3,2) win -> 1/2; env 1: 3 ties with 5 (½ each) and 3 wins over 4 -> 3/4
+    p, lo, hi = protocol.probability_of_improvement(xs, ys, reps=500)
+    assert p == pytest.approx((0.5 + 0.75) / 2) and lo <= p <= hi
+    assert protocol.probability_of_improvement([[1.0]], [[0.0]], reps=50)[0] == 1.0
+    assert protocol.probability_of_improvement([[0.0]], [[0.0]], reps=50)[0] == 0.5
