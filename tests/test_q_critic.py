@@ -123,3 +123,19 @@ def test_several_epochs_and_minibatches_of_the_q_critic_train_and_locomotion_tak
     J = lambda th: float(exact.discounted_return(mdp, th, 0.9))
     assert J(r1.params["policy"]) > J(r0.params["policy"]) + 0.5
     assert presets.defaults("hopper", "q_actor_critic")["num_epochs"] == 1
+
+
+def test_a_categorical_policys_action_enters_the_q_critic_one_hot():
+    """On a gymnax task (categorical policy, integer actions, no per-action features) Q_φ sees the
+    action one-hot, not its index as a magnitude: its input is obs + num_actions wide, and the
+    critic of a one-hot input can tell actions 0 and 2 apart independently of action 1."""
+    pytest.importorskip("gymnax")
+    from pgjax.agents.objectives import action_input
+    from pgjax.agents.train import make_parts
+    np.testing.assert_array_equal(action_input(jnp.zeros(4), jnp.int32(2), 3), [0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(action_input(jnp.zeros(4), jnp.array([0.5, -1.0])), [0.5, -1.0])   # continuous
+    cfg = presets.make_config("CartPole-v1", "q_actor_critic", num_envs=2, num_steps=4, num_iterations=1,
+                              num_minibatches=1, eval_every=1, eval_envs=1)
+    runner = jax.eval_shape(make_parts(cfg)[0], jax.random.PRNGKey(0), cfg.hparams)
+    first = jax.tree.leaves(runner.params["q"])
+    assert any(x.shape[0] == 4 + 2 for x in first if x.ndim == 2), [x.shape for x in first]

@@ -49,12 +49,24 @@ def value_input(obs) -> jax.Array:
     return obs
 
 
-def action_input(obs, action) -> jax.Array:
+def action_input(obs, action, num_actions=None) -> jax.Array:
     """The flat action input of Q_φ(s, a) for one step: the chosen action's features
-    ``obs["features"][a]`` for per-action-feature observations (Gibbs policies), else the action."""
+    ``obs["features"][a]`` for per-action-feature observations (Gibbs policies), the one-hot of a
+    discrete action given ``num_actions`` (categorical policies: an index is no magnitude), else the
+    action itself (continuous)."""
     if isinstance(obs, dict) and "features" in obs:
         return obs["features"][action].astype(jnp.float32)
+    if num_actions is not None:
+        return jax.nn.one_hot(action, num_actions, dtype=jnp.float32)
     return jnp.ravel(action).astype(jnp.float32)
+
+
+def q_action_count(policy, policy_params, obs_example):
+    """``num_actions`` for ``action_input``: the logit count of a discrete policy whose
+    observations carry no per-action features, else None."""
+    if not policy.discrete or (isinstance(obs_example, dict) and "features" in obs_example):
+        return None
+    return int(jax.eval_shape(policy.dist, policy_params, obs_example).shape[-1])
 
 
 def _map_tb(fn, *xs):
@@ -71,10 +83,16 @@ def values(params, obs) -> jax.Array:
     return _map_tb(lambda o: value_apply(params["value"], value_input(o)), obs)
 
 
-def q_values(params, obs, action) -> jax.Array:
+def q_values(params, obs, action, num_actions=None) -> jax.Array:
     """Q_φ(s, a) for every step, ``[T, B]``: the critic ``params["q"]`` on [value input, action input]."""
-    return _map_tb(lambda o, a: value_apply(params["q"], jnp.concatenate([value_input(o), action_input(o, a)])),
+    return _map_tb(lambda o, a: value_apply(params["q"], jnp.concatenate([value_input(o),
+                                                                          action_input(o, a, num_actions)])),
                    obs, action)
+
+
+def _q_of(policy, params, traj):
+    one = jax.tree.map(lambda x: x[0, 0], traj.obs)
+    return q_values(params, traj.obs, traj.action, q_action_count(policy, params["policy"], one))
 
 
 def entropies(policy, params, traj) -> jax.Array:
@@ -227,26 +245,26 @@ def _q_td_prepare(policy, params, traj, hp):
     regress on y (V_φ's is the TD(0) target of ``actor_critic``)."""
     nv = values(params, traj.next_obs)
     return {"targets": traj.reward + hp.gamma * (1.0 - traj.terminated) * nv,
-            "weights": _q_weights(params, traj, hp)}
+            "weights": _q_weights(policy, params, traj, hp)}
 
 
 def _q_mc_prepare(policy, params, traj, hp):
     """Monte Carlo targets: the discounted reward-to-go G_t of each (whole) episode."""
-    return {"targets": _returns_to_go(traj, hp), "weights": _q_weights(params, traj, hp)}
+    return {"targets": _returns_to_go(traj, hp), "weights": _q_weights(policy, params, traj, hp)}
 
 
-def _q_weights(params, traj, hp):
+def _q_weights(policy, params, traj, hp):
     """ψ_t = Q_φ(s_t, a_t) − q_baseline·V_φ(s_t) from the critics that collected the rollout, fixed
     for all its epochs and minibatches: recomputed after the critics have fitted this sample's own
     actions, the baseline would depend on the action (as GAE's advantages, once per rollout)."""
-    q = q_values(params, traj.obs, traj.action)
+    q = _q_of(policy, params, traj)
     return jax.lax.stop_gradient(q - hp.q_baseline * values(params, traj.obs))
 
 
 def _q_loss(policy, params, traj, extras, hp):
     """Policy weights ``extras["weights"]`` (``_q_weights`` at the old params), plus both critics'
     regressions on the targets, each weighted by vf_coef."""
-    q = q_values(params, traj.obs, traj.action)
+    q = _q_of(policy, params, traj)
     loss, aux = _weighted(policy, params, traj, extras["weights"], hp, value_targets=extras["targets"])
     ql = jnp.mean(_seq(est.value_loss, q, extras["targets"])) / q.shape[0]
     aux["q_loss"] = ql

@@ -45,7 +45,7 @@ import optax
 
 from pgjax.core import normalize
 from pgjax.core.networks import value_init
-from pgjax.agents.objectives import Objective, action_input, value_input
+from pgjax.agents.objectives import Objective, action_input, q_action_count, value_input
 from pgjax.core.policies import Policy
 from pgjax.agents.rollout import evaluate, reset, rollout
 
@@ -320,7 +320,9 @@ def make_stages(config: TrainConfig):
     if config.objective.q_critic:
         act_example = jax.eval_shape(lambda k, o: policy.sample(policy.init(k), o, k), jax.random.PRNGKey(0),
                                      obs_example)
-        q_action_size = int(jax.eval_shape(action_input, obs_example, act_example).shape[0])
+        num_actions = q_action_count(policy, jax.eval_shape(policy.init, jax.random.PRNGKey(0)), obs_example)
+        q_action_size = int(jax.eval_shape(lambda o, a: action_input(o, a, num_actions), obs_example,
+                                           act_example).shape[0])
 
     def init(key, hp: HParams) -> Runner:
         k_pol, k_val, k_env, key = jax.random.split(key, 4)
