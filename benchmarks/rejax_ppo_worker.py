@@ -8,8 +8,9 @@ the JSON it writes.
 The one change to rejax's run is its evaluation, made to measure what pgjax's measures: the
 deterministic policy (the most likely action, where rejax's own callback samples) on ``--eval-envs``
 fresh episodes of at most the task's time limit, undiscounted return averaged. Each evaluation
-also reports the host's clock through ``jax.debug.callback``, so the wall time to every eval is
-known although rejax trains in one compiled program. Compile is timed apart (ahead-of-time
+also reports the host's clock and rejax's step counter through an ordered ``jax.debug.callback``,
+so the wall time to every eval is known although rejax trains in one compiled program; the returns
+are those train itself returns. Compile is timed apart (ahead-of-time
 ``lower().compile()``); train env steps/s = env steps ÷ (run wall − evals × one eval's time,
 that eval timed separately after the run; None where that leaves under half the run).
 
@@ -43,10 +44,10 @@ def main(argv=None):
     from rejax import PPO
     from rejax.evaluate import evaluate
 
-    stamps = []   # (host clock, mean eval return) per evaluation, in the order they ran
+    stamps = []   # (host clock, env steps) per evaluation, in the order they ran
 
-    def record(ret):
-        stamps.append((time.perf_counter(), float(ret)))
+    def record(step):
+        stamps.append((time.perf_counter(), int(step)))
 
     def eval_callback(algo, ts, rng):
         def act(obs, rng):
@@ -56,7 +57,9 @@ def main(argv=None):
             return jnp.squeeze(dist.mode())
         lengths, returns = evaluate(act, rng, algo.env, algo.env_params, a.eval_envs,
                                     algo.env_params.max_steps_in_episode)
-        jax.debug.callback(record, returns.mean())
+        # ordered: an unordered callback may run late (the initial eval's ran last, so the curve read
+        # the untrained policy's return as the final one); the returns come from train's own output
+        jax.debug.callback(record, ts.global_step, ordered=True)
         return lengths, returns
 
     algo = PPO.create(**config).replace(eval_callback=eval_callback)
@@ -82,8 +85,12 @@ def main(argv=None):
     per_eval = -(-algo.eval_freq // iter_steps) * iter_steps   # rejax rounds eval_freq up to iterations
     initial = 0 if algo.skip_initial_evaluation else 1
     env_steps = (n_evals - initial) * per_eval
-    curve = [{"env_steps": (i + 1 - initial) * per_eval, "wall_s": compile_s + (s - t_run), "eval_return": r}
-             for i, (s, r) in enumerate(stamps)]
+    per_eval_return = [float(x) for x in returns.mean(-1)]   # train's evaluations, initial first
+    steps = [st for _, st in stamps]
+    if len(per_eval_return) != n_evals or steps != sorted(steps):
+        raise SystemExit(f"rejax worker: {n_evals} eval stamps at steps {steps} for {len(per_eval_return)} evals")
+    curve = [{"env_steps": (i + 1 - initial) * per_eval, "global_step": st, "wall_s": compile_s + (w - t_run),
+              "eval_return": r} for i, ((w, st), r) in enumerate(zip(stamps, per_eval_return))]
     result = {
         "side": "rejax_ppo", "env": config["env"], "seed": a.seed, "settings": config,
         "eval_envs": a.eval_envs, "curve": curve, "compile_s": compile_s, "run_s": run_s,
