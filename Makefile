@@ -6,6 +6,7 @@ STAMP := $(VENV)/.installed
 
 BRAX_VENV := benchmarks/.venv-brax
 REJAX_VENV := benchmarks/.venv-rejax
+JUMANJI_VENV := benchmarks/.venv-jumanji
 
 .PHONY: venv test test-long demo bench bench-fast clean lock lint results
 
@@ -33,14 +34,17 @@ demo: $(STAMP)
 	$(PY) -m pgjax demo --out runs/demo
 
 # Brax's own trainers need jax 0.9 (jax 0.10 removed device_put_replicated): a separate venv.
-$(BRAX_VENV)/.installed: benchmarks/setup_brax_venv.sh benchmarks/brax_pins.sh benchmarks/constraints-brax.txt
+$(BRAX_VENV)/.installed: benchmarks/setup_venv.sh benchmarks/brax_pins.sh benchmarks/constraints-brax.txt
 	PYTHON=$(PYTHON) bash benchmarks/setup_brax_venv.sh
 
 # rejax 0.1.3 (the gymnax peer) runs only on gymnax 0.0.9: a separate venv.
-$(REJAX_VENV)/.installed: benchmarks/setup_rejax_venv.sh benchmarks/rejax_pins.sh benchmarks/constraints-rejax.txt
+$(REJAX_VENV)/.installed: benchmarks/setup_venv.sh benchmarks/rejax_pins.sh benchmarks/constraints-rejax.txt
 	PYTHON=$(PYTHON) bash benchmarks/setup_rejax_venv.sh
 
-bench: $(STAMP) $(BRAX_VENV)/.installed $(REJAX_VENV)/.installed
+$(JUMANJI_VENV)/.installed: benchmarks/setup_venv.sh benchmarks/jumanji_pins.sh benchmarks/constraints-jumanji.txt
+	PYTHON=$(PYTHON) bash benchmarks/setup_venv.sh jumanji
+
+bench: $(STAMP) $(BRAX_VENV)/.installed $(REJAX_VENV)/.installed $(JUMANJI_VENV)/.installed
 	$(PY) benchmarks/rollout.py
 	$(PY) benchmarks/progress_overhead.py
 	$(PY) benchmarks/seed_sweep.py
@@ -72,4 +76,4 @@ lock:
 	PYTHON=$(PYTHON) bash .ci/lock.sh $(LOCK)
 
 clean:
-	rm -rf $(VENV) $(BRAX_VENV) $(REJAX_VENV) runs .pytest_cache
+	rm -rf $(VENV) $(BRAX_VENV) $(REJAX_VENV) $(JUMANJI_VENV) runs .pytest_cache

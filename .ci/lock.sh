@@ -1,13 +1,17 @@
 #!/usr/bin/env bash
 # Regenerate the pinned dependency sets from fresh virtual environments (`make lock`):
 #   main  constraints.txt                  pgjax's .venv: pyproject.toml's ranges (with [test,gymnax,playground]), resolved today
-#   brax  benchmarks/constraints-brax.txt  the Brax-PPO comparison venv (jax 0.9.2, see setup_brax_venv.sh)
-# Usage: .ci/lock.sh [main] [brax]   (no argument: both; `make lock LOCK=main` regenerates one).
-# Then run `make test` (and `make bench` after a brax lock), and commit the files only when they pass.
+#   brax     benchmarks/constraints-brax.txt     the Brax-PPO and Playground venv (jax 0.9.2)
+#   rejax    benchmarks/constraints-rejax.txt    rejax's PPO venv (gymnax 0.0.9)
+#   jumanji  benchmarks/constraints-jumanji.txt  Jumanji's Tetris venv
+# (the benchmark venvs: benchmarks/setup_venv.sh, top-level pins in benchmarks/<set>_pins.sh).
+# Usage: .ci/lock.sh [main] [brax] [rejax] [jumanji]   (no argument: all; `make lock LOCK=main` one).
+# Then run `make test` (and `make bench` after a benchmark lock), and commit the files only when they pass.
 set -euo pipefail
-sets="${*:-main brax}"
+sets="${*:-main brax rejax jumanji}"
 for s in $sets; do
-  case "$s" in main|brax) ;; *) echo "lock.sh: unknown set '$s' (main, brax)" >&2; exit 2 ;; esac
+  case "$s" in main|brax|rejax|jumanji) ;;
+    *) echo "lock.sh: unknown set '$s' (main, brax, rejax, jumanji)" >&2; exit 2 ;; esac
 done
 root="$(cd "$(dirname "$0")/.." && pwd)"
 python="${PYTHON:-python3}"
@@ -24,25 +28,27 @@ lock_main() {
     "$tmp/main/bin/python" -m pip freeze --exclude-editable | grep -v '^pgjax' ; } > "$tmp/constraints.txt"
 }
 
-lock_brax() {
-  # shellcheck disable=SC1091
-  . "$root/benchmarks/brax_pins.sh"
-  "$python" -m venv "$tmp/brax"
-  "$tmp/brax/bin/python" -m pip install -q --upgrade pip
+lock_peer() {   # one benchmark venv: its top-level pins, resolved fresh
+  local name="$1" var
+  # shellcheck disable=SC1090
+  . "$root/benchmarks/${name}_pins.sh"
+  var="$(echo "$name" | tr '[:lower:]' '[:upper:]')_PINS"
+  "$python" -m venv "$tmp/$name"
+  "$tmp/$name/bin/python" -m pip install -q --upgrade pip
   # shellcheck disable=SC2086
-  "$tmp/brax/bin/python" -m pip install -q $BRAX_PINS
-  { header "Brax PPO comparison venv (benchmarks/setup_brax_venv.sh); top-level pins in brax_pins.sh."
-    "$tmp/brax/bin/python" -m pip freeze ; } > "$tmp/constraints-brax.txt"
+  "$tmp/$name/bin/python" -m pip install -q ${!var}
+  { header "The $name benchmark venv (benchmarks/setup_venv.sh $name); top-level pins in ${name}_pins.sh."
+    "$tmp/$name/bin/python" -m pip freeze ; } > "$tmp/constraints-$name.txt"
 }
 
 # Every requested set is resolved before any file is replaced, so a failed resolution changes nothing.
-for s in $sets; do "lock_$s"; done
+for s in $sets; do if [ "$s" = main ]; then lock_main; else lock_peer "$s"; fi; done
 next="make test"
 for s in $sets; do
   case "$s" in
     main) mv "$tmp/constraints.txt" "$root/constraints.txt"; echo "wrote constraints.txt" ;;
-    brax) mv "$tmp/constraints-brax.txt" "$root/benchmarks/constraints-brax.txt"
-          echo "wrote benchmarks/constraints-brax.txt"; next="make test && make bench" ;;
+    *) mv "$tmp/constraints-$s.txt" "$root/benchmarks/constraints-$s.txt"
+       echo "wrote benchmarks/constraints-$s.txt"; next="make test && make bench" ;;
   esac
 done
 echo "now: $next"

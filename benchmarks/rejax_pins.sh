@@ -1,4 +1,4 @@
-# Top-level pins of the rejax PPO comparison venv (sourced by setup_rejax_venv.sh).
+# Top-level pins of the rejax PPO comparison venv (sourced by setup_venv.sh and .ci/lock.sh).
 # rejax 0.1.3 unpacks five values from gymnax's step, so it crashes on gymnax 1.x (six values):
 # gymnax 0.0.9 is the release it runs on. jax/jaxlib equal pgjax's constraints.txt, so both
 # sides compile with the same XLA. distrax is rejax's undeclared import. The full resolved set is

@@ -17,8 +17,8 @@ of the next piece (the Gibbs policy's input): only the mask-only row is like for
     .venv/bin/python benchmarks/tetris.py --sizes 10x10   # Jumanji's default board
     .venv/bin/python benchmarks/tetris.py --fast          # tiny, no Jumanji (compile-bound, ~20 s)
 
-The Jumanji venv (jumanji 1.1.2 imports dm-tree without declaring it):
-    python3 -m venv benchmarks/.venv-jumanji && benchmarks/.venv-jumanji/bin/pip install jumanji dm-tree
+The Jumanji venv (pinned: jumanji_pins.sh, constraints-jumanji.txt; `make bench` creates it):
+    bash benchmarks/setup_venv.sh jumanji
 """
 from __future__ import annotations
 
@@ -151,7 +151,7 @@ def bench_jumanji_env(batch, height, width, steps, repeats, auto_reset):
 def _jumanji_subprocess(python, args):
     """Run the Jumanji measurements in their own venv; returns the worker's JSON dict or an error string."""
     if not os.path.exists(python):
-        return f"no interpreter at {python} (create benchmarks/.venv-jumanji and pip install jumanji dm-tree)"
+        return f"no interpreter at {python} (run `bash benchmarks/setup_venv.sh jumanji`)"
     cmd = [python, os.path.abspath(__file__), "--jumanji-worker", "--batch", str(args.batch),
            "--steps", str(args.steps), "--repeats", str(args.repeats),
            "--sizes", *[f"{w}x{h}" for w, h in args.sizes]]

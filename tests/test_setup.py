@@ -63,3 +63,23 @@ def test_cli_prints_no_warp_import_noise():
                        cwd=ROOT, timeout=300)
     assert r.returncode == 0, r.stderr
     assert "Failed to import" not in r.stdout + r.stderr
+
+
+def _shell_pins(path):
+    """{package: version} of the one ``*_PINS="..."`` line of a benchmarks/<set>_pins.sh file."""
+    line = next(ln for ln in open(path) if re.match(r"^[A-Z]+_PINS=", ln))
+    return dict(p.split("==") for p in line.split("=", 1)[1].strip().strip('"').split())
+
+
+def test_every_benchmark_venv_is_pinned_and_covered_by_make_lock():
+    """Each benchmarks/<set>_pins.sh has a constraints-<set>.txt holding its pins at the same
+    versions, and both setup_venv.sh and .ci/lock.sh take the set (issue 29: every venv pinned)."""
+    root, bench = ROOT, os.path.join(ROOT, "benchmarks")
+    sets = sorted(f[:-len("_pins.sh")] for f in os.listdir(bench) if f.endswith("_pins.sh"))
+    assert {"brax", "rejax", "jumanji"} <= set(sets), sets
+    lock, setup = (open(os.path.join(root, p)).read() for p in (".ci/lock.sh", "benchmarks/setup_venv.sh"))
+    for s in sets:
+        text = open(os.path.join(bench, f"constraints-{s}.txt")).read().lower().replace("_", "-")
+        for pkg, ver in _shell_pins(os.path.join(bench, f"{s}_pins.sh")).items():
+            assert f"\n{pkg.lower().replace('_', '-')}=={ver}\n" in text, (s, pkg, ver)
+        assert re.search(rf"\b{s}\b", lock.split("case")[1]) and f"  {s})" in setup, s
