@@ -55,14 +55,14 @@ bench: $(STAMP) $(BRAX_VENV)/.installed $(REJAX_VENV)/.installed $(JUMANJI_VENV)
 	$(PY) benchmarks/backends.py
 	$(PY) benchmarks/profile_iteration.py --env hopper
 	$(PY) benchmarks/compile_time.py
-	$(PY) benchmarks/locomotion.py   # hours on 2 cores; resumable: finished runs are skipped
+	$(PY) benchmarks/locomotion.py   # the fair protocol: days on 2 cores; resumable
 	$(PY) benchmarks/suites.py       # hours on 2 cores; resumable: finished runs are skipped
 
 bench-fast: $(STAMP) $(BRAX_VENV)/.installed $(REJAX_VENV)/.installed
 	$(PY) benchmarks/seed_sweep.py --fast
 	$(PY) benchmarks/sweep.py --fast
 	$(PY) benchmarks/vs_brax_ppo.py --fast
-	$(PY) benchmarks/locomotion.py --fast --envs hopper --seeds 2
+	$(PY) benchmarks/locomotion.py --fast --envs hopper
 	$(PY) benchmarks/suites.py --fast
 
 # docs/results/<study>.md from the JSON files each study wrote (standard library only: no venv needed).

@@ -57,6 +57,7 @@ def parse_args(argv=None):
     p.add_argument("--learning-rate", type=float, default=3e-4)
     p.add_argument("--discounting", type=float, default=0.97)
     p.add_argument("--entropy-cost", type=float, default=1e-2)
+    p.add_argument("--gae-lambda", type=float, default=0.95, help="GAE λ (ppo.train's default 0.95)")
     p.add_argument("--reward-scaling", type=float, default=10.0)
     p.add_argument("--episode-length", type=int, default=1000)
     p.add_argument("--num-evals", type=int, default=None,
@@ -112,7 +113,7 @@ def main(argv=None):
     kwargs = dict(num_timesteps=a.num_timesteps, num_envs=a.num_envs, batch_size=a.batch_size,
                   num_minibatches=a.num_minibatches, unroll_length=a.unroll_length,
                   num_updates_per_batch=a.num_updates_per_batch, learning_rate=a.learning_rate,
-                  discounting=a.discounting, entropy_cost=a.entropy_cost,
+                  discounting=a.discounting, entropy_cost=a.entropy_cost, gae_lambda=a.gae_lambda,
                   reward_scaling=a.reward_scaling, episode_length=a.episode_length,
                   normalize_observations=True, action_repeat=1, num_evals=a.num_evals,
                   num_eval_envs=a.num_eval_envs, deterministic_eval=not a.stochastic_eval,

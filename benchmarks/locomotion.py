@@ -253,7 +253,9 @@ def _figure(env, sides, folder):
     plt.close(fig)
 
 
-def main(argv=None):
+def legacy_main(argv=None):
+    """The earlier protocol (untuned Brax settings, seeds 0–2, no intervals): kept to rebuild the
+    record in ``docs/results/locomotion/``; ``main`` runs the fair one."""
     a = parse_args(argv)
     for env in a.envs.split(","):
         if env not in envs.BRAX_ENVS or envs.spec(env).unavailable:
@@ -281,6 +283,302 @@ def main(argv=None):
                         backend = presets.resolve(env, "ppo")["backend"]
                         common.write_json_atomic(path, run_brax(a, env, s, budget, backend))
     summarise(a)
+    return 0
+
+
+# --- the fair protocol: equal tuning on tuning seeds, then held-out seeds -------------------------
+
+import importlib.util  # noqa: E402
+
+
+def _by_path(name):   # a sibling module by path: a test's load has no benchmarks/ on sys.path
+    spec = importlib.util.spec_from_file_location(f"pgjax_bench_{name}", os.path.join(HERE, f"{name}.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+protocol = _by_path("protocol")   # seeds, the frozen choice, the statistics
+_results = _by_path("results")
+
+FAIR_OUT = os.path.join(DEFAULT_OUT, "fair")
+SIDES = ("pgjax_ppo", "pgjax_trpo", "brax_ppo", "rejax_ppo")
+REJAX_PY = os.path.join(HERE, ".venv-rejax", "bin", "python")
+REJAX_WORKER = os.path.join(HERE, "rejax_ppo_worker.py")
+EVAL_INTERVAL = 245_760
+"""Env steps between evals on every side: a multiple of every side's iteration (pgjax ppo 4,096,
+trpo 16,384; Brax 20,480 or 61,440; rejax 1,024 or 4,096), so all sides evaluate at the same steps.
+No tuning config changes an iteration's size."""
+TUNE_STEPS = 4 * EVAL_INTERVAL        # 983,040: "1M" per tuning run
+HELDOUT_STEPS = 12 * EVAL_INTERVAL    # 2,949,120: "3M" per held-out run
+CONFIGS = 6
+FAST_FAIR = dict(interval=512, tune=2, heldout=3, configs=2, episode_length=100, heldout_seeds=2)
+
+# Brax's published PPO starts, scaled to a 2-core CPU as BRAX is (256 envs; batch and minibatches
+# so that a training step is 20-61k env steps): ant and halfcheetah from Brax's training notebook
+# (BRAX above); hopper and walker2d from Playground's tuned DM Control hopper/walker PPO
+# (dm_control_suite_params.brax_ppo_config: γ 0.995, lr 1e-3, entropy 1e-2, unroll 30, 16 updates
+# per batch, reward scaling 10), batch 1,024 → 128 and 32 minibatches → 16 with 2,048 envs → 256.
+_PLAYGROUND_LOCOMOTION = dict(reward_scaling=10.0, unroll_length=30, num_updates_per_batch=16, discounting=0.995,
+                              learning_rate=1e-3, entropy_cost=1e-2, num_envs=256, batch_size=128,
+                              num_minibatches=16)
+BRAX_PUBLISHED = {"hopper": _PLAYGROUND_LOCOMOTION, "walker2d": _PLAYGROUND_LOCOMOTION,
+                  "ant": BRAX["ant"], "halfcheetah": BRAX["halfcheetah"]}
+# rejax's published, tuned PPO configs for Brax (github.com/keraJLi/rejax configs/brax/<env>.yaml,
+# key "ppo"); total_timesteps and eval_freq are set per run.
+_REJAX_SMALL = dict(num_envs=32, num_steps=32, num_epochs=2, num_minibatches=2, learning_rate=0.0017203361125365498,
+                    max_grad_norm=5, gamma=0.99, gae_lambda=0.8, clip_eps=0.2, ent_coef=0.01, vf_coef=0.5)
+REJAX_PUBLISHED = {
+    "hopper": dict(num_envs=32, num_steps=32, num_epochs=9, num_minibatches=2, learning_rate=0.00025674088686342003,
+                   max_grad_norm=1, gamma=0.995, gae_lambda=0.95, clip_eps=0.2, ent_coef=0.01, vf_coef=0.5),
+    "walker2d": _REJAX_SMALL, "halfcheetah": _REJAX_SMALL,
+    "ant": dict(num_envs=64, num_steps=64, num_epochs=8, num_minibatches=16, learning_rate=0.00010838581269344756,
+                max_grad_norm=0.5, gamma=0.98, gae_lambda=0.8, clip_eps=0.2, ent_coef=0.01, vf_coef=0.5),
+}
+# Each side's names for the four knobs its tuning turns: step size, discount, epochs, GAE λ.
+KNOBS = {"pgjax_ppo": ("lr", "gamma", "num_epochs", "lam"),
+         "pgjax_trpo": ("max_kl", "gamma", "critic_epochs", "lam"),
+         "brax_ppo": ("learning_rate", "discounting", "num_updates_per_batch", "gae_lambda"),
+         "rejax_ppo": ("learning_rate", "gamma", "num_epochs", "gae_lambda")}
+
+
+def published(side, env):
+    """The side's own published settings for ``env`` (pgjax: its preset's tunable values)."""
+    if side.startswith("pgjax_"):
+        s = presets.resolve(env, side[len("pgjax_"):])
+        return {k: s[k] for k in KNOBS[side]}
+    if side == "brax_ppo":
+        return {"gae_lambda": 0.95, **BRAX_PUBLISHED[env]}   # 0.95: ppo.train's default
+    return dict(REJAX_PUBLISHED[env])
+
+
+def tuning_configs(side, env, n=CONFIGS):
+    """``[(id, role, settings)]``: the published settings, then step size ÷3 and ×3, the other
+    discount (0.99 ↔ 0.995), half the epochs, the other λ (0.95 ↔ 0.8): the same six moves on
+    every side, none of which changes an iteration's size."""
+    base = published(side, env)
+    step, gamma, epochs, lam = KNOBS[side]
+    moves = [("published", {}), ("step ÷ 3", {step: base[step] / 3}), ("step × 3", {step: base[step] * 3}),
+             ("discount", {gamma: 0.99 if base[gamma] >= 0.995 else 0.995}),
+             ("epochs ÷ 2", {epochs: max(1, int(base[epochs]) // 2)}),
+             ("λ", {lam: 0.8 if base[lam] > 0.8 else 0.95})]
+    return [(k, role, {**base, **change}) for k, (role, change) in enumerate(moves[:n])]
+
+
+def _fair(a):
+    f = dict(FAST_FAIR) if a.fast else dict(interval=EVAL_INTERVAL, tune=TUNE_STEPS // EVAL_INTERVAL,
+                                            heldout=HELDOUT_STEPS // EVAL_INTERVAL, configs=CONFIGS,
+                                            episode_length=1000)
+    return f
+
+
+def _pgjax_fair(a, env, method, seed, settings, budget, interval):
+    over = {k: v for k, v in settings.items()}
+    over.update(eval_envs=4 if a.fast else EVAL_ENVS)
+    if a.fast:
+        over.update(num_envs=8, num_steps=8, episode_length=FAST_FAIR["episode_length"], hidden=(16,))
+        over.update({k: 2 for k in ("num_minibatches", "critic_minibatches") if k in presets.applicable(env, method)})
+    s = presets.resolve(env, method, **over)
+    per_iter = s["num_envs"] * s["num_steps"]
+    if interval % per_iter or budget % interval:
+        raise SystemExit(f"pgjax {env} {method}: an iteration of {per_iter} steps does not divide {interval}")
+    cfg = presets.make_config(env, method, num_iterations=budget // per_iter, eval_every=interval // per_iter,
+                              **over)
+    keys = seed_keys(seed, 1)
+    hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
+    res = sweep.run_sweep(cfg, keys, hp)
+    ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
+    per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
+    return {"side": f"pgjax_{method}", "env": env, "seed": seed, "settings": cfg.recipe["settings"],
+            "finite": bool(res["finite"][0]),
+            "curve": [{"env_steps": int(st), "wall_s": float(w), "eval_return": e}
+                      for st, w, e in zip(res["env_steps"], res["wall_s"], ev)],
+            "compile_s": res["compile_s"], "eval_s_total": float(sum(res["eval_s"])),
+            "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
+            "hardware": common.hardware_record(measure_speed=False)}
+
+
+def _subprocess_json(cmd, part):
+    print("[" + " ".join(os.path.basename(c) for c in cmd[:2]) + "] " + " ".join(cmd[2:]), file=sys.stderr, flush=True)
+    env_vars = dict(os.environ)
+    env_vars.pop("JAX_COMPILATION_CACHE_DIR", None)   # cold on every side: compile measured the same way
+    proc = subprocess.run(cmd, env=env_vars)
+    if proc.returncode != 0:
+        raise SystemExit(f"{os.path.basename(cmd[1])} failed with exit status {proc.returncode}")
+    with open(part) as f:
+        res = json.load(f)
+    os.remove(part)
+    return res
+
+
+def _brax_fair(a, env, seed, settings, budget, interval, part):
+    s = dict(settings)
+    if a.fast:
+        s.update(num_envs=8, batch_size=8, num_minibatches=4, unroll_length=4)
+    cmd = [a.brax_python, WORKER, "--env", env, "--backend", presets.resolve(env, "ppo")["backend"],
+           "--seed", str(seed), "--num-timesteps", str(budget), "--eval-interval", str(interval),
+           "--num-eval-envs", str(4 if a.fast else EVAL_ENVS), "--json", part,
+           "--episode-length", str(_fair(a)["episode_length"])]
+    for k, v in s.items():
+        cmd += [f"--{k.replace('_', '-')}", str(v)]
+    return _subprocess_json(cmd, part)
+
+
+def _rejax_fair(a, env, seed, settings, budget, interval, part):
+    c = dict(settings, env=f"brax/{env}", total_timesteps=budget, eval_freq=interval, normalize_observations=True,
+             agent_kwargs={"activation": "tanh"},
+             env_params={"backend": presets.resolve(env, "ppo")["backend"],
+                         "episode_length": _fair(a)["episode_length"]})
+    if a.fast:
+        c.update(num_envs=4, num_steps=8, num_minibatches=2)
+    cmd = [a.rejax_python, REJAX_WORKER, "--config", json.dumps(c), "--seed", str(seed),
+           "--eval-envs", str(4 if a.fast else EVAL_ENVS), "--json", part]
+    res = _subprocess_json(cmd, part)
+    res["env"] = env
+    return res
+
+
+def _preset_hash(side, env):
+    """What a pgjax side runs besides its tuned knobs (its preset), hashed: frozen with the choice."""
+    return protocol.settings_hash(presets.resolve(env, side[len("pgjax_"):])) if side.startswith("pgjax_") else None
+
+
+def _run_one(a, env, side, seed, settings, budget, interval, path, config=None):
+    if side.startswith("pgjax_"):
+        res = _pgjax_fair(a, env, side[len("pgjax_"):], seed, settings, budget, interval)
+    elif side == "brax_ppo":
+        res = _brax_fair(a, env, seed, settings, budget, interval, path + ".part")
+    else:
+        res = _rejax_fair(a, env, seed, settings, budget, interval, path + ".part")
+    res.update(side=side, env=env, seed=seed, tuned_settings=settings, tuning_config=config,
+               preset_hash=_preset_hash(side, env))
+    common.write_json_atomic(path, {**_results.provenance(__file__, a.argv), **res})
+
+
+def _load(folder):
+    out = []
+    for name in sorted(os.listdir(folder)) if os.path.isdir(folder) else []:
+        if name.endswith(".json"):
+            with open(os.path.join(folder, name)) as f:
+                out.append(json.load(f))
+    return out
+
+
+def fair_summary(a, f):
+    """summary.json: per env and side the held-out statistics, pairwise comparisons of pgjax's
+    sides with each baseline, and the probability of improvement across envs."""
+    runs = {}
+    for r in _load(os.path.join(a.out, "heldout")):
+        runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
+    envs_out, k = {}, 0
+    for env, sides in sorted(runs.items()):
+        row = {}
+        for side, rs in sorted(sides.items()):
+            finals = [r["curve"][-1]["eval_return"] for r in rs]
+            lasts = [protocol.last_fraction(r["curve"]) for r in rs]
+            row[side] = {**protocol.side_statistics(finals, lasts, seed=k), "seeds_run": sorted(r["seed"] for r in rs),
+                         "final_per_seed": finals, "last10_per_seed": lasts,
+                         "wall_s": statistics.fmean(r["curve"][-1]["wall_s"] for r in rs),
+                         "train_steps_per_s": statistics.fmean(r["train_steps_per_s"] for r in rs
+                                                               if r.get("train_steps_per_s")) if any(
+                             r.get("train_steps_per_s") for r in rs) else None}
+            k += 1
+        pairs = {}
+        for ours in (s for s in row if s.startswith("pgjax_")):
+            for base in (s for s in row if not s.startswith("pgjax_")):
+                pairs[f"{ours} vs {base}"] = protocol.pairwise(
+                    row[ours]["final_per_seed"], row[base]["final_per_seed"], row[ours]["final"]["iqm"],
+                    row[base]["final"]["iqm"])
+        envs_out[env] = {"sides": row, "pairs": pairs}
+    poi = {}
+    for ours in ("pgjax_ppo", "pgjax_trpo"):
+        for base in ("brax_ppo", "rejax_ppo"):
+            both = [e for e, r in envs_out.items() if ours in r["sides"] and base in r["sides"]]
+            if both:
+                poi[f"{ours} vs {base}"] = {"envs": both, "poi": protocol.probability_of_improvement(
+                    [envs_out[e]["sides"][ours]["final_per_seed"] for e in both],
+                    [envs_out[e]["sides"][base]["final_per_seed"] for e in both])}
+    summary = {**_results.provenance(__file__, a.argv), "fast": a.fast, "protocol": {
+        "eval_interval": f["interval"], "tune_steps": f["tune"] * f["interval"],
+        "heldout_steps": f["heldout"] * f["interval"], "configs_per_side": f["configs"],
+        "tuning_seeds": list(protocol.TUNING_SEEDS), "heldout_seeds": list(protocol.HELDOUT_SEEDS),
+        "eval": f"deterministic policy, {4 if a.fast else EVAL_ENVS} envs, undiscounted return"},
+        "frozen": _load(os.path.join(a.out, "frozen")), "envs": envs_out, "probability_of_improvement": poi,
+        "hardware": common.hardware_record(measure_speed=not a.fast)}
+    common.write_json_atomic(os.path.join(a.out, "summary.json"), summary)
+    for env, r in envs_out.items():
+        for side, st in r["sides"].items():
+            print(f"{env:12s} {side:11s} final IQM {st['final']['iqm'][0]:9.1f} "
+                  f"[{st['final']['iqm'][1]:.1f}, {st['final']['iqm'][2]:.1f}]  mean {st['final']['mean']:9.1f} "
+                  f"± {st['final']['sd']:.1f} (sample SD)")
+        for pair, v in r["pairs"].items():
+            print(f"{env:12s} {pair}: {v['verdict']} (Welch p {v['welch_p']:.3g}, Mann-Whitney p "
+                  f"{v['mann_whitney_p']:.3g})")
+    return summary
+
+
+def parse_fair(argv):
+    p = argparse.ArgumentParser(description="The locomotion benchmark under the fair protocol: each side "
+                                "tunes the same number of configs on tuning seeds, then its frozen choice "
+                                "trains 5 held-out seeds.")
+    p.add_argument("--phase", choices=("tune", "heldout", "summary", "all"), default="all")
+    p.add_argument("--envs", default=",".join(ENVS))
+    p.add_argument("--sides", default=",".join(SIDES))
+    p.add_argument("--out", default=None, help="default docs/results/locomotion/fair (--fast: benchmarks/out/…)")
+    p.add_argument("--fast", action="store_true", help="tiny budgets, two configs: checks that it all runs")
+    p.add_argument("--brax-python", default=os.path.join(HERE, ".venv-brax", "bin", "python"))
+    p.add_argument("--rejax-python", default=REJAX_PY)
+    a = p.parse_args(argv)
+    a.argv = list(argv or [])
+    a.out = a.out or (os.path.join(HERE, "out", "locomotion-fair-fast") if a.fast else FAIR_OUT)
+    for e in a.envs.split(","):
+        if e not in ENVS:
+            p.error(f"--envs: {e!r} is not one of {', '.join(ENVS)}")
+    for s in a.sides.split(","):
+        if s not in SIDES:
+            p.error(f"--sides: {s!r} is not one of {', '.join(SIDES)}")
+    return a
+
+
+def main(argv=None):
+    if argv is None:
+        argv = sys.argv[1:]
+    if argv[:1] == ["--legacy"]:
+        return legacy_main(argv[1:])
+    a = parse_fair(argv)
+    f = _fair(a)
+    protocol.check_seeds(protocol.TUNING_SEEDS, protocol.HELDOUT_SEEDS)
+    for env in a.envs.split(","):
+        for side in a.sides.split(","):
+            if a.phase in ("tune", "all"):
+                for cid, role, settings in tuning_configs(side, env, f["configs"]):
+                    for seed in protocol.TUNING_SEEDS:
+                        path = os.path.join(a.out, "tuning", f"{env}-{side}-config{cid}-seed{seed}.json")
+                        if not os.path.exists(path):
+                            print(f"[tune {env} {side} config {cid} ({role}) seed {seed}]", file=sys.stderr, flush=True)
+                            _run_one(a, env, side, seed, settings, f["tune"] * f["interval"], f["interval"], path,
+                                     config=cid)
+                tuned = [{"config": int(x["tuning_config"]), "settings": x["tuned_settings"], "curve": x["curve"]}
+                         for x in _load(os.path.join(a.out, "tuning")) if x["env"] == env and x["side"] == side]
+                if len(tuned) == f["configs"] * len(protocol.TUNING_SEEDS):
+                    protocol.freeze(a.out, env, side, protocol.choose(tuned))
+            if a.phase in ("heldout", "all"):
+                try:
+                    settings = protocol.frozen_settings(a.out, env, side)
+                    tuned_preset = {x.get("preset_hash") for x in _load(os.path.join(a.out, "tuning"))
+                                    if x["env"] == env and x["side"] == side}
+                    if tuned_preset != {_preset_hash(side, env)}:
+                        raise ValueError(f"{env} {side}: pgjax's preset moved after its tuning runs")
+                except ValueError as e:
+                    print(f"locomotion: {e}", file=sys.stderr)
+                    continue
+                for seed in protocol.HELDOUT_SEEDS[:f.get("heldout_seeds")]:
+                    protocol.refuse_seen_seed(a.out, seed)
+                    path = os.path.join(a.out, "heldout", f"{env}-{side}-seed{seed}.json")
+                    if not os.path.exists(path):
+                        print(f"[held-out {env} {side} seed {seed}]", file=sys.stderr, flush=True)
+                        _run_one(a, env, side, seed, settings, f["heldout"] * f["interval"], f["interval"], path)
+    fair_summary(a, f)
     return 0
 
 

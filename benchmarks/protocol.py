@@ -12,7 +12,7 @@ frozen choice per side, and the statistics a claim needs.
 * **Statistics** (per env and side): final and last-10 % mean, sample SD (n − 1), IQM with a 95 %
   bootstrap interval (``pgjax.runner.stats.interval_estimates``); per pair of sides: Welch's t and
   Mann–Whitney's U p values (scipy) and a verdict that says "ahead" only where the IQM intervals
-  are apart, else "tie"; across envs, the probability of improvement P(X > Y) + ½ P(X = Y)
+  are apart and Welch's p < 0.05, else "tie"; across envs, the probability of improvement P(X > Y) + ½ P(X = Y)
   averaged over envs (rliable's definition) with a stratified bootstrap interval (runs resampled
   within each env and side).
 """
@@ -133,13 +133,15 @@ def side_statistics(finals: Sequence[float], lasts: Sequence[float], seed: int =
 
 def pairwise(a: Sequence[float], b: Sequence[float], iqm_a: Sequence[float], iqm_b: Sequence[float]) -> Dict:
     """Welch's and Mann–Whitney's two-sided p values of ``a`` vs ``b`` and the verdict of ``a``:
-    "ahead" / "behind" where the IQM intervals ``(point, low, high)`` are apart, else "tie"."""
+    "ahead" / "behind" where the IQM intervals ``(point, low, high)`` are apart and Welch's p < 0.05,
+    else "tie"."""
     from scipy import stats
     a, b = np.asarray(a, float), np.asarray(b, float)
     welch = stats.ttest_ind(a, b, equal_var=False).pvalue if min(a.size, b.size) > 1 else math.nan
     mw = stats.mannwhitneyu(a, b, alternative="two-sided").pvalue if min(a.size, b.size) > 0 else math.nan
+    apart = welch < 0.05   # both tests must agree: bootstrap intervals of a few seeds are narrow
     verdict = ("not measured" if not all(math.isfinite(v) for v in (*iqm_a, *iqm_b)) else
-               "ahead" if iqm_a[1] > iqm_b[2] else "behind" if iqm_a[2] < iqm_b[1] else "tie")
+               "ahead" if iqm_a[1] > iqm_b[2] and apart else "behind" if iqm_a[2] < iqm_b[1] and apart else "tie")
     return {"welch_p": float(welch), "mann_whitney_p": float(mw), "verdict": verdict}
 
 

@@ -77,8 +77,10 @@ def test_pairwise_matches_the_welch_formula_and_calls_overlap_a_tie():
     r = protocol.pairwise(a, b, (11.8, 11.0, 12.5), (10.0, 8.5, 14.0))
     assert r["welch_p"] == pytest.approx(2 * student_t.sf(abs(tstat), df), rel=1e-9)
     assert r["verdict"] == "tie" and 0 < r["mann_whitney_p"] <= 1
-    assert protocol.pairwise(a, b, (20.0, 19.0, 21.0), (10.0, 8.5, 14.0))["verdict"] == "ahead"
-    assert protocol.pairwise(a, b, (5.0, 4.0, 6.0), (10.0, 8.5, 14.0))["verdict"] == "behind"
+    assert protocol.pairwise(a, b, (20.0, 19.0, 21.0), (10.0, 8.5, 14.0))["verdict"] == "tie"   # p ≈ 0.7
+    hi, lo = [20.0, 21.0, 19.5, 20.5, 21.5], [10.0, 11.0, 9.5, 10.5, 9.0]
+    assert protocol.pairwise(hi, lo, (20.5, 19.8, 21.2), (10.0, 9.4, 10.8))["verdict"] == "ahead"
+    assert protocol.pairwise(lo, hi, (10.0, 9.4, 10.8), (20.5, 19.8, 21.2))["verdict"] == "behind"
 
 
 def test_probability_of_improvement_is_the_pair_count_averaged_over_envs():
@@ -88,3 +90,28 @@ def test_probability_of_improvement_is_the_pair_count_averaged_over_envs():
     assert p == pytest.approx((0.5 + 0.75) / 2) and lo <= p <= hi
     assert protocol.probability_of_improvement([[1.0]], [[0.0]], reps=50)[0] == 1.0
     assert protocol.probability_of_improvement([[0.0]], [[0.0]], reps=50)[0] == 0.5
+
+
+def test_every_side_tunes_six_configs_that_keep_its_iteration_and_the_shared_eval_steps():
+    """Equal tuning budget: the same six moves from each side's published settings; none changes an
+    iteration's size, which divides the shared eval interval, so every side evaluates at the same
+    env steps. Brax's hopper and walker2d start from Playground's γ 0.995, not its ant settings."""
+    loco = load_benchmark("locomotion")
+    size_keys = ("num_envs", "num_steps", "batch_size", "num_minibatches", "unroll_length")
+    for env in loco.ENVS:
+        for side in loco.SIDES:
+            cs = loco.tuning_configs(side, env)
+            assert len(cs) == loco.CONFIGS == 6 and cs[0][2] == loco.published(side, env)
+            assert len({json.dumps(c, sort_keys=True) for _, _, c in cs}) == 6, (env, side)
+            assert all({k: c.get(k) for k in size_keys} == {k: cs[0][2].get(k) for k in size_keys} for _, _, c in cs)
+            if side.startswith("pgjax_"):
+                s = loco.presets.resolve(env, side[len("pgjax_"):])
+                per_iter = s["num_envs"] * s["num_steps"]
+            elif side == "brax_ppo":
+                b = loco.BRAX_PUBLISHED[env]
+                per_iter = b["batch_size"] * b["num_minibatches"] * b["unroll_length"]
+            else:
+                per_iter = loco.REJAX_PUBLISHED[env]["num_envs"] * loco.REJAX_PUBLISHED[env]["num_steps"]
+            assert loco.EVAL_INTERVAL % per_iter == 0, (env, side, per_iter)
+    assert loco.published("brax_ppo", "hopper")["discounting"] == 0.995
+    assert loco.published("brax_ppo", "walker2d")["discounting"] == 0.995
