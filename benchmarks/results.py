@@ -627,13 +627,14 @@ def suites(root):
                 "cartpole_500_under_60s", {})
             body += ["## Goals", "",
                      table(["goal", "measured", "met"], [
-                         ("final return ≥ the peer's at equal env steps, every task (tie: 95% intervals overlap)",
+                         ("final return ≥ the peer's at equal env steps, every task (tie: the intervals overlap)",
                           ", ".join(f"{t}: {v}" for t, v in (r.get("per_task") or {}).items()) or "not measured",
                           num(r.get("met"))),
-                         ("wall to the peer's final ≤ 0.5 × the peer's wall, every task",
+                         (f"wall to the peer's final ≤ {num(w.get('at_most'), 'g')} × the peer's wall, every task",
                           ", ".join(f"{t}: {num(v, '.2f')}" for t, v in (w.get("per_task") or {}).items())
                           or "not measured", num(w.get("met"))),
-                         ("CartPole-v1 at 500 in under 60 s of wall", f"{num(c.get('wall_s'), ',.1f')} s",
+                         (f"CartPole-v1 at {num(c.get('level'), 'g')} in under {num(c.get('limit_s'), 'g')} s of wall",
+                          f"{num(c.get('wall_s'), ',.1f')} s",
                           num(c.get("met")))]), ""]
     if not summary:
         body += no_run("python benchmarks/suites.py")

@@ -300,9 +300,10 @@ def summarise(a, hw):
         "return_ge_peer": {"per_task": {t: r["return_vs_peer"] for t, r in both.items()},
                            "met": bool(both) and all(v in ("higher", "tie") for v in
                                                      (r["return_vs_peer"] for r in both.values()))},
-        "wall_to_peer_final_le_half": {"per_task": ratios, "met": bool(ratios) and all(
+        "wall_to_peer_final_le_half": {"per_task": ratios, "at_most": 0.5, "met": bool(ratios) and all(
             v is not None and v <= 0.5 for v in ratios.values())},
         "cartpole_500_under_60s": {"wall_s": cart["wall_to_threshold_s"] if cart else None,
+                                   "level": THRESHOLDS["CartPole-v1"], "limit_s": CARTPOLE_WALL_GOAL_S,
                                    "met": bool(cart) and cart["wall_to_threshold_s"] is not None
                                    and cart["wall_to_threshold_s"] < CARTPOLE_WALL_GOAL_S},
     }

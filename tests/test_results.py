@@ -230,7 +230,7 @@ def test_every_number_on_a_page_comes_from_its_json(tmp_path):
                 continue
             xs, ys = _numbers(a), _numbers(b)
             if COUNTS.match(a):              # "31 files: …": the counts stay, the hardware moves
-                assert a != b, (page, a)
+                assert a != b or "varies by file" in a, (page, a)   # commits and commands hold no number
                 continue
             assert len(xs) == len(ys), (page, a, b)
             for x, y in zip(xs, ys):
