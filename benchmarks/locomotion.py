@@ -105,7 +105,6 @@ def pgjax_config(env, method, budget, fast):
 def run_pgjax(a, env, method, seed, budget):
     cfg = pgjax_config(env, method, budget, a.fast)
     keys = seed_keys(0, a.seeds)[seed:seed + 1]
-    hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
     print(f"[pgjax {env} {method} seed {seed}] {cfg.num_iterations} iterations of "
           f"{cfg.num_envs * cfg.num_steps:,} steps, eval every {cfg.eval_every}", file=sys.stderr, flush=True)
 
@@ -113,11 +112,18 @@ def run_pgjax(a, env, method, seed, budget):
         print(f"[pgjax {env} {method} seed {seed}] {row['env_steps']:>9,} steps  "
               f"eval {float(row['eval_return'][0]):8.1f}", file=sys.stderr, flush=True)
 
-    res = sweep.run_sweep(cfg, keys, hp, on_chunk=progress)
+    return {"method": method, **_pgjax_result(cfg, keys, on_chunk=progress), "side": f"pgjax_{method}",
+            "env": env, "seed": seed}
+
+
+def _pgjax_result(cfg, keys, on_chunk=None):
+    """One pgjax run (``keys [1]``) through the one driver: its curve, compile, per-chunk train and
+    eval seconds, train env steps/s and the machine record (both protocols write these fields)."""
+    hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
+    res = sweep.run_sweep(cfg, keys, hp, on_chunk=on_chunk)
     ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
     per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
-    return {"side": f"pgjax_{method}", "env": env, "method": method, "seed": seed,
-            "settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]),
+    return {"settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]),
             "curve": [{"env_steps": int(s), "wall_s": float(w), "eval_return": e}
                       for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
             "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
@@ -142,19 +148,7 @@ def run_brax(a, env, seed, budget, backend):
            "--episode-length", str(FAST["episode_length"] if a.fast else 1000)]
     for k, v in s.items():
         cmd += [f"--{k.replace('_', '-')}", str(v)]
-    env_vars = dict(os.environ)
-    env_vars.pop("JAX_COMPILATION_CACHE_DIR", None)
-    if a.cache:
-        env_vars["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(a.cache)
-    print(f"[brax {env} seed {seed}] {' '.join(cmd[2:])}", file=sys.stderr, flush=True)
-    proc = subprocess.run(cmd, env=env_vars)
-    if proc.returncode != 0:
-        raise SystemExit(f"brax worker failed with exit status {proc.returncode}")
-    with open(out + ".part") as f:
-        res = json.load(f)
-    os.remove(out + ".part")
-    res["seed"] = seed
-    return res
+    return {**_subprocess_json(cmd, out + ".part", cache=a.cache), "seed": seed}
 
 
 # --- summary ------------------------------------------------------------------------------------
@@ -366,15 +360,13 @@ def tuning_configs(side, env, n=CONFIGS):
 
 
 def _fair(a):
-    f = dict(FAST_FAIR) if a.fast else dict(interval=EVAL_INTERVAL, tune=TUNE_STEPS // EVAL_INTERVAL,
-                                            heldout=HELDOUT_STEPS // EVAL_INTERVAL, configs=CONFIGS,
-                                            episode_length=1000)
-    return f
+    return dict(FAST_FAIR) if a.fast else dict(interval=EVAL_INTERVAL, tune=TUNE_STEPS // EVAL_INTERVAL,
+                                               heldout=HELDOUT_STEPS // EVAL_INTERVAL, configs=CONFIGS,
+                                               episode_length=1000)
 
 
 def _pgjax_fair(a, env, method, seed, settings, budget, interval):
-    over = {k: v for k, v in settings.items()}
-    over.update(eval_envs=4 if a.fast else EVAL_ENVS)
+    over = dict(settings, eval_envs=4 if a.fast else EVAL_ENVS)
     if a.fast:
         over.update(num_envs=8, num_steps=8, episode_length=FAST_FAIR["episode_length"], hidden=(16,))
         over.update({k: 2 for k in ("num_minibatches", "critic_minibatches") if k in presets.applicable(env, method)})
@@ -384,24 +376,17 @@ def _pgjax_fair(a, env, method, seed, settings, budget, interval):
         raise SystemExit(f"pgjax {env} {method}: an iteration of {per_iter} steps does not divide {interval}")
     cfg = presets.make_config(env, method, num_iterations=budget // per_iter, eval_every=interval // per_iter,
                               **over)
-    keys = seed_keys(seed, 1)
-    hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
-    res = sweep.run_sweep(cfg, keys, hp)
-    ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
-    per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
-    return {"side": f"pgjax_{method}", "env": env, "seed": seed, "settings": cfg.recipe["settings"],
-            "finite": bool(res["finite"][0]),
-            "curve": [{"env_steps": int(st), "wall_s": float(w), "eval_return": e}
-                      for st, w, e in zip(res["env_steps"], res["wall_s"], ev)],
-            "compile_s": res["compile_s"], "eval_s_total": float(sum(res["eval_s"])),
-            "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
-            "hardware": common.hardware_record(measure_speed=False)}
+    return {**_pgjax_result(cfg, seed_keys(seed, 1)), "side": f"pgjax_{method}", "env": env, "seed": seed}
 
 
-def _subprocess_json(cmd, part):
+def _subprocess_json(cmd, part, cache=None):
+    """Run a peer's worker (``cmd``) and return the JSON it wrote to ``part``; cold compiles unless
+    ``cache`` names a compilation cache (the fair protocol measures compile the same way: cold)."""
     print("[" + " ".join(os.path.basename(c) for c in cmd[:2]) + "] " + " ".join(cmd[2:]), file=sys.stderr, flush=True)
     env_vars = dict(os.environ)
-    env_vars.pop("JAX_COMPILATION_CACHE_DIR", None)   # cold on every side: compile measured the same way
+    env_vars.pop("JAX_COMPILATION_CACHE_DIR", None)
+    if cache:
+        env_vars["JAX_COMPILATION_CACHE_DIR"] = os.path.abspath(cache)
     proc = subprocess.run(cmd, env=env_vars)
     if proc.returncode != 0:
         raise SystemExit(f"{os.path.basename(cmd[1])} failed with exit status {proc.returncode}")
