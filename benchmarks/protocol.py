@@ -25,6 +25,7 @@ import os
 import statistics
 from typing import Dict, Mapping, Sequence
 
+import common
 import numpy as np
 
 TUNING_SEEDS = (100,)
@@ -98,10 +99,7 @@ def freeze(out: str, env: str, side: str, run: Mapping) -> str:
         if old["settings_hash"] != record["settings_hash"]:
             raise ValueError(f"{path} already freezes config {old['config']}; held-out runs may depend on it")
         return path
-    os.makedirs(os.path.dirname(path), exist_ok=True)
-    with open(path + ".tmp", "w") as f:
-        json.dump(record, f, indent=1, sort_keys=True)
-    os.replace(path + ".tmp", path)
+    common.write_json_atomic(path, record)
     return path
 
 
