@@ -9,7 +9,9 @@ observations, entropy 1e-2, unroll 5, 4 updates per batch, γ 0.97, lr 3e-4, bat
 pgjax's issue-3 changes: 256 envs and 8 minibatches. ``progress_fn`` records, at every eval,
 (env steps, wall seconds since ``ppo.train`` was called, eval return, Brax's ``training/sps``).
 
-Compile time is not visible from outside Brax's trainer; it is estimated from the timings. Brax
+``compile`` is measured as on every side of the fair locomotion protocol (``common.CompileClock``:
+JAX's own trace, lowering and backend-compile durations summed over all programs, cold). The older
+estimate from the timings stays beside it for the earlier records: Brax
 compiles its training epoch and its eval unroll twice, on the first and on the second call, so
 the steady per-call times are medians from the third call on: ``compile_train_s`` = Σ of the
 first two epochs − 2 × steady epoch, ``compile_eval_s`` likewise for evals, and ``overhead_s`` =
@@ -70,9 +72,22 @@ def parse_args(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threshold", type=float, default=None,
                    help="stop after the first eval whose return reaches this (default: run the budget)")
+    p.add_argument("--policy-hidden", default=None,
+                   help="policy MLP sizes, comma-separated (default: Brax's, 32,32,32,32)")
+    p.add_argument("--value-hidden", default=None,
+                   help="value MLP sizes, comma-separated (default: Brax's, 256 x 5)")
     p.add_argument("--json", default=None, help="write the result here (default: stdout)")
     p.add_argument("--quiet", action="store_true")
     a = p.parse_args(argv)
+    for name in ("policy_hidden", "value_hidden"):
+        text = getattr(a, name)
+        try:
+            sizes = tuple(int(x) for x in text.split(",")) if text else None
+        except ValueError:
+            sizes = ()
+        if sizes is not None and (not sizes or min(sizes) < 1):
+            p.error(f"--{name.replace('_', '-')}: {text!r} is not a comma-separated list of positive sizes")
+        setattr(a, name, sizes)
     for name in ("num_timesteps", "num_envs", "batch_size", "num_minibatches", "unroll_length",
                  "num_updates_per_batch", "episode_length", "eval_interval", "num_eval_envs"):
         if getattr(a, name) <= 0:
@@ -88,7 +103,10 @@ def parse_args(argv=None):
 
 def main(argv=None):
     a = parse_args(argv)
+    import functools
+
     from brax import envs
+    from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo
 
     env = envs.get_environment(a.env, backend=a.backend)
@@ -118,13 +136,19 @@ def main(argv=None):
                   normalize_observations=True, action_repeat=1, num_evals=a.num_evals,
                   num_eval_envs=a.num_eval_envs, deterministic_eval=not a.stochastic_eval,
                   seed=a.seed)
+    sizes = {k: v for k, v in (("policy_hidden_layer_sizes", a.policy_hidden),
+                               ("value_hidden_layer_sizes", a.value_hidden)) if v}
+    if sizes:
+        kwargs["network_factory"] = functools.partial(ppo_networks.make_ppo_networks, **sizes)
     stopped = False
+    clock = common.CompileClock().start()
     t_start[0] = time.perf_counter()
     try:
         ppo.train(environment=env, progress_fn=progress, **kwargs)
     except _ThresholdReached:
         stopped = True
     total_wall = time.perf_counter() - t_start[0]
+    compile_record = clock.record()
 
     # Per-epoch and per-eval durations from Brax's cumulative wall-time metrics. Brax compiles its
     # training epoch and its eval unroll on the first call AND again on the second (the inputs'
@@ -137,7 +161,8 @@ def main(argv=None):
     steady_sps = [r["train_sps"] for r in curve[3:] if r["train_sps"]]   # epochs ≥ 3
     steps_per_epoch = (curve[1]["env_steps"] - curve[0]["env_steps"]) if len(curve) > 1 else 0
     result = {
-        "side": "brax_ppo", "env": a.env, "backend": a.backend, "settings": kwargs,
+        "side": "brax_ppo", "env": a.env, "backend": a.backend,
+        "settings": {**{k: v for k, v in kwargs.items() if k != "network_factory"}, **sizes},
         "threshold": a.threshold, "stopped_at_threshold": stopped,
         "curve": curve,
         "total_wall_s": total_wall,
@@ -148,6 +173,9 @@ def main(argv=None):
         "steady_epoch_s": steady_epoch, "steady_eval_s": steady_eval,
         "compile_train_s": sum(e - steady_epoch for e in epoch_s[:2]) if epoch_s else None,
         "compile_eval_s": sum(e - steady_eval for e in eval_s[:2]) if eval_s else None,
+        "compile": compile_record,
+        "eval_total_s": eval_cum[-1] if eval_cum else None,
+        "wall_without_eval_s": total_wall - eval_cum[-1] if eval_cum else None,
         "overhead_s": (total_wall - len(epoch_s) * steady_epoch - len(eval_s) * steady_eval)
         if epoch_s else None,
         # Brax's own figure: training env steps / epoch wall (evals excluded), epochs >= 3;

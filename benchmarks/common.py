@@ -125,3 +125,56 @@ def write_json_atomic(path: str, obj) -> None:
     with open(tmp, "w") as f:
         json.dump(obj, f, indent=1)
     os.replace(tmp, path)
+
+
+# --- compile, measured the same way on every side --------------------------------------------------
+
+class CompileClock:
+    """Seconds this process spends making XLA programs — tracing to a jaxpr, lowering to MLIR and
+    the backend compile — over every program, from ``jax.monitoring``'s time-span events.
+
+    The same listener runs in every venv (pgjax's, Brax's, rejax's: JAX records these events
+    whatever library calls ``jit``), so the fair locomotion protocol compares one measure on every
+    side. Each kind is the length of the union of its spans, and ``total_s`` that of all spans:
+    a ``jit`` traced inside another's trace (which jax 0.9 records as an event of its own) is not
+    counted twice. It is cold only without a persistent compilation cache and with JAX's in-memory
+    caches cleared (``start`` clears them); ``record`` states the cache.
+    """
+
+    EVENTS = {"/jax/core/compile/jaxpr_trace_duration": "trace_s",
+              "/jax/core/compile/jaxpr_to_mlir_module_duration": "lower_s",
+              "/jax/core/compile/backend_compile_duration": "backend_s"}
+
+    def __init__(self):
+        import jax
+        self._jax = jax
+        self.spans = []   # (kind, start, end)
+        jax.monitoring.register_event_time_span_listener(self._on_span)
+
+    def _on_span(self, event, start, end, **_):
+        kind = self.EVENTS.get(event)
+        if kind is not None:
+            self.spans.append((kind, float(start), float(end)))
+
+    def start(self):
+        """Clear JAX's in-memory caches and the spans: what follows compiles from cold."""
+        self._jax.clear_caches()
+        self.spans = []
+        return self
+
+    @staticmethod
+    def union_s(spans) -> float:
+        """Length of the union of ``[(start, end)]`` intervals."""
+        total, reach = 0.0, float("-inf")
+        for a, b in sorted(spans):
+            if b > reach:
+                total += b - max(a, reach)
+                reach = b
+        return total
+
+    def record(self) -> dict:
+        """``{trace_s, lower_s, backend_s, total_s, programs, persistent_cache}`` so far."""
+        out = {kind: self.union_s([(a, b) for k, a, b in self.spans if k == kind]) for kind in self.EVENTS.values()}
+        cache = self._jax.config.jax_compilation_cache_dir
+        return {**out, "total_s": self.union_s([(a, b) for _, a, b in self.spans]),
+                "programs": sum(k == "backend_s" for k, _, _ in self.spans), "persistent_cache": cache or None}

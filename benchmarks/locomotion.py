@@ -116,14 +116,21 @@ def run_pgjax(a, env, method, seed, budget):
             "env": env, "seed": seed}
 
 
+_CLOCK = []   # one CompileClock per process (a listener stays registered)
+
+
 def _pgjax_result(cfg, keys, on_chunk=None):
-    """One pgjax run (``keys [1]``) through the one driver: its curve, compile, per-chunk train and
+    """One pgjax run (``keys [1]``) through the one driver: its curve, compile (the driver's own
+    figure and ``common.CompileClock``'s, cold: JAX's caches cleared first), per-chunk train and
     eval seconds, train env steps/s and the machine record (both protocols write these fields)."""
+    clock = (_CLOCK or _CLOCK.append(common.CompileClock()) or _CLOCK)[0].start()
     hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
     res = sweep.run_sweep(cfg, keys, hp, on_chunk=on_chunk)
     ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
     per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
-    return {"settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]),
+    eval_total = float(sum(res["eval_s"]))
+    return {"settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]), "compile": clock.record(),
+            "eval_total_s": eval_total, "wall_without_eval_s": float(res["wall_s"][-1]) - eval_total,
             "curve": [{"env_steps": int(s), "wall_s": float(w), "eval_return": e}
                       for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
             "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
@@ -429,6 +436,7 @@ def _preset_hash(side, env):
 
 
 def _run_one(a, env, side, seed, settings, budget, interval, path, config=None):
+    load = common.loadavg()
     if side.startswith("pgjax_"):
         res = _pgjax_fair(a, env, side[len("pgjax_"):], seed, settings, budget, interval)
     elif side == "brax_ppo":
@@ -436,7 +444,7 @@ def _run_one(a, env, side, seed, settings, budget, interval, path, config=None):
     else:
         res = _rejax_fair(a, env, seed, settings, budget, interval, path + ".part")
     res.update(side=side, env=env, seed=seed, tuned_settings=settings, tuning_config=config,
-               preset_hash=_preset_hash(side, env))
+               preset_hash=_preset_hash(side, env), load_before=load)
     common.write_json_atomic(path, {**_results.provenance(__file__, a.argv), **res})
 
 
@@ -446,6 +454,94 @@ def _load(folder):
         if name.endswith(".json"):
             with open(os.path.join(folder, name)) as f:
                 out.append(json.load(f))
+    return out
+
+
+# --- controls: the physics per venv, and throughput with matched networks --------------------------
+
+PHYSICS_WORKER = os.path.join(HERE, "physics_control.py")
+CONTROL_ROUNDS = 3
+MATCHED_HIDDEN = (64, 64)
+"""Policy and critic sizes of the matched-network row: pgjax's presets' (and rejax's defaults), given
+to Brax's PPO too in place of its 4 × 32 policy and 5 × 256 value network."""
+THROUGHPUT_INTERVALS = 6
+"""A throughput run: six intervals of about 60k env steps (each side's own multiple of its
+iteration), published settings, evals only at the interval ends; steps/s as each worker reports it
+(training alone, from the third interval on where the worker can tell)."""
+
+
+def _iteration_steps(side, env, settings):
+    if side.startswith("pgjax_"):
+        s = presets.resolve(env, side[len("pgjax_"):], **{k: v for k, v in settings.items() if k in KNOBS[side]})
+        return s["num_envs"] * s["num_steps"]
+    if side == "brax_ppo":
+        return settings["batch_size"] * settings["num_minibatches"] * settings["unroll_length"]
+    return settings["num_envs"] * settings["num_steps"]
+
+
+def controls(a, f):
+    """``<out>/controls/``: the bare physics scan in each venv (``CONTROL_ROUNDS`` rounds, venv after
+    venv inside each), then one throughput run per env and side with the default networks and one
+    for Brax with ``MATCHED_HIDDEN`` (pgjax's and rejax's defaults are those sizes already)."""
+    folder = os.path.join(a.out, "controls")
+    venvs = {"pgjax": sys.executable, "brax": a.brax_python, "rejax": a.rejax_python}
+    for env in a.envs.split(","):
+        backend = presets.resolve(env, "ppo")["backend"]
+        for r in range(1 if a.fast else CONTROL_ROUNDS):
+            for venv, py in venvs.items():
+                path = os.path.join(folder, f"physics-{env}-{venv}-round{r}.json")
+                if not os.path.exists(path):
+                    load = common.loadavg()
+                    res = _subprocess_json([py, PHYSICS_WORKER, "--env", env, "--backend", backend, "--json",
+                                            path + ".part"] + (["--steps", "20", "--reps", "1"] if a.fast else []),
+                                           path + ".part")
+                    common.write_json_atomic(path, {**_results.provenance(__file__, a.argv), **res, "venv": venv,
+                                                    "round": r, "load_before": load})
+        runs = [(side, "default", published(side, env)) for side in a.sides.split(",")]
+        if "brax_ppo" in a.sides.split(","):
+            hidden = ",".join(map(str, MATCHED_HIDDEN))
+            runs.append(("brax_ppo", "matched", dict(published("brax_ppo", env), policy_hidden=hidden,
+                                                     value_hidden=hidden)))
+        for side, network, settings in runs:
+            path = os.path.join(folder, f"throughput-{env}-{side}-{network}.json")
+            if not os.path.exists(path):
+                it = _iteration_steps(side, env, settings)
+                interval = f["interval"] if a.fast else -(-60_000 // it) * it
+                print(f"[controls {env} {side} {network} networks]", file=sys.stderr, flush=True)
+                _run_one(a, env, side, protocol.TUNING_SEEDS[0], settings,
+                         (2 if a.fast else THROUGHPUT_INTERVALS) * interval, interval, path)
+                with open(path) as fh:
+                    rec = json.load(fh)
+                rec["network"] = network
+                common.write_json_atomic(path, rec)
+
+
+def controls_summary(folder):
+    """Per env: each venv's physics steps/s (median over rounds) and its ratio to pgjax's venv; the
+    train steps/s of each side with default and with matched networks and pgjax's ratio to Brax's."""
+    out = {}
+    for r in _load(folder):
+        env = out.setdefault(r["env"], {"physics": {}, "throughput": {}})
+        if "venv" in r:
+            env["physics"].setdefault(r["venv"], {"steps_per_s": [], "load_before": [],
+                                                  "jax": r["hardware"]["versions"].get("jax")})
+            env["physics"][r["venv"]]["steps_per_s"].append(r["steps_per_s"])
+            env["physics"][r["venv"]]["load_before"].append(r["load_before"])
+        elif "network" in r:
+            env["throughput"][f"{r['side']} ({r['network']})"] = {
+                "train_steps_per_s": r.get("train_steps_per_s"), "load_before": r.get("load_before"),
+                "compile_total_s": (r.get("compile") or {}).get("total_s")}
+    for env in out.values():
+        base = env["physics"].get("pgjax")
+        ref = statistics.median(base["steps_per_s"]) if base else None
+        for v in env["physics"].values():
+            v["median_steps_per_s"] = statistics.median(v["steps_per_s"])
+            v["ratio_to_pgjax_venv"] = v["median_steps_per_s"] / ref if ref else None
+        t = env["throughput"]
+        for net in ("default", "matched"):
+            brax = (t.get(f"brax_ppo ({net})") or {}).get("train_steps_per_s")
+            ours = (t.get("pgjax_ppo (default)") or {}).get("train_steps_per_s")
+            env[f"pgjax_ppo_over_brax_{net}"] = ours / brax if ours and brax else None
     return out
 
 
@@ -461,9 +557,14 @@ def fair_summary(a, f):
         for side, rs in sorted(sides.items()):
             finals = [r["curve"][-1]["eval_return"] for r in rs]
             lasts = [protocol.last_fraction(r["curve"]) for r in rs]
+            mean_of = lambda get: statistics.fmean(get(r) for r in rs) if all(get(r) is not None for r in rs) else None
             row[side] = {**protocol.side_statistics(finals, lasts, seed=k), "seeds_run": sorted(r["seed"] for r in rs),
                          "final_per_seed": finals, "last10_per_seed": lasts,
+                         "eval_steps": [c["env_steps"] for c in rs[0]["curve"]],
                          "wall_s": statistics.fmean(r["curve"][-1]["wall_s"] for r in rs),
+                         "wall_without_eval_s": mean_of(lambda r: r.get("wall_without_eval_s")),
+                         "compile_total_s": mean_of(lambda r: (r.get("compile") or {}).get("total_s")),
+                         "load_before": [r.get("load_before") for r in rs],
                          "train_steps_per_s": statistics.fmean(r["train_steps_per_s"] for r in rs
                                                                if r.get("train_steps_per_s")) if any(
                              r.get("train_steps_per_s") for r in rs) else None}
@@ -474,7 +575,8 @@ def fair_summary(a, f):
                 pairs[f"{ours} vs {base}"] = protocol.pairwise(
                     row[ours]["final_per_seed"], row[base]["final_per_seed"], row[ours]["final"]["iqm"],
                     row[base]["final"]["iqm"])
-        envs_out[env] = {"sides": row, "pairs": pairs}
+        steps = {json.dumps([c["env_steps"] for c in r["curve"]]) for rs in sides.values() for r in rs}
+        envs_out[env] = {"sides": row, "pairs": pairs, "eval_steps_equal": len(steps) == 1}
     poi = {}
     for ours in ("pgjax_ppo", "pgjax_trpo"):
         for base in ("brax_ppo", "rejax_ppo"):
@@ -483,12 +585,15 @@ def fair_summary(a, f):
                 poi[f"{ours} vs {base}"] = {"envs": both, "poi": protocol.probability_of_improvement(
                     [envs_out[e]["sides"][ours]["final_per_seed"] for e in both],
                     [envs_out[e]["sides"][base]["final_per_seed"] for e in both])}
-    summary = {**_results.provenance(__file__, a.argv), "fast": a.fast, "protocol": {
+    ctrl = controls_summary(os.path.join(a.out, "controls"))
+    summary = {**_results.provenance(__file__, a.argv), "fast": a.fast, "goals": fair_goals(runs, envs_out, ctrl),
+               "protocol": {
         "eval_interval": f["interval"], "tune_steps": f["tune"] * f["interval"],
         "heldout_steps": f["heldout"] * f["interval"], "configs_per_side": f["configs"],
         "tuning_seeds": list(protocol.TUNING_SEEDS), "heldout_seeds": list(protocol.HELDOUT_SEEDS),
         "eval": f"deterministic policy, {4 if a.fast else EVAL_ENVS} envs, undiscounted return"},
         "frozen": _load(os.path.join(a.out, "frozen")), "envs": envs_out, "probability_of_improvement": poi,
+        "controls": ctrl,
         "hardware": common.hardware_record(measure_speed=not a.fast)}
     common.write_json_atomic(os.path.join(a.out, "summary.json"), summary)
     for env, r in envs_out.items():
@@ -502,11 +607,57 @@ def fair_summary(a, f):
     return summary
 
 
+GOAL_WALL_RATIO = 0.5
+GOAL_MATCHED_THROUGHPUT = 1.5
+
+
+def _iqm_wall_curve(runs):
+    """[(mean wall over seeds, IQM of the eval return over seeds)] at each eval all seeds share."""
+    from pgjax.runner.stats import iqm
+    n = min(len(r["curve"]) for r in runs)
+    return [(statistics.fmean(r["curve"][i]["wall_s"] for r in runs),
+             iqm([math.nan if r["curve"][i]["eval_return"] is None else r["curve"][i]["eval_return"] for r in runs]))
+            for i in range(n)]
+
+
+def fair_goals(runs, envs_out, ctrl):
+    """Issue 29's goals from the held-out runs and the controls, each with its measured value:
+    pgjax's held-out final IQM ≥ the best baseline's on every env and "ahead" on at least two;
+    pgjax's wall to the best baseline's final IQM ≤ ``GOAL_WALL_RATIO`` × that baseline's wall;
+    matched-network train steps/s ≥ ``GOAL_MATCHED_THROUGHPUT`` × Brax's."""
+    per_env = {}
+    for env, r in envs_out.items():
+        sides = r["sides"]
+        bases = [b for b in ("brax_ppo", "rejax_ppo") if b in sides]
+        if "pgjax_ppo" not in sides or not bases:
+            continue
+        best = max(bases, key=lambda b: sides[b]["final"]["iqm"][0])
+        target = sides[best]["final"]["iqm"][0]
+        reach = next((w for w, y in _iqm_wall_curve(runs[env]["pgjax_ppo"]) if y >= target), None)
+        base_wall = sides[best]["wall_s"]
+        per_env[env] = {"best_baseline": best, "baseline_final_iqm": sides[best]["final"]["iqm"],
+                        "pgjax_final_iqm": sides["pgjax_ppo"]["final"]["iqm"],
+                        "iqm_ge_best": sides["pgjax_ppo"]["final"]["iqm"][0] >= target,
+                        "verdict": r["pairs"][f"pgjax_ppo vs {best}"]["verdict"],
+                        "wall_ratio_to_best_final": reach / base_wall if reach is not None else None}
+    thr = {e: c.get("pgjax_ppo_over_brax_matched") for e, c in ctrl.items()}
+    ratios = [v["wall_ratio_to_best_final"] for v in per_env.values()]
+    return {"per_env": per_env,
+            "iqm_ge_best_every_env": bool(per_env) and all(v["iqm_ge_best"] for v in per_env.values()),
+            "ahead_on": [e for e, v in per_env.items() if v["verdict"] == "ahead"],
+            "ahead_on_two": sum(v["verdict"] == "ahead" for v in per_env.values()) >= 2,
+            "wall_ratio_at_most": GOAL_WALL_RATIO,
+            "wall_ratio_met": bool(ratios) and all(x is not None and x <= GOAL_WALL_RATIO for x in ratios),
+            "matched_throughput_at_least": GOAL_MATCHED_THROUGHPUT, "matched_throughput_ratio": thr,
+            "matched_throughput_met": bool(thr) and all(x is not None and x >= GOAL_MATCHED_THROUGHPUT
+                                                        for x in thr.values())}
+
+
 def parse_fair(argv):
     p = argparse.ArgumentParser(description="The locomotion benchmark under the fair protocol: each side "
                                 "tunes the same number of configs on tuning seeds, then its frozen choice "
                                 "trains 5 held-out seeds.")
-    p.add_argument("--phase", choices=("tune", "heldout", "summary", "all"), default="all")
+    p.add_argument("--phase", choices=("tune", "heldout", "controls", "summary", "all"), default="all")
     p.add_argument("--envs", default=",".join(ENVS))
     p.add_argument("--sides", default=",".join(SIDES))
     p.add_argument("--out", default=None, help="default docs/results/locomotion/fair (--fast: benchmarks/out/…)")
@@ -533,36 +684,45 @@ def main(argv=None):
     a = parse_fair(argv)
     f = _fair(a)
     protocol.check_seeds(protocol.TUNING_SEEDS, protocol.HELDOUT_SEEDS)
+    sides = a.sides.split(",")
     for env in a.envs.split(","):
-        for side in a.sides.split(","):
-            if a.phase in ("tune", "all"):
-                for cid, role, settings in tuning_configs(side, env, f["configs"]):
-                    for seed in protocol.TUNING_SEEDS:
+        # side after side inside each config and seed, so that every side's timing meets the same
+        # machine load (interleaved; each run records the load it started under)
+        if a.phase in ("tune", "all"):
+            for cid in range(f["configs"]):
+                for seed in protocol.TUNING_SEEDS:
+                    for side in sides:
+                        _, role, settings = tuning_configs(side, env, f["configs"])[cid]
                         path = os.path.join(a.out, "tuning", f"{env}-{side}-config{cid}-seed{seed}.json")
                         if not os.path.exists(path):
                             print(f"[tune {env} {side} config {cid} ({role}) seed {seed}]", file=sys.stderr, flush=True)
                             _run_one(a, env, side, seed, settings, f["tune"] * f["interval"], f["interval"], path,
                                      config=cid)
+            for side in sides:
                 tuned = [{"config": int(x["tuning_config"]), "settings": x["tuned_settings"], "curve": x["curve"]}
                          for x in _load(os.path.join(a.out, "tuning")) if x["env"] == env and x["side"] == side]
                 if len(tuned) == f["configs"] * len(protocol.TUNING_SEEDS):
                     protocol.freeze(a.out, env, side, protocol.choose(tuned))
-            if a.phase in ("heldout", "all"):
+        if a.phase in ("heldout", "all"):
+            chosen = {}
+            for side in sides:
                 try:
-                    settings = protocol.frozen_settings(a.out, env, side)
+                    chosen[side] = protocol.frozen_settings(a.out, env, side)
                     tuned_preset = {x.get("preset_hash") for x in _load(os.path.join(a.out, "tuning"))
                                     if x["env"] == env and x["side"] == side}
                     if tuned_preset != {_preset_hash(side, env)}:
                         raise ValueError(f"{env} {side}: pgjax's preset moved after its tuning runs")
                 except ValueError as e:
                     print(f"locomotion: {e}", file=sys.stderr)
-                    continue
-                for seed in protocol.HELDOUT_SEEDS[:f.get("heldout_seeds")]:
-                    protocol.refuse_seen_seed(a.out, seed)
+            for seed in protocol.HELDOUT_SEEDS[:f.get("heldout_seeds")]:
+                protocol.refuse_seen_seed(a.out, seed)
+                for side, settings in chosen.items():
                     path = os.path.join(a.out, "heldout", f"{env}-{side}-seed{seed}.json")
                     if not os.path.exists(path):
                         print(f"[held-out {env} {side} seed {seed}]", file=sys.stderr, flush=True)
                         _run_one(a, env, side, seed, settings, f["heldout"] * f["interval"], f["interval"], path)
+    if a.phase in ("controls", "all"):
+        controls(a, f)
     fair_summary(a, f)
     return 0
 

@@ -11,7 +11,8 @@ fresh episodes of at most the task's time limit, undiscounted return averaged. E
 also reports the host's clock and rejax's step counter through an ordered ``jax.debug.callback``,
 so the wall time to every eval is known although rejax trains in one compiled program; the returns
 are those train itself returns. Compile is timed apart (ahead-of-time
-``lower().compile()``); train env steps/s = env steps ÷ (run wall − evals × one eval's time,
+``lower().compile()``), and ``compile`` measures it as every side of the fair locomotion protocol
+does (``common.CompileClock``); train env steps/s = env steps ÷ (run wall − evals × one eval's time,
 that eval timed separately after the run; None where that leaves under half the run).
 
     benchmarks/.venv-rejax/bin/python benchmarks/rejax_ppo_worker.py --config '{"env": "CartPole-v1", ...}' \
@@ -64,12 +65,14 @@ def main(argv=None):
 
     algo = PPO.create(**config).replace(eval_callback=eval_callback)
     rng = jax.random.PRNGKey(a.seed)
+    clock = common.CompileClock().start()
     t0 = time.perf_counter()
     compiled = jax.jit(algo.train).lower(rng).compile()
     compile_s = time.perf_counter() - t0
     t_run = time.perf_counter()
     ts, (_, returns) = jax.block_until_ready(compiled(rng))
     run_s = time.perf_counter() - t_run
+    compile_record = clock.record()   # before the timing eval below: that program is the worker's own
     n_evals = len(stamps)
 
     # One evaluation alone (compiled first, then timed), to take the evals out of the train rate;
@@ -93,7 +96,9 @@ def main(argv=None):
               "eval_return": r} for i, ((w, st), r) in enumerate(zip(stamps, per_eval_return))]
     result = {
         "side": "rejax_ppo", "env": config["env"], "seed": a.seed, "settings": config,
-        "eval_envs": a.eval_envs, "curve": curve, "compile_s": compile_s, "run_s": run_s,
+        "eval_envs": a.eval_envs, "curve": curve, "compile_s": compile_s, "compile": compile_record,
+        "run_s": run_s, "eval_total_s": n_evals * eval_s,
+        "wall_without_eval_s": compile_s + run_s - n_evals * eval_s,
         "total_wall_s": compile_s + run_s, "env_steps": env_steps, "eval_s": eval_s,
         "final_returns_per_episode_mean": float(returns[-1].mean()),
         # None where the evals (as timed) take the whole run: a tiny run's rate is not measurable

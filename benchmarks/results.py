@@ -207,14 +207,89 @@ def curve_stats(rec: dict):
 
 # --- the studies ------------------------------------------------------------------------------------
 
+def _fair_locomotion(root):
+    """The fair protocol's section: held-out statistics, pairwise verdicts, probability of
+    improvement, the goals, and the controls, from ``locomotion/fair/summary.json``."""
+    summary = load(root, "locomotion/fair/summary.json")
+    body = ["## Fair protocol: equal tuning, then held-out seeds", ""]
+    if not summary:
+        return [], body + no_run("python benchmarks/locomotion.py --phase all")
+    s = summary[0][1]
+    p = s.get("protocol") or {}
+    if s.get("fast"):
+        body += ["- **A `--fast` run:** tiny budgets; its numbers mean nothing.", ""]
+    body += [table(["tuning configs per side", "tuning seeds", "tuning steps", "held-out seeds", "held-out steps",
+                    "eval interval", "eval"],
+                   [(num(p.get("configs_per_side")), ", ".join(map(str, p.get("tuning_seeds") or [])),
+                     num(p.get("tune_steps")), ", ".join(map(str, p.get("heldout_seeds") or [])),
+                     num(p.get("heldout_steps")), num(p.get("eval_interval")), p.get("eval", "–"))]), ""]
+    if s.get("frozen"):
+        body += ["### Frozen choices", "", table(["env", "side", "config", "tuning last-10% return", "settings"], [
+            (f.get("env"), f.get("side"), num(f.get("config")), num(f.get("tuning_score"), ",.1f"),
+             ", ".join(f"{k}={v}" for k, v in sorted((f.get("settings") or {}).items())))
+            for f in s["frozen"]]), ""]
+    for env, r in (s.get("envs") or {}).items():
+        body += [f"### {env}" + ("" if r.get("eval_steps_equal") else " (sides evaluated at different steps)"), ""]
+        rows = [(side, num(st.get("seeds")), _iv((st.get("final") or {}).get("iqm")),
+                 pm((st.get("final") or {}).get("mean"), (st.get("final") or {}).get("sd")),
+                 _iv((st.get("last10") or {}).get("iqm")), num(st.get("wall_s")), num(st.get("wall_without_eval_s")),
+                 num(st.get("compile_total_s"), ",.1f"), num(st.get("train_steps_per_s")))
+                for side, st in (r.get("sides") or {}).items()]
+        body += [table(["side", "held-out seeds", "final IQM [95% CI]", "final mean ± sample SD",
+                        "last-10% IQM [95% CI]", "wall (s)", "wall without evals (s)", "compile, all programs (s)",
+                        "train env steps/s"], rows), ""]
+        if r.get("pairs"):
+            body += [table(["pair", "verdict", "Welch p", "Mann–Whitney p"],
+                           [(k, v.get("verdict"), num(v.get("welch_p"), ".3g"), num(v.get("mann_whitney_p"), ".3g"))
+                            for k, v in r["pairs"].items()]), ""]
+    poi = s.get("probability_of_improvement") or {}
+    if poi:
+        body += ["### Probability of improvement across envs", "",
+                 table(["pair", "envs", "P(X > Y) [95% CI]"],
+                       [(k, ", ".join(v.get("envs") or []), _iv(v.get("poi"), ".2f")) for k, v in poi.items()]), ""]
+    g = s.get("goals") or {}
+    if g.get("per_env"):
+        pe = g["per_env"]
+        body += ["### Goals", "", table(["goal", "measured", "met"], [
+            ("pgjax ppo's held-out final IQM ≥ the best baseline's on every env",
+             "; ".join(f"{e}: {_iv(v.get('pgjax_final_iqm'))} vs {v.get('best_baseline')} "
+                       f"{_iv(v.get('baseline_final_iqm'))}" for e, v in pe.items()),
+             num(g.get("iqm_ge_best_every_env"))),
+            ("intervals apart (verdict \"ahead\") on at least two envs",
+             ", ".join(g.get("ahead_on") or []) or "none", num(g.get("ahead_on_two"))),
+            (f"wall to the best baseline's final IQM ≤ {num(g.get('wall_ratio_at_most'), 'g')} × its wall",
+             ", ".join(f"{e}: {num(v.get('wall_ratio_to_best_final'), '.2f')}" for e, v in pe.items()),
+             num(g.get("wall_ratio_met"))),
+            (f"matched-network train steps/s ≥ {num(g.get('matched_throughput_at_least'), 'g')} × Brax's",
+             ", ".join(f"{e}: {num(v, '.2f')}" for e, v in (g.get("matched_throughput_ratio") or {}).items())
+             or "not measured", num(g.get("matched_throughput_met")))]), ""]
+    ctrl = s.get("controls") or {}
+    if ctrl:
+        rows, trows = [], []
+        for env, c in ctrl.items():
+            for venv, v in (c.get("physics") or {}).items():
+                rows.append((env, venv, v.get("jax", "–"), num(len(v.get("steps_per_s") or [])),
+                             num(v.get("median_steps_per_s")), num(v.get("ratio_to_pgjax_venv"), ".2f")))
+            for side, v in (c.get("throughput") or {}).items():
+                trows.append((env, side, num(v.get("train_steps_per_s")), num(v.get("compile_total_s"), ",.1f"),
+                              num(v.get("load_before"), "")))
+        body += ["### Controls: the bare physics scan in each venv", "",
+                 table(["env", "venv", "jax", "rounds", "median env steps/s", "÷ pgjax's venv"], rows), "",
+                 "### Controls: throughput with default and with matched networks", "",
+                 table(["env", "side (networks)", "train env steps/s", "compile, all programs (s)",
+                        "load average at start"], trows), ""]
+    return summary, body
+
+
 def locomotion(root):
     summary = load(root, "locomotion/summary.json")
     runs = load(root, "locomotion/*.json", exclude=("locomotion/summary.json",))
-    body = []
+    fair_sources, body = _fair_locomotion(root)
+    body += ["## Earlier protocol (kept as the record; not a fair comparison)", ""]
     for _, s in summary:
         for env, sides in s.get("envs", {}).items():
             goal = next((r.get("goal") for r in sides.values() if r.get("goal") is not None), None)
-            body += [f"## {env}" + (f" (goal {num(goal, ',.0f')})" if goal is not None else ""), ""]
+            body += [f"### {env}" + (f" (goal {num(goal, ',.0f')})" if goal is not None else ""), ""]
             rows = [(side, f"{r.get('finite_seeds')}/{r.get('seeds')}", pm(r.get("final_mean"), r.get("final_std")),
                      pm(r.get("best_mean"), r.get("best_std")), num(r.get("env_steps")), num(r.get("wall_s")),
                      num(r.get("train_steps_per_s")), num(r.get("compile_s"), ".1f"),
@@ -228,7 +303,7 @@ def locomotion(root):
     if not summary:
         body += no_run("python benchmarks/locomotion.py")
     if runs:
-        body += ["## What the sides differed in", "",
+        body += ["### What the sides differed in", "",
                  "- **Not a fair comparison:** the Brax side ran one untuned configuration per env (on hopper "
                  "and walker2d, Brax's ant settings); pgjax's presets were tuned on these envs with these seeds; "
                  "the ± above are population SDs with no interval or test; the sides ran different jax versions. "
@@ -240,9 +315,9 @@ def locomotion(root):
             final, best = curve_stats(r)
             rows.append((r.get("env"), r.get("side"), r.get("seed"), num(final), num(best),
                          num(r.get("train_steps_per_s")), num((r.get("hardware") or {}).get("loadavg"), "")))
-        body += ["## Runs", "", table(["env", "side", "seed", "final eval", "best eval", "train env steps/s",
-                                       "load average at start"], rows), ""]
-    return summary + runs, body
+        body += ["### Runs", "", table(["env", "side", "seed", "final eval", "best eval", "train env steps/s",
+                                        "load average at start"], rows), ""]
+    return fair_sources + summary + runs, body
 
 
 def _locomotion_settings(runs):

@@ -115,3 +115,78 @@ def test_every_side_tunes_six_configs_that_keep_its_iteration_and_the_shared_eva
             assert loco.EVAL_INTERVAL % per_iter == 0, (env, side, per_iter)
     assert loco.published("brax_ppo", "hopper")["discounting"] == 0.995
     assert loco.published("brax_ppo", "walker2d")["discounting"] == 0.995
+
+
+def test_the_compile_clock_counts_nested_spans_once_and_starts_cold():
+    """``common.CompileClock``: a union of spans (a trace inside a trace counts once), and a compile
+    after ``start`` is measured again (JAX's in-memory caches cleared: cold)."""
+    import jax
+    import jax.numpy as jnp
+    common = load_benchmark("common")
+    assert common.CompileClock.union_s([(0, 2), (1, 3), (5, 6), (5.5, 5.7)]) == 4.0
+    assert common.CompileClock.union_s([]) == 0.0
+    clock = common.CompileClock().start()
+    inner = jax.jit(lambda x: x * 3.0)
+    f = jax.jit(lambda x: jnp.sin(inner(x)).sum())
+    f(jnp.ones(7)).block_until_ready()
+    first = clock.record()
+    assert first["programs"] >= 1 and 0 < first["backend_s"] <= first["total_s"]
+    assert first["persistent_cache"] is None or isinstance(first["persistent_cache"], str)
+    f(jnp.ones(7)).block_until_ready()
+    assert clock.record()["programs"] == first["programs"]     # cached: nothing new
+    clock.start()
+    f(jnp.ones(7)).block_until_ready()
+    assert clock.record()["programs"] >= 1                     # cold again after start
+
+
+def _run(env, side, seed, finals, walls, steps=(0, 100, 200), **extra):
+    return {"env": env, "side": side, "seed": seed, "train_steps_per_s": 1000.0, "wall_without_eval_s": walls[-1] / 2,
+            "compile": {"total_s": 3.0}, "load_before": [0.1, 0.2, 0.3],
+            "curve": [{"env_steps": s, "wall_s": w, "eval_return": r} for s, w, r in zip(steps, walls, finals)],
+            **extra}
+
+
+def _fair_fixture(tmp_path, brax_steps=(0, 100, 200)):
+    loco = load_benchmark("locomotion")
+    out = tmp_path / "fair"
+    for seed in protocol.HELDOUT_SEEDS:
+        for side, finals, walls, steps in (("pgjax_ppo", (0, 90 + seed % 10, 100 + seed % 10), (1, 2, 4), (0, 100, 200)),
+                                           ("brax_ppo", (0, 5, 10 + seed % 10), (5, 10, 20), brax_steps)):
+            path = out / "heldout" / f"hopper-{side}-seed{seed}.json"
+            loco.common.write_json_atomic(str(path), _run("hopper", side, seed, finals, walls, steps))
+    for venv, sps in (("pgjax", 100.0), ("brax", 80.0)):
+        loco.common.write_json_atomic(str(out / "controls" / f"physics-hopper-{venv}-round0.json"), {
+            "env": "hopper", "venv": venv, "steps_per_s": sps, "load_before": [0.1], "hardware": {
+                "versions": {"jax": "0.10.2" if venv == "pgjax" else "0.9.2"}}})
+    for side, net, sps in (("pgjax_ppo", "default", 3000.0), ("brax_ppo", "default", 500.0),
+                           ("brax_ppo", "matched", 1500.0)):
+        loco.common.write_json_atomic(str(out / "controls" / f"throughput-hopper-{side}-{net}.json"), {
+            "env": "hopper", "side": side, "network": net, "train_steps_per_s": sps, "compile": {"total_s": 2.0}})
+    import argparse
+    a = argparse.Namespace(out=str(out), argv=["--phase", "summary"], fast=True)
+    f = dict(interval=100, tune=1, heldout=2, configs=6)
+    return loco, loco.fair_summary(a, f)
+
+
+def test_the_fair_summary_states_each_goal_with_its_measured_value(tmp_path):
+    """Synthetic held-out runs where pgjax is far ahead on one env: the verdict, the goals (IQM ≥ the
+    best baseline's; "ahead" on one env, not two; wall to Brax's final IQM at 2 s of Brax's 20 s),
+    the physics control's venv ratio and the matched-network throughput ratio (3000 / 1500)."""
+    _, s = _fair_fixture(tmp_path)
+    assert s["envs"]["hopper"]["pairs"]["pgjax_ppo vs brax_ppo"]["verdict"] == "ahead"
+    assert s["envs"]["hopper"]["eval_steps_equal"] is True
+    g = s["goals"]
+    assert g["iqm_ge_best_every_env"] is True and g["ahead_on"] == ["hopper"] and g["ahead_on_two"] is False
+    assert g["per_env"]["hopper"]["wall_ratio_to_best_final"] == pytest.approx(2 / 20)
+    assert g["wall_ratio_met"] is True
+    assert g["matched_throughput_ratio"] == {"hopper": pytest.approx(2.0)} and g["matched_throughput_met"]
+    c = s["controls"]["hopper"]
+    assert c["physics"]["brax"]["ratio_to_pgjax_venv"] == pytest.approx(0.8)
+    assert c["pgjax_ppo_over_brax_default"] == pytest.approx(6.0)
+    side = s["envs"]["hopper"]["sides"]["pgjax_ppo"]
+    assert side["compile_total_s"] == 3.0 and side["wall_without_eval_s"] == 2.0
+
+
+def test_sides_evaluated_at_different_steps_are_flagged(tmp_path):
+    _, s = _fair_fixture(tmp_path, brax_steps=(0, 120, 200))
+    assert s["envs"]["hopper"]["eval_steps_equal"] is False

@@ -119,10 +119,10 @@ def test_locomotion_page_from_a_fixture(tmp_path):
     assert ("- **Machine:** Fixture CPU, 3 CPUs (affinity [0, 1, 2]); devices cpu:0; load average "
             "[0.25, 0.5, 0.75] at start; machine speed 1.50 (bare MJX inverted_pendulum at B = 512: "
             "102,000 steps/s); python 3.11.7 jax 0.10.2") in text
-    assert _rows(text, "## hopper (goal 900)") == [[
+    assert _rows(text, "### hopper (goal 900)") == [[
         "pgjax_ppo", "2/3", "1,234 ± 56", "1,500 ± 7", "3,010,561", "333", "22,222", "12.3", "123,456", "78",
         "44", "0.25"]]
-    assert _rows(text, "## Runs") == [["hopper", "pgjax_ppo", "0", "952", "2,000", "35,876", "[0.25, 0.5, 0.75]"]]
+    assert _rows(text, "### Runs") == [["hopper", "pgjax_ppo", "0", "952", "2,000", "35,876", "[0.25, 0.5, 0.75]"]]
 
 
 def test_unrecorded_fields_say_so(tmp_path):
@@ -377,3 +377,41 @@ def test_cpi_json_renders_its_page(tmp_path):
         [f"{first['alpha']:.2f}"] + [f"{x:.4f}" for x in first["J_over_J_star"]]
         + [f"{first['frac_dJ_negative']:.2f}", f"{first['std_J_second_half']:.4f}",
            f"{first['frac_dJ_above_bound']:.2f}"])
+
+
+def test_fair_locomotion_section_from_a_fixture(tmp_path):
+    """The fair protocol's summary renders its held-out table, verdicts, goals and controls; with no
+    summary the page says how to record one."""
+    root = str(tmp_path)
+    assert "No recorded run. To record one: `python benchmarks/locomotion.py --phase all`" in results.render(
+        root)["locomotion.md"]
+    rec = {"commit": COMMIT, "dirty": False, "command": "python benchmarks/locomotion.py --phase summary",
+           "hardware": HW}
+    stats = {"seeds": 5, "final": {"iqm": [101.5, 100.2, 103.9], "mean": 101.7, "sd": 1.58},
+             "last10": {"iqm": [95.5, 94.0, 97.0]}, "wall_s": 4.25, "wall_without_eval_s": 2.5,
+             "compile_total_s": 3.25, "train_steps_per_s": 1234.0}
+    _write(root, "locomotion/fair/summary.json", {**rec, "fast": False, "protocol": {
+        "configs_per_side": 6, "tuning_seeds": [100], "tune_steps": 983040, "heldout_seeds": [1000, 1001],
+        "heldout_steps": 2949120, "eval_interval": 245760, "eval": "deterministic"},
+        "envs": {"hopper": {"eval_steps_equal": True, "sides": {"pgjax_ppo": stats},
+                            "pairs": {"pgjax_ppo vs brax_ppo": {"verdict": "tie", "welch_p": 0.4125,
+                                                               "mann_whitney_p": 0.5}}}},
+        "goals": {"per_env": {"hopper": {"best_baseline": "brax_ppo", "baseline_final_iqm": [99.5, 98.0, 101.0],
+                                         "pgjax_final_iqm": [101.5, 100.2, 103.9], "wall_ratio_to_best_final": 0.75}},
+                  "iqm_ge_best_every_env": True, "ahead_on": [], "ahead_on_two": False, "wall_ratio_at_most": 0.5,
+                  "wall_ratio_met": False, "matched_throughput_at_least": 1.5,
+                  "matched_throughput_ratio": {"hopper": 1.25}, "matched_throughput_met": False},
+        "controls": {"hopper": {"physics": {"brax": {"jax": "0.9.2", "steps_per_s": [80.0, 90.0],
+                                                     "median_steps_per_s": 85.0, "ratio_to_pgjax_venv": 0.85}},
+                                "throughput": {"brax_ppo (matched)": {"train_steps_per_s": 1500.0,
+                                                                      "compile_total_s": 2.5,
+                                                                      "load_before": [0.5, 0.25, 0.125]}}}}})
+    text = results.render(root)["locomotion.md"]
+    assert _rows(text, "### hopper") == [["pgjax_ppo", "5", "101.5 [100.2, 103.9]", "102 ± 2", "95.5 [94.0, 97.0]",
+                                          "4", "2", "3.2", "1,234"]]
+    assert _rows(text, "| pair | verdict") == [["pgjax_ppo vs brax_ppo", "tie", "0.412", "0.5"]]
+    goals = _rows(text, "### Goals")
+    assert [g[2] for g in goals] == ["yes", "no", "no", "no"] and goals[2][1] == "hopper: 0.75"
+    assert _rows(text, "### Controls: the bare physics") == [["hopper", "brax", "0.9.2", "2", "85", "0.85"]]
+    assert _rows(text, "### Controls: throughput") == [["hopper", "brax_ppo (matched)", "1,500", "2.5",
+                                                        "[0.5, 0.25, 0.125]"]]
