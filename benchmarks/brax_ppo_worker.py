@@ -174,8 +174,9 @@ def main(argv=None):
         "compile_train_s": sum(e - steady_epoch for e in epoch_s[:2]) if epoch_s else None,
         "compile_eval_s": sum(e - steady_eval for e in eval_s[:2]) if eval_s else None,
         "compile": compile_record,
-        "eval_total_s": eval_cum[-1] if eval_cum else None,
-        "wall_without_eval_s": total_wall - eval_cum[-1] if eval_cum else None,
+        # evals × one steady eval, as every side of the fair protocol counts it (compile stays in)
+        "eval_total_s": len(eval_s) * steady_eval if eval_s else None,
+        "wall_without_eval_s": total_wall - len(eval_s) * steady_eval if eval_s else None,
         "overhead_s": (total_wall - len(epoch_s) * steady_epoch - len(eval_s) * steady_eval)
         if epoch_s else None,
         # Brax's own figure: training env steps / epoch wall (evals excluded), epochs >= 3;

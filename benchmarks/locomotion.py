@@ -1,27 +1,38 @@
-"""pgjax's PPO / TRPO / GAE beside Brax's own PPO on the MuJoCo locomotion tasks, seed by seed.
+"""pgjax's PPO and TRPO beside Brax's PPO and rejax's PPO on the MuJoCo locomotion tasks.
 
-Per env, on this machine, one process after the other:
-  * pgjax: ``pgjax.registry.presets.make_config(env, method, total_steps=budget)`` — the preset ``pgjax
-    train`` runs — with 16 deterministic eval envs and a chunk (eval interval) of ≈ 1% of the
-    budget; each seed is its own run (``pgjax.runner.sweep.run_sweep`` — the one driver, recording
-    in memory — over one key, seed s =
-    ``seed_keys(0, S)[s]``, as ``pgjax train --seeds S`` trains it), timed per chunk (training and
-    eval apart);
-  * Brax: ``brax.training.agents.ppo.train`` in ``benchmarks/.venv-brax`` (jax 0.9.2;
-    ``benchmarks/brax_ppo_worker.py``) with Brax's published locomotion PPO settings, scaled to a
-    CPU as ``BRAX`` says, on the same backend, episode length (1000), budget, eval envs (16,
-    deterministic) and eval interval.
-Every run writes one JSON file under ``--out`` (default ``docs/results/locomotion/``, committed:
-``<env>-<side>-seed<s>.json``; a rerun skips what
-exists unless ``--redo``); the summary (``summary.json``, a markdown table, one figure per env in
-``docs/figures/locomotion_<env>.png`` — in ``--out`` when that is not the default: return vs env
-steps and vs wall time, seed min–max bands)
-is computed from whatever files exist, so the benchmark can run env by env, session by session.
+The fair protocol (the default; ``benchmarks/protocol.py`` holds its seeds, choice and statistics):
+  * **tune**: every side (``SIDES``) trains the same ``CONFIGS`` configs per env — its own published
+    settings, then the same five moves (step size ÷3 and ×3, the other discount, half the epochs,
+    the other GAE λ) — for ``TUNE_STEPS`` on the tuning seed; the best last-10 % return is frozen
+    (``<out>/frozen/``), pgjax's preset hashed with it;
+  * **heldout**: the frozen choice trains the five ``protocol.HELDOUT_SEEDS`` for ``HELDOUT_STEPS``
+    (a seed any tuning run saw is refused);
+  * **controls**: the bare physics scan in each venv (``physics_control.py``; the jax versions
+    differ), and a short throughput run per side with default networks and with matched ones;
+  * **summary**: ``<out>/summary.json`` — per env and side final and last-10 % mean, sample SD and
+    IQM with a 95 % bootstrap interval, wall with and without evals, compile (``common.CompileClock``,
+    all programs, cold, the same measure on every side), pairwise Welch and Mann–Whitney verdicts,
+    the probability of improvement across envs, the goals and the controls; ``make results``
+    renders it into ``docs/results/locomotion.md``.
+Every side evaluates its deterministic policy on ``EVAL_ENVS`` envs at the same env steps
+(``EVAL_INTERVAL`` divides into every side's iteration); inside each config and seed the sides run
+one after the other, so their timings meet the same load, which each run records. Every run is one
+JSON file and a rerun skips what exists, so it resumes env by env, session by session.
 
-    .venv/bin/python benchmarks/locomotion.py --envs hopper              # both sides, 3 seeds, 3M steps
-    .venv/bin/python benchmarks/locomotion.py --envs hopper --side pgjax --methods ppo,gae
-    .venv/bin/python benchmarks/locomotion.py --summary                   # table + figures only
-    .venv/bin/python benchmarks/locomotion.py --fast                      # tiny budgets: checks it runs
+    .venv/bin/python benchmarks/locomotion.py --envs hopper                  # all phases, every side
+    .venv/bin/python benchmarks/locomotion.py --phase tune --envs hopper --sides pgjax_ppo,brax_ppo
+    .venv/bin/python benchmarks/locomotion.py --phase summary
+    .venv/bin/python benchmarks/locomotion.py --fast                         # tiny budgets: checks it runs
+
+The earlier protocol (untuned Brax settings, seeds 0–2, no intervals) stays as ``--legacy`` to
+rebuild its record in ``docs/results/locomotion/``:
+  * pgjax: ``pgjax.registry.presets.make_config(env, method, total_steps=budget)`` with 16
+    deterministic eval envs and an eval interval of ≈ 1% of the budget, through
+    ``pgjax.runner.sweep.run_sweep`` (the one driver) on key ``seed_keys(0, S)[s]``;
+  * Brax: ``brax.training.agents.ppo.train`` in ``benchmarks/.venv-brax`` (``brax_ppo_worker.py``)
+    with ``BRAX``'s settings.
+
+    .venv/bin/python benchmarks/locomotion.py --legacy --envs hopper --side pgjax --methods ppo,gae
 """
 from __future__ import annotations
 
@@ -128,7 +139,8 @@ def _pgjax_result(cfg, keys, on_chunk=None):
     res = sweep.run_sweep(cfg, keys, hp, on_chunk=on_chunk)
     ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
     per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
-    eval_total = float(sum(res["eval_s"]))
+    # the evals' run time as every side counts it: evals (the step-0 one too) × one compiled eval
+    eval_total = float(sum(res["eval_s"]) + statistics.median(res["eval_s"])) if len(res["eval_s"]) else 0.0
     return {"settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]), "compile": clock.record(),
             "eval_total_s": eval_total, "wall_without_eval_s": float(res["wall_s"][-1]) - eval_total,
             "curve": [{"env_steps": int(s), "wall_s": float(w), "eval_return": e}

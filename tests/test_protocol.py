@@ -190,3 +190,33 @@ def test_the_fair_summary_states_each_goal_with_its_measured_value(tmp_path):
 def test_sides_evaluated_at_different_steps_are_flagged(tmp_path):
     _, s = _fair_fixture(tmp_path, brax_steps=(0, 120, 200))
     assert s["envs"]["hopper"]["eval_steps_equal"] is False
+
+
+def test_the_sides_run_interleaved_and_held_out_runs_follow_the_frozen_choice(tmp_path, monkeypatch):
+    """The fair protocol's order: inside each tuning config, and inside each held-out seed, every
+    side runs once before the next starts (their timings meet the same load); held-out runs use
+    the frozen settings. ``_run_one`` is stubbed: no training."""
+    loco = load_benchmark("locomotion")
+    calls = []
+
+    def fake_run(a, env, side, seed, settings, budget, interval, path, config=None):
+        calls.append((side, seed, config))
+        ret = 10.0 + (config or 0) if side != "brax_ppo" else 5.0
+        loco.common.write_json_atomic(path, {
+            "env": env, "side": side, "seed": seed, "tuning_config": config, "tuned_settings": settings,
+            "preset_hash": loco._preset_hash(side, env), "settings": settings,
+            "curve": [{"env_steps": s, "wall_s": 1.0 + s, "eval_return": ret} for s in (0, interval, budget)]})
+
+    monkeypatch.setattr(loco, "_run_one", fake_run)
+    sides = "pgjax_ppo,brax_ppo"
+    out = str(tmp_path / "fair")
+    assert loco.main(["--fast", "--envs", "hopper", "--sides", sides, "--out", out, "--phase", "tune"]) == 0
+    assert calls == [("pgjax_ppo", 100, 0), ("brax_ppo", 100, 0), ("pgjax_ppo", 100, 1), ("brax_ppo", 100, 1)]
+    calls.clear()
+    assert loco.main(["--fast", "--envs", "hopper", "--sides", sides, "--out", out, "--phase", "heldout"]) == 0
+    assert calls == [("pgjax_ppo", 1000, None), ("brax_ppo", 1000, None), ("pgjax_ppo", 1001, None),
+                     ("brax_ppo", 1001, None)]
+    frozen = protocol.frozen_settings(out, "hopper", "pgjax_ppo")
+    assert frozen == loco.tuning_configs("pgjax_ppo", "hopper", 2)[1][2]      # config 1 scored higher
+    with open(tmp_path / "fair" / "heldout" / "hopper-pgjax_ppo-seed1000.json") as f:
+        assert json.load(f)["tuned_settings"] == frozen
