@@ -150,8 +150,9 @@ def _fair_fixture(tmp_path, brax_steps=(0, 100, 200)):
     loco = load_benchmark("locomotion")
     out = tmp_path / "fair"
     for seed in protocol.HELDOUT_SEEDS:
-        for side, finals, walls, steps in (("pgjax_ppo", (0, 90 + seed % 10, 100 + seed % 10), (1, 2, 4), (0, 100, 200)),
-                                           ("brax_ppo", (0, 5, 10 + seed % 10), (5, 10, 20), brax_steps)):
+        k = seed % 10
+        for side, finals, walls, steps in (("pgjax_ppo", (0, 90 + k, 100 + k), (1, 2, 4), (0, 100, 200)),
+                                           ("brax_ppo", (0, 5, 10 + k), (5, 10, 20), brax_steps)):
             path = out / "heldout" / f"hopper-{side}-seed{seed}.json"
             loco.common.write_json_atomic(str(path), _run("hopper", side, seed, finals, walls, steps))
     for venv, sps in (("pgjax", 100.0), ("brax", 80.0)):
