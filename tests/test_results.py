@@ -251,7 +251,7 @@ def test_an_edited_json_value_or_a_deleted_record_field_is_caught(tmp_path):
     summary.write_text(json.dumps(obj))
     assert results.stale(str(root)) == ["locomotion.md"]
     results.write(str(root))
-    row = next(r for r in _rows((root / "locomotion.md").read_text(), "## hopper") if r[0] == "pgjax_ppo")
+    row = next(r for r in _rows((root / "locomotion.md").read_text(), "### hopper") if r[0] == "pgjax_ppo")
     assert row[2] == results.pm(side["final_mean"], side["final_std"])
 
     cpi = root / "cpi" / "cpi.json"
