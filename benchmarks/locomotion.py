@@ -538,6 +538,7 @@ def controls_summary(folder):
             env["physics"].setdefault(r["venv"], {"steps_per_s": [], "load_before": [],
                                                   "jax": r["hardware"]["versions"].get("jax")})
             env["physics"][r["venv"]]["steps_per_s"].append(r["steps_per_s"])
+            env["physics"][r["venv"]]["rounds"] = len(env["physics"][r["venv"]]["steps_per_s"])
             env["physics"][r["venv"]]["load_before"].append(r["load_before"])
         elif "network" in r:
             env["throughput"][f"{r['side']} ({r['network']})"] = {
@@ -654,15 +655,16 @@ def fair_goals(runs, envs_out, ctrl):
                         "wall_ratio_to_best_final": reach / base_wall if reach is not None else None}
     thr = {e: c.get("pgjax_ppo_over_brax_matched") for e, c in ctrl.items()}
     ratios = [v["wall_ratio_to_best_final"] for v in per_env.values()]
+    measured = lambda ok: ok() if per_env else None   # None: no held-out env yet, not "not met"
     return {"per_env": per_env,
-            "iqm_ge_best_every_env": bool(per_env) and all(v["iqm_ge_best"] for v in per_env.values()),
+            "iqm_ge_best_every_env": measured(lambda: all(v["iqm_ge_best"] for v in per_env.values())),
             "ahead_on": [e for e, v in per_env.items() if v["verdict"] == "ahead"],
-            "ahead_on_two": sum(v["verdict"] == "ahead" for v in per_env.values()) >= 2,
+            "ahead_on_two": measured(lambda: sum(v["verdict"] == "ahead" for v in per_env.values()) >= 2),
             "wall_ratio_at_most": GOAL_WALL_RATIO,
-            "wall_ratio_met": bool(ratios) and all(x is not None and x <= GOAL_WALL_RATIO for x in ratios),
+            "wall_ratio_met": measured(lambda: all(x is not None and x <= GOAL_WALL_RATIO for x in ratios)),
             "matched_throughput_at_least": GOAL_MATCHED_THROUGHPUT, "matched_throughput_ratio": thr,
-            "matched_throughput_met": bool(thr) and all(x is not None and x >= GOAL_MATCHED_THROUGHPUT
-                                                        for x in thr.values())}
+            "matched_throughput_met": all(x is not None and x >= GOAL_MATCHED_THROUGHPUT for x in thr.values())
+            if thr else None}
 
 
 def parse_fair(argv):

@@ -248,17 +248,19 @@ def _fair_locomotion(root):
                  table(["pair", "envs", "P(X > Y) [95% CI]"],
                        [(k, ", ".join(v.get("envs") or []), _iv(v.get("poi"), ".2f")) for k, v in poi.items()]), ""]
     g = s.get("goals") or {}
-    if g.get("per_env"):
-        pe = g["per_env"]
+    if g.get("per_env") or g.get("matched_throughput_ratio"):
+        pe = g.get("per_env") or {}
         body += ["### Goals", "", table(["goal", "measured", "met"], [
             ("pgjax ppo's held-out final IQM ≥ the best baseline's on every env",
              "; ".join(f"{e}: {_iv(v.get('pgjax_final_iqm'))} vs {v.get('best_baseline')} "
-                       f"{_iv(v.get('baseline_final_iqm'))}" for e, v in pe.items()),
+                       f"{_iv(v.get('baseline_final_iqm'))}" for e, v in pe.items()) or "no held-out run",
              num(g.get("iqm_ge_best_every_env"))),
             ("intervals apart (verdict \"ahead\") on at least two envs",
-             ", ".join(g.get("ahead_on") or []) or "none", num(g.get("ahead_on_two"))),
+             ", ".join(g.get("ahead_on") or []) or ("none" if pe else "no held-out run"),
+             num(g.get("ahead_on_two"))),
             (f"wall to the best baseline's final IQM ≤ {num(g.get('wall_ratio_at_most'), 'g')} × its wall",
-             ", ".join(f"{e}: {num(v.get('wall_ratio_to_best_final'), '.2f')}" for e, v in pe.items()),
+             ", ".join(f"{e}: {num(v.get('wall_ratio_to_best_final'), '.2f')}" for e, v in pe.items())
+             or "no held-out run",
              num(g.get("wall_ratio_met"))),
             (f"matched-network train steps/s ≥ {num(g.get('matched_throughput_at_least'), 'g')} × Brax's",
              ", ".join(f"{e}: {num(v, '.2f')}" for e, v in (g.get("matched_throughput_ratio") or {}).items())
@@ -268,7 +270,7 @@ def _fair_locomotion(root):
         rows, trows = [], []
         for env, c in ctrl.items():
             for venv, v in (c.get("physics") or {}).items():
-                rows.append((env, venv, v.get("jax", "–"), num(len(v.get("steps_per_s") or [])),
+                rows.append((env, venv, v.get("jax", "–"), num(v.get("rounds")),
                              num(v.get("median_steps_per_s")), num(v.get("ratio_to_pgjax_venv"), ".2f")))
             for side, v in (c.get("throughput") or {}).items():
                 trows.append((env, side, num(v.get("train_steps_per_s")), num(v.get("compile_total_s"), ",.1f"),
@@ -278,7 +280,14 @@ def _fair_locomotion(root):
                  "### Controls: throughput with default and with matched networks", "",
                  table(["env", "side (networks)", "train env steps/s", "compile, all programs (s)",
                         "load average at start"], trows), ""]
-    return summary, body
+    files = load(root, *(f"locomotion/fair/{d}/*.json" for d in ("tuning", "heldout", "controls", "frozen")))
+    tuning = [(link(name), r.get("env"), r.get("side"), num(r.get("tuning_config")), num(curve_stats(r)[0], ",.1f"),
+               num((r.get("curve") or [{}])[-1].get("wall_s")), num((r.get("compile") or {}).get("total_s"), ",.1f"))
+              for name, r in files if "/tuning/" in name]
+    if tuning:
+        body += ["### Tuning runs", "", table(["file", "env", "side", "config", "final eval", "wall (s)",
+                                                "compile, all programs (s)"], tuning), ""]
+    return summary + files, body
 
 
 def locomotion(root):

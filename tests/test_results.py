@@ -401,7 +401,7 @@ def test_fair_locomotion_section_from_a_fixture(tmp_path):
                   "iqm_ge_best_every_env": True, "ahead_on": [], "ahead_on_two": False, "wall_ratio_at_most": 0.5,
                   "wall_ratio_met": False, "matched_throughput_at_least": 1.5,
                   "matched_throughput_ratio": {"hopper": 1.25}, "matched_throughput_met": False},
-        "controls": {"hopper": {"physics": {"brax": {"jax": "0.9.2", "steps_per_s": [80.0, 90.0],
+        "controls": {"hopper": {"physics": {"brax": {"jax": "0.9.2", "steps_per_s": [80.0, 90.0], "rounds": 2,
                                                      "median_steps_per_s": 85.0, "ratio_to_pgjax_venv": 0.85}},
                                 "throughput": {"brax_ppo (matched)": {"train_steps_per_s": 1500.0,
                                                                       "compile_total_s": 2.5,
