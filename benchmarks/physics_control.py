@@ -73,4 +73,8 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:
+        print("physics_control: interrupted; nothing written", file=sys.stderr)
+        sys.exit(130)
