@@ -37,6 +37,7 @@ rebuild its record in ``docs/results/locomotion/``:
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import math
 import os
@@ -127,14 +128,17 @@ def run_pgjax(a, env, method, seed, budget):
             "env": env, "seed": seed}
 
 
-_CLOCK = []   # one CompileClock per process (a listener stays registered)
+@functools.lru_cache(maxsize=None)
+def _clock():
+    """This process's one ``CompileClock`` (its listener stays registered for the process)."""
+    return common.CompileClock()
 
 
 def _pgjax_result(cfg, keys, on_chunk=None):
     """One pgjax run (``keys [1]``) through the one driver: its curve, compile (the driver's own
     figure and ``common.CompileClock``'s, cold: JAX's caches cleared first), per-chunk train and
     eval seconds, train env steps/s and the machine record (both protocols write these fields)."""
-    clock = (_CLOCK or _CLOCK.append(common.CompileClock()) or _CLOCK)[0].start()
+    clock = _clock().start()
     hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
     res = sweep.run_sweep(cfg, keys, hp, on_chunk=on_chunk)
     ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
