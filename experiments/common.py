@@ -27,6 +27,8 @@ emit_json = _impl.emit_json
 run_resumable = _impl.run_resumable
 load_runs = _impl.load_runs
 write_json_atomic = _impl.write_json_atomic
+loadavg = _impl.loadavg
+CompileClock = _impl.CompileClock
 
 # ``benchmarks/results.provenance`` (the command line and git commit a JSON record carries), loaded
 # the same way so that experiments and benchmarks record it field for field.

@@ -221,3 +221,17 @@ def test_the_sides_run_interleaved_and_held_out_runs_follow_the_frozen_choice(tm
     assert frozen == loco.tuning_configs("pgjax_ppo", "hopper", 2)[1][2]      # config 1 scored higher
     with open(tmp_path / "fair" / "heldout" / "hopper-pgjax_ppo-seed1000.json") as f:
         assert json.load(f)["tuned_settings"] == frozen
+
+
+def test_the_experiments_helpers_re_export_every_benchmark_helper():
+    """``experiments/common.py`` is what a benchmark's ``import common`` gets when a test loads it:
+    a helper it does not re-export fails only on that path (``CompileClock`` and ``loadavg`` once did)."""
+    import inspect
+    from experiment_scripts import ROOT, load_module
+    bench = load_module("bench_common_direct", f"{ROOT}/benchmarks/common.py")
+    exp = load_module("exp_common_direct", f"{ROOT}/experiments/common.py")
+    public = {n for n, v in vars(bench).items() if not n.startswith("_")
+              and (inspect.isfunction(v) or inspect.isclass(v)) and v.__module__ == bench.__name__}
+    aliases = {"hardware_record", "hardware_line", "machine_speed", "loadavg"}   # pgjax.runner.machine's
+    missing = sorted(n for n in public | aliases if not hasattr(exp, n))
+    assert missing == []
