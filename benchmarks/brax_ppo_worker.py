@@ -10,7 +10,7 @@ pgjax's issue-3 changes: 256 envs and 8 minibatches. ``progress_fn`` records, at
 (env steps, wall seconds since ``ppo.train`` was called, eval return, Brax's ``training/sps``).
 
 ``compile`` is measured as on every side of the fair locomotion protocol (``common.CompileClock``:
-JAX's own trace, lowering and backend-compile durations summed over all programs, cold). The older
+the union of JAX's own trace, lowering and backend-compile spans over all programs, cold). The older
 estimate from the timings stays beside it for the earlier records: Brax
 compiles its training epoch and its eval unroll twice, on the first and on the second call, so
 the steady per-call times are medians from the third call on: ``compile_train_s`` = Σ of the
