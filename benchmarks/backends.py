@@ -12,40 +12,16 @@ import argparse
 import json
 import os
 import sys
-import time
 
 import common
-import jax
-import jax.numpy as jnp
 from results import provenance
 
 from pgjax import envs
 
 
 def steps_per_s(name, backend, batch, steps, reps):
-    env = envs.make(name, backend=backend)
-
-    def run(key):
-        s = jax.vmap(env.reset)(jax.random.split(key, batch))
-
-        def body(s, k):
-            a = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, a)
-            return s, jnp.sum(s.reward)
-
-        s, r = jax.lax.scan(body, s, jax.random.split(key, steps))
-        return jnp.sum(r) + jnp.sum(s.obs)
-
-    f = jax.jit(run)
-    t = time.perf_counter()
-    f(jax.random.PRNGKey(0)).block_until_ready()
-    compile_s = time.perf_counter() - t
-    best = float("inf")
-    for i in range(reps):
-        t = time.perf_counter()
-        f(jax.random.PRNGKey(i + 1)).block_until_ready()
-        best = min(best, time.perf_counter() - t)
-    return batch * steps / best, compile_s
+    sps, _, first_s = common.bare_scan_timing(envs.make(name, backend=backend), batch, steps, reps)
+    return sps, first_s
 
 
 def main(argv=None):

@@ -127,6 +127,39 @@ def write_json_atomic(path: str, obj) -> None:
     os.replace(tmp, path)
 
 
+# --- the bare physics scan ---------------------------------------------------------------------------
+
+def bare_scan_timing(env, batch: int, steps: int, reps: int):
+    """``(env steps/s, [seconds per call], first call's seconds)`` of one jitted ``lax.scan`` of
+    ``jax.vmap(env.step)`` over ``batch`` envs of any env speaking Brax's protocol, random actions
+    in [-1, 1], ``steps`` steps; the best of ``reps`` calls after the first (which compiles). The
+    output depends on the final physics state and is blocked on, so XLA cannot drop the physics."""
+    import jax
+    import jax.numpy as jnp
+
+    def run(key):
+        s = jax.vmap(env.reset)(jax.random.split(key, batch))
+
+        def body(s, k):
+            a = jax.random.uniform(k, (batch, env.action_size), minval=-1.0, maxval=1.0)
+            s = jax.vmap(env.step)(s, a)
+            return s, jnp.sum(s.reward)
+
+        s, r = jax.lax.scan(body, s, jax.random.split(key, steps))
+        return jnp.sum(r) + jnp.sum(s.obs)
+
+    f = jax.jit(run)
+    t = time.perf_counter()
+    jax.block_until_ready(f(jax.random.PRNGKey(0)))
+    first = time.perf_counter() - t
+    times = []
+    for i in range(reps):
+        t = time.perf_counter()
+        jax.block_until_ready(f(jax.random.PRNGKey(i + 1)))
+        times.append(time.perf_counter() - t)
+    return batch * steps / min(times), times, first
+
+
 # --- compile, measured the same way on every side --------------------------------------------------
 
 class CompileClock:

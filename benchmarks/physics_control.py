@@ -2,13 +2,11 @@
 benchmark, whose sides run different jax/jaxlib versions (Brax's venv pins jax 0.9.2, pgjax's and
 rejax's 0.10.2).
 
-One jitted ``lax.scan`` of ``jax.vmap(env.step)`` over ``--batch`` envs of Brax's own
-``brax.envs.get_environment(env, backend=...)`` (no pgjax wrappers: Brax's venv has no pgjax),
-random actions in [-1, 1], ``--steps`` steps; env steps/s is the best of ``--reps`` calls after the
-compile; compile is ``common.CompileClock``'s (cold). The output depends on the final physics state
-and is blocked on, so XLA cannot drop the physics. ``benchmarks/locomotion.py --phase controls``
-runs it in every venv in turn, round after round, so the versions' difference is measured side by
-side under the same load.
+``common.bare_scan_timing`` (the scan ``backends.py`` times too) over ``--batch`` envs of Brax's
+own ``brax.envs.get_environment(env, backend=...)`` (no pgjax wrappers: Brax's venv has no pgjax),
+``--steps`` steps, best of ``--reps`` calls; compile is ``common.CompileClock``'s (cold).
+``benchmarks/locomotion.py --phase controls`` runs it in every venv in turn, round after round, so
+the versions' difference is measured side by side under the same load.
 
     benchmarks/.venv-brax/bin/python benchmarks/physics_control.py --env hopper --backend spring --json out.json
 """
@@ -16,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 import common  # standard library at import (no pgjax in the peers' venvs)
 
@@ -38,36 +35,14 @@ def parse_args(argv=None):
 
 def main(argv=None):
     a = parse_args(argv)
-    import jax
-    import jax.numpy as jnp
     from brax import envs
 
-    env = envs.get_environment(a.env, backend=a.backend)
-
-    def run(key):
-        s = jax.vmap(env.reset)(jax.random.split(key, a.batch))
-
-        def body(s, k):
-            act = jax.random.uniform(k, (a.batch, env.action_size), minval=-1.0, maxval=1.0)
-            s = jax.vmap(env.step)(s, act)
-            return s, jnp.sum(s.reward)
-
-        s, r = jax.lax.scan(body, s, jax.random.split(key, a.steps))
-        return jnp.sum(r) + jnp.sum(s.obs)
-
     clock = common.CompileClock().start()
-    f = jax.jit(run)
-    t = time.perf_counter()
-    jax.block_until_ready(f(jax.random.PRNGKey(0)))
-    first_s = time.perf_counter() - t
-    compile_record = clock.record()
-    times = []
-    for r in range(a.reps):
-        t = time.perf_counter()
-        jax.block_until_ready(f(jax.random.PRNGKey(r + 1)))
-        times.append(time.perf_counter() - t)
+    sps, times, first_s = common.bare_scan_timing(envs.get_environment(a.env, backend=a.backend), a.batch,
+                                                  a.steps, a.reps)
+    compile_record = clock.record()   # building the env and the first call (the timed calls compile nothing)
     common.emit_json({"env": a.env, "backend": a.backend, "batch": a.batch, "steps": a.steps,
-                      "steps_per_s": a.batch * a.steps / min(times), "times_s": times, "first_call_s": first_s,
+                      "steps_per_s": sps, "times_s": times, "first_call_s": first_s,
                       "compile": compile_record, "hardware": common.hardware_record(measure_speed=False)}, a.json)
     return 0
 
