@@ -451,7 +451,7 @@ def _preset_hash(side, env):
     return protocol.settings_hash(presets.resolve(env, side[len("pgjax_"):])) if side.startswith("pgjax_") else None
 
 
-def _run_one(a, env, side, seed, settings, budget, interval, path, config=None):
+def _run_one(a, env, side, seed, settings, budget, interval, path, config=None, **extra):
     load = common.loadavg()
     if side.startswith("pgjax_"):
         res = _pgjax_fair(a, env, side[len("pgjax_"):], seed, settings, budget, interval)
@@ -460,7 +460,7 @@ def _run_one(a, env, side, seed, settings, budget, interval, path, config=None):
     else:
         res = _rejax_fair(a, env, seed, settings, budget, interval, path + ".part")
     res.update(side=side, env=env, seed=seed, tuned_settings=settings, tuning_config=config,
-               preset_hash=_preset_hash(side, env), load_before=load)
+               preset_hash=_preset_hash(side, env), load_before=load, **extra)
     common.write_json_atomic(path, {**_results.provenance(__file__, a.argv), **res})
 
 
@@ -525,11 +525,7 @@ def controls(a, f):
                 interval = f["interval"] if a.fast else -(-60_000 // it) * it
                 print(f"[controls {env} {side} {network} networks]", file=sys.stderr, flush=True)
                 _run_one(a, env, side, protocol.TUNING_SEEDS[0], settings,
-                         (2 if a.fast else THROUGHPUT_INTERVALS) * interval, interval, path)
-                with open(path) as fh:
-                    rec = json.load(fh)
-                rec["network"] = network
-                common.write_json_atomic(path, rec)
+                         (2 if a.fast else THROUGHPUT_INTERVALS) * interval, interval, path, network=network)
 
 
 def controls_summary(folder):
