@@ -259,7 +259,8 @@ def _fair_locomotion(root):
              ", ".join(g.get("ahead_on") or []) or ("none" if pe else "no held-out run"),
              num(g.get("ahead_on_two"))),
             (f"wall to the best baseline's final IQM ≤ {num(g.get('wall_ratio_at_most'), 'g')} × its wall",
-             ", ".join(f"{e}: {num(v.get('wall_ratio_to_best_final'), '.2f')}" for e, v in pe.items())
+             ", ".join(f"{e}: " + ("never reached" if v.get("wall_ratio_to_best_final") is None
+                                   else num(v["wall_ratio_to_best_final"], ".2f")) for e, v in pe.items())
              or "no held-out run",
              num(g.get("wall_ratio_met"))),
             (f"matched-network train steps/s ≥ {num(g.get('matched_throughput_at_least'), 'g')} × Brax's",

@@ -251,7 +251,8 @@ def test_an_edited_json_value_or_a_deleted_record_field_is_caught(tmp_path):
     summary.write_text(json.dumps(obj))
     assert results.stale(str(root)) == ["locomotion.md"]
     results.write(str(root))
-    row = next(r for r in _rows((root / "locomotion.md").read_text(), "### hopper") if r[0] == "pgjax_ppo")
+    earlier = (root / "locomotion.md").read_text().split("## Earlier protocol", 1)[1]   # the fair section has its own
+    row = next(r for r in _rows(earlier, "### hopper") if r[0] == "pgjax_ppo")
     assert row[2] == results.pm(side["final_mean"], side["final_std"])
 
     cpi = root / "cpi" / "cpi.json"
@@ -413,5 +414,11 @@ def test_fair_locomotion_section_from_a_fixture(tmp_path):
     goals = _rows(text, "### Goals")
     assert [g[2] for g in goals] == ["yes", "no", "no", "no"] and goals[2][1] == "hopper: 0.75"
     assert _rows(text, "### Controls: the bare physics") == [["hopper", "brax", "0.9.2", "2", "85", "0.85"]]
+    fair_path = os.path.join(root, "locomotion", "fair", "summary.json")
+    fair = json.loads(open(fair_path).read())
+    fair["goals"]["per_env"]["hopper"]["wall_ratio_to_best_final"] = None   # pgjax never reaches it
+    with open(fair_path, "w") as f:
+        f.write(json.dumps(fair))
+    assert _rows(results.render(root)["locomotion.md"], "### Goals")[2][1] == "hopper: never reached"
     assert _rows(text, "### Controls: throughput") == [["hopper", "brax_ppo (matched)", "1,500", "2.5",
                                                         "[0.5, 0.25, 0.125]"]]
