@@ -414,11 +414,10 @@ def test_fair_locomotion_section_from_a_fixture(tmp_path):
     goals = _rows(text, "### Goals")
     assert [g[2] for g in goals] == ["yes", "no", "no", "no"] and goals[2][1] == "hopper: 0.75"
     assert _rows(text, "### Controls: the bare physics") == [["hopper", "brax", "0.9.2", "2", "85", "0.85"]]
-    fair_path = os.path.join(root, "locomotion", "fair", "summary.json")
-    fair = json.loads(open(fair_path).read())
+    with open(os.path.join(root, "locomotion", "fair", "summary.json")) as f:
+        fair = json.load(f)
     fair["goals"]["per_env"]["hopper"]["wall_ratio_to_best_final"] = None   # pgjax never reaches it
-    with open(fair_path, "w") as f:
-        f.write(json.dumps(fair))
+    _write(root, "locomotion/fair/summary.json", fair)
     assert _rows(results.render(root)["locomotion.md"], "### Goals")[2][1] == "hopper: never reached"
     assert _rows(text, "### Controls: throughput") == [["hopper", "brax_ppo (matched)", "1,500", "2.5",
                                                         "[0.5, 0.25, 0.125]"]]
