@@ -773,10 +773,9 @@ def render(root: str = DEFAULT_ROOT) -> dict:
     return pages
 
 
-def stale(root: str = DEFAULT_ROOT) -> list:
-    """The pages under ``root`` that are missing or differ from what ``render(root)`` gives."""
+def _stale(root: str, pages: dict) -> list:
     out = []
-    for page, text in render(root).items():
+    for page, text in pages.items():
         path = os.path.join(root, page)
         if not os.path.exists(path):
             out.append(page)
@@ -787,12 +786,21 @@ def stale(root: str = DEFAULT_ROOT) -> list:
     return out
 
 
+def stale(root: str = DEFAULT_ROOT) -> list:
+    """The pages under ``root`` that are missing or differ from what ``render(root)`` gives."""
+    return _stale(root, render(root))
+
+
 def write(root: str = DEFAULT_ROOT) -> list:
-    """Write every page under ``root``; returns the names of those whose bytes changed."""
-    changed = stale(root)
-    for page, text in render(root).items():
-        with open(os.path.join(root, page), "w", encoding="utf-8") as f:
-            f.write(text)
+    """Write every page under ``root`` (rendered once; each through a temporary file and a rename,
+    so an interrupted run leaves every page whole, old or new); returns those whose bytes changed."""
+    pages = render(root)
+    changed = _stale(root, pages)
+    for page in changed:
+        path = os.path.join(root, page)
+        with open(path + ".tmp", "w", encoding="utf-8") as f:
+            f.write(pages[page])
+        os.replace(path + ".tmp", path)
     return changed
 
 
@@ -812,4 +820,8 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:
+        print("results: interrupted; every page is whole (old or new); rerun `make results`", file=sys.stderr)
+        sys.exit(130)
