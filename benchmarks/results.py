@@ -798,9 +798,14 @@ def write(root: str = DEFAULT_ROOT) -> list:
     changed = _stale(root, pages)
     for page in changed:
         path = os.path.join(root, page)
-        with open(path + ".tmp", "w", encoding="utf-8") as f:
-            f.write(pages[page])
-        os.replace(path + ".tmp", path)
+        try:
+            with open(path + ".tmp", "w", encoding="utf-8") as f:
+                f.write(pages[page])
+            os.replace(path + ".tmp", path)
+        except OSError:  # a full disk: the page stays as it was and no .tmp is left beside it
+            if os.path.exists(path + ".tmp"):
+                os.remove(path + ".tmp")
+            raise
     return changed
 
 

@@ -70,6 +70,24 @@ def test_rendering_twice_gives_identical_files(tmp_path):
     assert {p: (root / p).read_bytes() for p in PAGES} == written
 
 
+def test_a_failed_page_write_keeps_the_old_page_and_leaves_no_tmp(tmp_path, monkeypatch):
+    root = tmp_path / "results"
+    _write(str(root), "compile/x.json", {"results": {"mjx cold": {"process_s": 10.0, "compile_s": 5.0,
+                                                                  "initial_eval_s": 1.0, "run_s": 2.0}}})
+    results.write(str(root))
+    before = (root / "compile-time.md").read_bytes()
+    _write(str(root), "compile/x.json", {"results": {"mjx cold": {"process_s": 11.0, "compile_s": 5.0,
+                                                                  "initial_eval_s": 1.0, "run_s": 2.0}}})
+
+    def full_disk(src, dst):
+        raise OSError(28, "No space left on device")
+    monkeypatch.setattr(results.os, "replace", full_disk)
+    with pytest.raises(OSError):
+        results.write(str(root))
+    assert (root / "compile-time.md").read_bytes() == before
+    assert not glob.glob(str(root / "*.tmp"))
+
+
 def test_a_stale_or_missing_page_is_caught(tmp_path):
     root = tmp_path / "results"
     _write(str(root), "compile/x.json", {"results": {"mjx cold": {"process_s": 10.0, "compile_s": 5.0,
