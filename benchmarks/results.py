@@ -89,6 +89,14 @@ def point(d: dict) -> str:
     return " ".join(f"{k}={v}" for k, v in d.items()) or "preset"
 
 
+def run_load(rec: dict):
+    """(load average, at start?): the run's own ``load_before`` where it took one before its work
+    began, else its machine record's, which some scripts take when they finish (so no "at start")."""
+    if rec.get("load_before") is not None:
+        return rec["load_before"], True
+    return (rec.get("hardware") or {}).get("loadavg"), False
+
+
 def machine(rec: dict, per_run: bool = True) -> str:
     """One line of a JSON's hardware record; "not recorded" where it has none (its package
     versions, where recorded without a hardware record, are named). ``per_run=False`` leaves out
@@ -104,8 +112,9 @@ def machine(rec: dict, per_run: bool = True) -> str:
     if hw.get("jax_devices"):
         parts.append("devices " + ", ".join(hw["jax_devices"]))
     if per_run:
-        if hw.get("loadavg") is not None:
-            parts.append(f"load average {hw['loadavg']} at start")
+        load, at_start = run_load(rec)
+        if load is not None:
+            parts.append(f"load average {load}" + (" at start" if at_start else ""))
         speed = hw.get("machine_speed")
         parts.append(f"machine speed {speed['speed_factor']:.2f} (bare MJX inverted_pendulum at B = "
                      f"{speed['batch']}: {speed['mjx_inverted_pendulum_steps_per_s']:,.0f} steps/s)"
@@ -324,9 +333,9 @@ def locomotion(root):
         for name, r in runs:
             final, best = curve_stats(r)
             rows.append((r.get("env"), r.get("side"), r.get("seed"), num(final), num(best),
-                         num(r.get("train_steps_per_s")), num((r.get("hardware") or {}).get("loadavg"), "")))
+                         num(r.get("train_steps_per_s")), num(run_load(r)[0], "")))
         body += ["### Runs", "", table(["env", "side", "seed", "final eval", "best eval", "train env steps/s",
-                                        "load average at start"], rows), ""]
+                                        "load average"], rows), ""]
     return fair_sources + summary + runs, body
 
 

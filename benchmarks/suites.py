@@ -157,6 +157,7 @@ def run_pgjax(a, task, seed):
     hp = jax.tree.map(lambda x: jnp.asarray([x], jnp.float32), cfg.hparams)
     print(f"[pgjax {task} seed {seed}] {cfg.num_iterations} iterations of {cfg.num_envs * cfg.num_steps:,} "
           f"steps, eval every {cfg.eval_every}", file=sys.stderr, flush=True)
+    hw = common.hardware_record(measure_speed=False)   # before training: its load is the load at start
     res = sweep.run_sweep(cfg, keys, hp)
     ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
     per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
@@ -167,7 +168,7 @@ def run_pgjax(a, task, seed):
                       for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
             "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
             "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
-            "hardware": common.hardware_record(measure_speed=False)}
+            "hardware": hw, "load_before": hw["loadavg"]}
 
 
 # --- peers (subprocesses in their own venvs) ------------------------------------------------------

@@ -129,18 +129,22 @@ def test_locomotion_page_from_a_fixture(tmp_path):
     _write(root, "locomotion/summary.json", {"envs": {"hopper": {"pgjax_ppo": side}}, **rec})
     _write(root, "locomotion/hopper-pgjax_ppo-seed0.json", {
         "env": "hopper", "side": "pgjax_ppo", "seed": 0, "train_steps_per_s": 35876.3, **rec,
+        "load_before": [1.5, 1.25, 1.0],
         "curve": [{"env_steps": 0, "eval_return": 447.7}, {"env_steps": 1, "eval_return": 1999.6},
                   {"env_steps": 2, "eval_return": 952.0}]})
     text = results.render(root)["locomotion.md"]
     assert "- **Commit:** `0123456789ab`" in text
     assert "- **Command:** `python benchmarks/locomotion.py --summary`" in text
-    assert ("- **Machine:** Fixture CPU, 3 CPUs (affinity [0, 1, 2]); devices cpu:0; load average "
-            "[0.25, 0.5, 0.75] at start; machine speed 1.50 (bare MJX inverted_pendulum at B = 512: "
-            "102,000 steps/s); python 3.11.7 jax 0.10.2") in text
+    assert ("- **Machine:** Fixture CPU, 3 CPUs (affinity [0, 1, 2]); devices cpu:0; python 3.11.7 jax 0.10.2; "
+            "load average and machine speed per file (see Sources)") in text
+    # the summary took no load of its own before its work, so no "at start"; a run's load_before is
+    # its load at start, shown ahead of its machine record's (which a worker may take when it finishes)
+    assert "devices cpu:0; load average [0.25, 0.5, 0.75]; machine speed 1.50 (bare MJX" in text
+    assert "devices cpu:0; load average [1.5, 1.25, 1.0] at start; machine speed 1.50 (bare MJX" in text
     assert _rows(text, "### hopper (goal 900)") == [[
         "pgjax_ppo", "2/3", "1,234 ± 56", "1,500 ± 7", "3,010,561", "333", "22,222", "12.3", "123,456", "78",
         "44", "0.25"]]
-    assert _rows(text, "### Runs") == [["hopper", "pgjax_ppo", "0", "952", "2,000", "35,876", "[0.25, 0.5, 0.75]"]]
+    assert _rows(text, "### Runs") == [["hopper", "pgjax_ppo", "0", "952", "2,000", "35,876", "[1.5, 1.25, 1.0]"]]
 
 
 def test_unrecorded_fields_say_so(tmp_path):
