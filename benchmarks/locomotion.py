@@ -453,7 +453,7 @@ def _preset_hash(side, env):
 
 
 def _run_one(a, env, side, seed, settings, budget, interval, path, config=None, **extra):
-    load = common.loadavg()
+    load, prov = common.loadavg(), _results.provenance(__file__, a.argv)   # the load and commit it starts from
     if side.startswith("pgjax_"):
         res = _pgjax_fair(a, env, side[len("pgjax_"):], seed, settings, budget, interval)
     elif side == "brax_ppo":
@@ -462,7 +462,7 @@ def _run_one(a, env, side, seed, settings, budget, interval, path, config=None, 
         res = _rejax_fair(a, env, seed, settings, budget, interval, path + ".part")
     res.update(side=side, env=env, seed=seed, tuned_settings=settings, tuning_config=config,
                preset_hash=_preset_hash(side, env), load_before=load, **extra)
-    common.write_json_atomic(path, {**_results.provenance(__file__, a.argv), **res})
+    common.write_json_atomic(path, {**prov, **res})
 
 
 def _load(folder):
@@ -508,11 +508,11 @@ def controls(a, f):
             for venv, py in venvs.items():
                 path = os.path.join(folder, f"physics-{env}-{venv}-round{r}.json")
                 if not os.path.exists(path):
-                    load = common.loadavg()
+                    load, prov = common.loadavg(), _results.provenance(__file__, a.argv)   # as it starts
                     res = _subprocess_json([py, PHYSICS_WORKER, "--env", env, "--backend", backend, "--json",
                                             path + ".part"] + (["--steps", "20", "--reps", "1"] if a.fast else []),
                                            path + ".part")
-                    common.write_json_atomic(path, {**_results.provenance(__file__, a.argv), **res, "venv": venv,
+                    common.write_json_atomic(path, {**prov, **res, "venv": venv,
                                                     "round": r, "load_before": load})
         runs = [(side, "default", published(side, env)) for side in a.sides.split(",")]
         if "brax_ppo" in a.sides.split(","):
