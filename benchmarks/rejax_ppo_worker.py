@@ -6,7 +6,8 @@ settings as one JSON object (``--config``: rejax's own ``PPO.create`` keyword ar
 the JSON it writes.
 
 The one change to rejax's run is its evaluation, made to measure what pgjax's measures: the
-deterministic policy (the most likely action, where rejax's own callback samples) on ``--eval-envs``
+deterministic policy (the most likely action, clipped to the action box as rejax's own ``act``
+clips; rejax's own callback samples) on ``--eval-envs``
 fresh episodes of at most the task's time limit, undiscounted return averaged. Each evaluation
 also reports the host's clock and rejax's step counter through an ordered ``jax.debug.callback``,
 so the wall time to every eval is known although rejax trains in one compiled program; the returns
@@ -37,6 +38,17 @@ def parse_args(argv=None):
     return p.parse_args(argv)
 
 
+def eval_action(actor, dist):
+    """The deterministic action: the most likely one, clipped to the action box as rejax's own ``act``
+    clips its sample (its ``GaussianPolicy`` has an ``action_range``; a categorical policy has none).
+    Unclipped, a continuous mode outside [-1, 1] reached Brax's env, whose control cost is of the
+    action as given (halfcheetah: 0.1·Σa²), so the rejax side's eval returns were too low."""
+    import jax.numpy as jnp
+    action = dist.mode()
+    bounds = getattr(actor, "action_range", None)
+    return action if bounds is None else jnp.clip(action, bounds[0], bounds[1])
+
+
 def main(argv=None):
     a = parse_args(argv)
     config = json.loads(a.config)
@@ -55,7 +67,7 @@ def main(argv=None):
             if getattr(algo, "normalize_observations", False):
                 obs = algo.normalize_obs(ts.obs_rms_state, obs)
             dist = algo.actor.apply(ts.actor_ts.params, jnp.expand_dims(obs, 0), method="_action_dist")
-            return jnp.squeeze(dist.mode())
+            return jnp.squeeze(eval_action(algo.actor, dist))
         lengths, returns = evaluate(act, rng, algo.env, algo.env_params, a.eval_envs,
                                     algo.env_params.max_steps_in_episode)
         # ordered: an unordered callback may run late (the initial eval's ran last, so the curve read

@@ -324,3 +324,23 @@ def test_an_env_s_own_method_tuning_adds_to_the_shared_row_instead_of_replacing_
     ant = presets.defaults("ant", "trpo")
     assert ant["max_kl"] == 0.01 and ant["num_steps"] == shared["num_steps"] and ant["init_log_std"] == -1.0
     assert presets.defaults("walker2d", "trpo") == shared          # no own tuning: the shared row
+
+
+def test_the_rejax_sides_eval_clips_its_continuous_action_to_the_box():
+    """The rejax worker's deterministic action is clipped to the actor's action range as rejax's own
+    ``act`` clips; unclipped, Brax's control cost (of the action as given) charged the rejax side
+    for actions the physics never saw. A categorical policy (no range) keeps its mode."""
+    from experiment_scripts import load_benchmark
+    worker = load_benchmark("rejax_ppo_worker")
+
+    class Dist:
+        def __init__(self, mode):
+            self._mode = np.asarray(mode)
+
+        def mode(self):
+            return self._mode
+
+    gaussian = type("GaussianPolicy", (), {"action_range": (-1.0, 1.0)})()
+    np.testing.assert_array_equal(worker.eval_action(gaussian, Dist([3.0, -5.0, 0.25])), [1.0, -1.0, 0.25])
+    categorical = type("CategoricalPolicy", (), {})()
+    assert int(worker.eval_action(categorical, Dist(4))) == 4
