@@ -17,6 +17,7 @@ import json
 import os
 import sys
 import time
+import zlib
 
 # pgjax/runner/machine.py by path, not ``import pgjax``: importing the package would start jax
 # before a script sets XLA_FLAGS, and the Brax-PPO worker's venv has no pgjax at all
@@ -115,6 +116,12 @@ def load_runs(out: str) -> dict:
             r = json.load(f)
         runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
     return runs
+
+
+def stats_seed(*names: str) -> int:
+    """The bootstrap seed of one row of a summary (an env and a side, say), from its names alone: a
+    row's interval must not move when another row's files are added or set aside."""
+    return zlib.crc32("/".join(names).encode())
 
 
 def write_json_atomic(path: str, obj) -> None:

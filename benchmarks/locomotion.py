@@ -565,14 +565,14 @@ def fair_summary(a, f):
     runs = {}
     for r in _load(os.path.join(a.out, "heldout")):
         runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
-    envs_out, k = {}, 0
+    envs_out = {}
     for env, sides in sorted(runs.items()):
         row = {}
         for side, rs in sorted(sides.items()):
             finals = [r["curve"][-1]["eval_return"] for r in rs]
             lasts = [protocol.last_fraction(r["curve"]) for r in rs]
             mean_of = lambda get: statistics.fmean(get(r) for r in rs) if all(get(r) is not None for r in rs) else None
-            row[side] = {**protocol.side_statistics(finals, lasts, seed=k), "seeds_run": sorted(r["seed"] for r in rs),
+            row[side] = {**protocol.side_statistics(finals, lasts, seed=common.stats_seed(env, side)), "seeds_run": sorted(r["seed"] for r in rs),
                          "final_per_seed": finals, "last10_per_seed": lasts,
                          "eval_steps": [c["env_steps"] for c in rs[0]["curve"]],
                          "wall_s": statistics.fmean(r["curve"][-1]["wall_s"] for r in rs),
@@ -582,7 +582,6 @@ def fair_summary(a, f):
                          "train_steps_per_s": statistics.fmean(r["train_steps_per_s"] for r in rs
                                                                if r.get("train_steps_per_s")) if any(
                              r.get("train_steps_per_s") for r in rs) else None}
-            k += 1
         pairs = {}
         for ours in (s for s in row if s.startswith("pgjax_")):
             for base in (s for s in row if not s.startswith("pgjax_")):

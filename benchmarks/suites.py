@@ -281,13 +281,14 @@ def _compare(p, q):
 def summarise(a, hw):
     runs = common.load_runs(a.out)
     tasks = {}
-    for k, (task, sides) in enumerate(sorted(runs.items())):
+    for task, sides in sorted(runs.items()):
         peer = PEER[suite_of(task)]
         peer_rs = sides.get(peer)
-        peer_final = _interval([r["curve"][-1]["eval_return"] for r in peer_rs], 0)[0] if peer_rs else None
+        peer_final = _interval([r["curve"][-1]["eval_return"] for r in peer_rs],
+                               common.stats_seed(task, peer))[0] if peer_rs else None
         row = {"suite": suite_of(task), "peer": peer, "peer_final_iqm": peer_final, "sides": {}}
         for side, rs in sorted(sides.items()):
-            row["sides"][side] = side_stats(rs, peer_final, task, 1000 * k)
+            row["sides"][side] = side_stats(rs, peer_final, task, common.stats_seed(task, side))
         pg, pe = row["sides"].get("pgjax_ppo"), row["sides"].get(peer)
         if pg and pe:
             row["return_vs_peer"] = _compare(pg["final_iqm"], pe["final_iqm"])

@@ -27,6 +27,7 @@ emit_json = _impl.emit_json
 run_resumable = _impl.run_resumable
 load_runs = _impl.load_runs
 write_json_atomic = _impl.write_json_atomic
+stats_seed = _impl.stats_seed
 bare_scan_timing = _impl.bare_scan_timing
 loadavg = _impl.loadavg
 CompileClock = _impl.CompileClock

@@ -193,6 +193,20 @@ def test_sides_evaluated_at_different_steps_are_flagged(tmp_path):
     assert s["envs"]["hopper"]["eval_steps_equal"] is False
 
 
+def test_a_side_s_interval_does_not_move_when_another_side_s_files_are_set_aside(tmp_path):
+    """Each (env, side) row's bootstrap seed comes from its names, not its place in the table:
+    setting Brax's held-out files aside (as rejax's were after its eval fix) leaves pgjax's interval
+    exactly as it was."""
+    loco, s = _fair_fixture(tmp_path)
+    before = s["envs"]["hopper"]["sides"]["pgjax_ppo"]["final"]["iqm"]
+    for path in (tmp_path / "fair" / "heldout").glob("hopper-brax_ppo-*.json"):
+        path.unlink()
+    import argparse
+    after = loco.fair_summary(argparse.Namespace(out=str(tmp_path / "fair"), argv=[], fast=True),
+                              dict(interval=100, tune=1, heldout=2, configs=6))
+    assert after["envs"]["hopper"]["sides"]["pgjax_ppo"]["final"]["iqm"] == before
+
+
 def test_the_sides_run_interleaved_and_held_out_runs_follow_the_frozen_choice(tmp_path, monkeypatch):
     """The fair protocol's order: inside each tuning config, and inside each held-out seed, every
     side runs once before the next starts (their timings meet the same load); held-out runs use
