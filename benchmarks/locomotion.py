@@ -572,7 +572,8 @@ def fair_summary(a, f):
             finals = [r["curve"][-1]["eval_return"] for r in rs]
             lasts = [protocol.last_fraction(r["curve"]) for r in rs]
             mean_of = lambda get: statistics.fmean(get(r) for r in rs) if all(get(r) is not None for r in rs) else None
-            row[side] = {**protocol.side_statistics(finals, lasts, seed=common.stats_seed(env, side)), "seeds_run": sorted(r["seed"] for r in rs),
+            stats = protocol.side_statistics(finals, lasts, seed=common.stats_seed(env, side))
+            row[side] = {**stats, "seeds_run": sorted(r["seed"] for r in rs),
                          "final_per_seed": finals, "last10_per_seed": lasts,
                          "eval_steps": [c["env_steps"] for c in rs[0]["curve"]],
                          "wall_s": statistics.fmean(r["curve"][-1]["wall_s"] for r in rs),
