@@ -66,6 +66,21 @@ def test_the_summary_calls_a_tie_a_tie_and_times_the_levels(tmp_path):
     assert (tmp_path / "summary.json").exists()
 
 
+def test_a_task_s_interval_does_not_move_when_another_task_s_files_are_set_aside(tmp_path):
+    """Each (task, side) row's bootstrap seed comes from its names, not its place in the table:
+    removing Acrobot-v1's files leaves Breakout-MinAtar's intervals exactly as they were."""
+    acro = [_run("Acrobot-v1", side, s, [-500, -80 - 7 * s]) for s in range(5) for side in ("pgjax_ppo", "rejax_ppo")]
+    brk = [_run("Breakout-MinAtar", "pgjax_ppo", s, [0, 10 + s * s]) for s in range(5)]
+    brk += [_run("Breakout-MinAtar", "rejax_ppo", s, [0, 30 - 3 * s]) for s in range(5)]
+    before = _summary(tmp_path, acro + brk)["tasks"]["Breakout-MinAtar"]["sides"]
+    for path in tmp_path.glob("Acrobot-v1-*.json"):
+        path.unlink()
+    after = _summary(tmp_path, [])["tasks"]["Breakout-MinAtar"]["sides"]
+    for side in ("pgjax_ppo", "rejax_ppo"):
+        assert after[side]["final_iqm"] == before[side]["final_iqm"]
+        assert before[side]["final_iqm"][1] < before[side]["final_iqm"][2]      # not a degenerate interval
+
+
 def test_a_lower_return_fails_the_goal(tmp_path):
     runs = [_run("CartPole-v1", "pgjax_ppo", s, [10, 100 + s]) for s in range(5)]
     runs += [_run("CartPole-v1", "rejax_ppo", s, [10, 500 - s]) for s in range(5)]
