@@ -377,6 +377,25 @@ def test_provenance_names_the_command_and_commit():
         assert rec["commit"] is None
 
 
+def test_a_changed_result_file_is_not_a_dirty_tree_but_a_changed_source_file_is(tmp_path):
+    """A benchmark phase rewrites its tracked summary.json; the next phase's runs must not be
+    labelled "with uncommitted changes" for it. A change to code still is."""
+    from pgjax.runner import machine
+    git = lambda *a: subprocess.run(["git", "-C", str(tmp_path), *a], check=True, capture_output=True)
+    git("init", "-q")
+    (tmp_path / "docs" / "results").mkdir(parents=True)
+    (tmp_path / "docs" / "results" / "summary.json").write_text("{}")
+    (tmp_path / "run.py").write_text("x = 1")
+    git("add", ".")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", "c")
+    sub = tmp_path / "docs"                                   # asked from below the top, as runs are
+    assert machine.git_state(str(sub))["dirty"] is False
+    (tmp_path / "docs" / "results" / "summary.json").write_text('{"a": 1}')
+    assert machine.git_state(str(sub))["dirty"] is False
+    (tmp_path / "run.py").write_text("x = 2")
+    assert machine.git_state(str(sub))["dirty"] is True
+
+
 def test_each_json_writer_records_its_provenance():
     writers = ["benchmarks/seed_sweep.py", "benchmarks/tetris.py", "benchmarks/compile_time.py",
                "benchmarks/vs_brax_ppo.py", "benchmarks/backends.py", "benchmarks/fisher.py", "benchmarks/suites.py",

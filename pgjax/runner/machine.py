@@ -56,12 +56,14 @@ def loadavg():
 def git_state(path: str) -> dict:
     """``{"commit", "dirty"}`` of the git checkout holding ``path``: None, None outside one (an
     installed package); ``dirty`` is True when tracked files differ from the commit (the numbers
-    then belong to no commit exactly)."""
+    then belong to no commit exactly). Files under ``docs/results/`` do not count: they are what
+    runs write (a benchmark phase rewrites its tracked summary), not what runs run."""
     where = path if os.path.isdir(path) else os.path.dirname(os.path.abspath(path))
     try:
         commit = subprocess.run(["git", "-C", where, "rev-parse", "HEAD"], capture_output=True, text=True,
                                 check=True, timeout=30).stdout.strip() or None
-        dirty = bool(subprocess.run(["git", "-C", where, "status", "--porcelain", "--untracked-files=no"],
+        dirty = bool(subprocess.run(["git", "-C", where, "status", "--porcelain", "--untracked-files=no", "--",
+                                     ":(top)", ":(top,exclude)docs/results"],
                                     capture_output=True, text=True, check=True, timeout=30).stdout.strip())
     except (OSError, subprocess.SubprocessError):
         return {"commit": None, "dirty": None}
