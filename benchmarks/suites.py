@@ -157,7 +157,7 @@ def run_pgjax(a, task, seed):
     hp = jax.tree.map(lambda x: jnp.asarray([x], jnp.float32), cfg.hparams)
     print(f"[pgjax {task} seed {seed}] {cfg.num_iterations} iterations of {cfg.num_envs * cfg.num_steps:,} "
           f"steps, eval every {cfg.eval_every}", file=sys.stderr, flush=True)
-    hw = common.hardware_record(measure_speed=False)   # before training: its load is the load at start
+    start = common.start_record()   # before training: its load is the load at start
     res = sweep.run_sweep(cfg, keys, hp)
     ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
     per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
@@ -168,7 +168,7 @@ def run_pgjax(a, task, seed):
                       for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
             "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
             "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
-            "hardware": hw, "load_before": hw["loadavg"]}
+            **start}
 
 
 # --- peers (subprocesses in their own venvs) ------------------------------------------------------
@@ -231,6 +231,13 @@ def _interval(xs, seed):
     return list(interval_estimates([math.nan if x is None else x for x in xs], seed=seed)["iqm"])
 
 
+def _iqm_point(xs):
+    """The IQM of the finite ``xs`` (NaN if none): the point of ``_interval(xs, ·)``, without its bootstrap."""
+    from pgjax.runner.stats import iqm
+    x = [v for v in xs if v is not None and math.isfinite(v)]
+    return iqm(x) if x else math.nan
+
+
 def _last_fraction(run):
     """Mean eval return over the evals in the last ``LAST_FRACTION`` of the run's env steps (at
     least the final eval)."""
@@ -284,8 +291,7 @@ def summarise(a, hw):
     for task, sides in sorted(runs.items()):
         peer = PEER[suite_of(task)]
         peer_rs = sides.get(peer)
-        peer_final = _interval([r["curve"][-1]["eval_return"] for r in peer_rs],
-                               common.stats_seed(task, peer))[0] if peer_rs else None
+        peer_final = _iqm_point([r["curve"][-1]["eval_return"] for r in peer_rs]) if peer_rs else None
         row = {"suite": suite_of(task), "peer": peer, "peer_final_iqm": peer_final, "sides": {}}
         for side, rs in sorted(sides.items()):
             row["sides"][side] = side_stats(rs, peer_final, task, common.stats_seed(task, side))

@@ -81,6 +81,20 @@ def test_a_task_s_interval_does_not_move_when_another_task_s_files_are_set_aside
         assert before[side]["final_iqm"][1] < before[side]["final_iqm"][2]      # not a degenerate interval
 
 
+def test_the_peer_s_final_is_its_own_row_s_point_and_each_row_is_bootstrapped_once(tmp_path, monkeypatch):
+    """The level pgjax is timed to (the peer's final IQM) is the point of the peer's own row, and
+    each (task, side) row draws its bootstrap once per statistic (final, last 10 %): 4 for 2 sides."""
+    from pgjax.runner import stats
+    calls = []
+    real = stats.interval_estimates
+    monkeypatch.setattr(stats, "interval_estimates", lambda *a, **k: calls.append(1) or real(*a, **k))
+    runs = [_run("Acrobot-v1", "pgjax_ppo", s, [-500, -80 - 7 * s]) for s in range(5)]
+    runs += [_run("Acrobot-v1", "rejax_ppo", s, [-500, -200 + s * s]) for s in range(5)]
+    row = _summary(tmp_path, runs)["tasks"]["Acrobot-v1"]
+    assert row["peer_final_iqm"] == row["sides"]["rejax_ppo"]["final_iqm"][0]
+    assert len(calls) == 4
+
+
 def test_a_lower_return_fails_the_goal(tmp_path):
     runs = [_run("CartPole-v1", "pgjax_ppo", s, [10, 100 + s]) for s in range(5)]
     runs += [_run("CartPole-v1", "rejax_ppo", s, [10, 500 - s]) for s in range(5)]
