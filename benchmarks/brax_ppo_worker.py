@@ -141,7 +141,7 @@ def main(argv=None):
     if sizes:
         kwargs["network_factory"] = functools.partial(ppo_networks.make_ppo_networks, **sizes)
     stopped = False
-    hw = common.hardware_record(measure_speed=False)   # before training: its load is the load at start
+    start = common.start_record()   # before training: its load is the load at start
     clock = common.CompileClock().start()
     t_start[0] = time.perf_counter()
     try:
@@ -184,7 +184,7 @@ def main(argv=None):
         # with fewer epochs, steps per epoch / the fastest epoch.
         "train_steps_per_s": _median(steady_sps) if steady_sps
         else (steps_per_epoch / min(epoch_s) if epoch_s else None),
-        "hardware": hw, "load_before": hw["loadavg"],   # versions: this venv's
+        **start,   # versions: this venv's
     }
     common.emit_json(result, a.json)
     return 0

@@ -32,6 +32,13 @@ cpu_model, loadavg, package_versions = machine.cpu_model, machine.loadavg, machi
 machine_speed, hardware_record, hardware_line = machine.machine_speed, machine.hardware_record, machine.hardware_line
 
 
+def start_record() -> dict:
+    """``{"hardware", "load_before"}`` for a run's JSON, taken before its work starts, so that the
+    load it records is the load the run started under (speed not measured: that would load it)."""
+    hw = hardware_record(measure_speed=False)
+    return {"hardware": hw, "load_before": hw["loadavg"]}
+
+
 # --- tables, figures, compilation cache -----------------------------------------------------------
 
 def print_table(title: str, header, rows, align: str = ">") -> None:

@@ -138,7 +138,7 @@ def _pgjax_result(cfg, keys, on_chunk=None):
     """One pgjax run (``keys [1]``) through the one driver: its curve, compile (the driver's own
     figure and ``common.CompileClock``'s, cold: JAX's caches cleared first), per-chunk train and
     eval seconds, train env steps/s and the machine record (both protocols write these fields)."""
-    hw = common.hardware_record(measure_speed=False)   # before training: its load is the load at start
+    start = common.start_record()   # before training: its load is the load at start
     clock = _clock().start()
     hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
     res = sweep.run_sweep(cfg, keys, hp, on_chunk=on_chunk)
@@ -152,7 +152,7 @@ def _pgjax_result(cfg, keys, on_chunk=None):
                       for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
             "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
             "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
-            "hardware": hw, "load_before": hw["loadavg"]}
+            **start}
 
 
 # --- Brax side ----------------------------------------------------------------------------------

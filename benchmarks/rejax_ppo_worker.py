@@ -77,7 +77,7 @@ def main(argv=None):
 
     algo = PPO.create(**config).replace(eval_callback=eval_callback)
     rng = jax.random.PRNGKey(a.seed)
-    hw = common.hardware_record(measure_speed=False)   # before training: its load is the load at start
+    start = common.start_record()   # before training: its load is the load at start
     clock = common.CompileClock().start()
     t0 = time.perf_counter()
     compiled = jax.jit(algo.train).lower(rng).compile()
@@ -117,7 +117,7 @@ def main(argv=None):
         # None where the evals (as timed) take the whole run: a tiny run's rate is not measurable
         "train_steps_per_s": env_steps / (run_s - n_evals * eval_s) if run_s > 2 * n_evals * eval_s else None,
         "steps_per_s_with_evals": env_steps / run_s,
-        "hardware": hw, "load_before": hw["loadavg"],   # versions: this venv's
+        **start,   # versions: this venv's
     }
     common.emit_json(result, a.json)
     return 0

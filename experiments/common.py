@@ -17,6 +17,7 @@ _spec.loader.exec_module(_impl)
 
 hardware_record = _impl.hardware_record
 hardware_line = _impl.hardware_line
+start_record = _impl.start_record
 machine_speed = _impl.machine_speed
 print_table = _impl.print_table
 markdown_table = _impl.markdown_table
