@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 
@@ -56,6 +55,7 @@ def main(argv=None):
         print(f"[playground brax ppo {a.env} seed {a.seed}] {step:>9,} steps  eval {row['eval_return']:8.1f}",
               file=sys.stderr, flush=True)
 
+    start = common.start_record()   # before training: its load is the load at start
     t_start[0] = time.perf_counter()
     ppo.train(environment=env, eval_env=eval_env, wrap_env_fn=wrapper.wrap_for_brax_training,
               progress_fn=progress, seed=a.seed, deterministic_eval=True, **settings)
@@ -74,12 +74,9 @@ def main(argv=None):
         "env_steps": curve[-1]["env_steps"] if curve else 0, "epoch_s": epoch_s,
         "steady_epoch_s": _steady(epoch_s),
         "train_steps_per_s": _median(rates[1:] or rates) if rates else None,
-        "hardware": common.hardware_record(measure_speed=False),
+        **start,
     }
-    with open(a.json, "w") if a.json else open(os.devnull, "w") as f:
-        f.write(json.dumps(result, indent=1))
-    if not a.json:
-        print(json.dumps(result, indent=1))
+    common.emit_json(result, a.json)
     return 0
 
 
