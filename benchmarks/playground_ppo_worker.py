@@ -12,6 +12,12 @@ env is ``registry.load(env, config_overrides={"impl": "jax"})`` wrapped by Playg
 follow ``brax_ppo_worker.py`` (wall from ``ppo.train`` called; the eval is deterministic); train
 env steps/s is env steps ÷ Brax's training wall time between evals, after the first interval.
 
+The function's own special case for the pendulum (action repeat 4, 4 updates per batch) is keyed
+on ``"PendulumSwingUp"``, while Playground's registry names the task ``"PendulumSwingup"``, so it
+never applies: PendulumSwingup runs the suite's shared settings (action repeat 1, 16 updates), as
+``brax_ppo_config("PendulumSwingup")`` returns them to any Playground user. The worker runs what
+the function returns and records it; it does not second-guess the intent.
+
     benchmarks/.venv-brax/bin/python benchmarks/playground_ppo_worker.py --env CartpoleBalance \
         --scale '{"num_envs": 64, "batch_size": 16, "num_minibatches": 4}' --json out.json
 """
