@@ -158,6 +158,24 @@ def broken_links(text: str, base: pathlib.Path) -> list:
     return [t for t in targets if "://" not in t and not (base / t).exists()]
 
 
+def missing_tests(text: str, tests: pathlib.Path) -> list:
+    """The tests the fault table of ``text`` names (`file.py::name`, or `::name` after a cell's
+    `file.py::…`; a trailing "…" is a prefix) that no ``def`` under ``tests`` defines."""
+    out = []
+    for row in table_rows(section(text, "9. Faults and their tests")):
+        current = None
+        for ref in re.findall(r"`([\w./]*\.py)?(?:::([\w…]+))?`", row[-1]):
+            current = ref[0] or current
+            if not ref[1] or current is None:
+                continue
+            path, name = tests / current, ref[1]
+            code = path.read_text() if path.is_file() else ""
+            pattern = rf"^def {re.escape(name.rstrip('…'))}" + ("" if name.endswith("…") else r"\(")
+            if not re.search(pattern, code, re.M):
+                out.append(f"{current}::{name}")
+    return out
+
+
 def _read(name: str) -> str:
     return (ROOT / name).read_text()
 
@@ -244,6 +262,10 @@ def test_no_docstring_cites_build_notes():
     assert not found, "state the contract and the reason instead of pointing into BUILD_NOTES: " + ", ".join(found)
 
 
+def test_the_fault_table_names_tests_that_exist():
+    assert missing_tests(_read("BUILD_NOTES.md"), ROOT / "tests") == []
+
+
 def test_readme_links_resolve():
     assert broken_links(_read("README.md"), ROOT) == []
 
@@ -288,5 +310,10 @@ def test_the_doc_checks_can_fail(tmp_path):
     with pytest.raises(ValueError, match="public-api"):
         tables.render(text.replace("<!-- public-api:begin -->", ""))
     assert build_notes_citations({"pgjax/x.py": '"""Why (BUILD_NOTES "Sweeps")."""\n'}) == ["pgjax/x.py:1"]
+    (tmp_path / "test_a.py").write_text("def test_one():\n    pass\ndef test_two_long_name(x):\n    pass\n")
+    faults = ("## 9. Faults and their tests\n| fault | test |\n|---|---|\n"
+              "| x | `test_a.py::test_one`, `::test_gone`, `test_b.py::test_one` |\n"
+              "| y | `test_a.py::test_two_…`, `test_a.py::test_on`, `test_a.py` (long) |\n## 10. Next\n")
+    assert missing_tests(faults, tmp_path) == ["test_a.py::test_gone", "test_b.py::test_one", "test_a.py::test_on"]
     (tmp_path / "there.md").write_text("")
     assert broken_links("[a](there.md) [b](gone.md#x) [c](https://example.org)", tmp_path) == ["gone.md"]
