@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml constraints.txt
 
 venv: $(STAMP)
 
-# The suite (about 9-12 minutes on 2 cores from a cold compilation cache). The few end-to-end runs
+# The suite (about 7-10 minutes on 2 cores from a cold compilation cache). The few end-to-end runs
 # that compile MJX training programs or start several processes are marked `long`: `make test-long`.
 test: $(STAMP)
 	$(PY) -m pytest -n 2 --dist loadfile --durations=15 -m "not long" tests
