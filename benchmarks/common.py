@@ -11,6 +11,7 @@ without pgjax loads that one file by path and records its machine the same way.
 """
 from __future__ import annotations
 
+import functools
 import glob
 import importlib.util
 import json
@@ -102,17 +103,86 @@ def emit_json(result, path=None) -> None:
         print(text)
 
 
+_signals = None   # ``run_resumable``'s recorder of SIGINT/SIGTERM, for ``check_interrupted``
+
+
+def check_interrupted() -> None:
+    """Raise a SIGINT/SIGTERM that arrived under ``run_resumable`` and whose raise was lost: one that
+    lands during an in-process XLA compile can be raised inside a callback that swallows it (three
+    Ctrl-Cs during an ant compile went unheeded and the script went on: seen)."""
+    if _signals is not None:
+        _signals.check()
+
+
 def run_resumable(main, name: str) -> None:
-    """``sys.exit(main())`` for a resumable benchmark, with its wall time on stderr; Ctrl-C exits 130
-    in one line (finished runs' files are complete, written atomically; the current run is lost)."""
+    """Exit with ``main()``'s status for a resumable benchmark, with its wall time on stderr. SIGINT or
+    SIGTERM exits 130 or 143 in one line (finished runs' files are complete, written atomically; the
+    current run is lost): the signal raises ``pgjax.runner.runs.Interrupted`` and is also recorded,
+    and ``check_interrupted`` (after each chunk of an in-process pgjax run and after the run) raises
+    one whose raise was lost. It leaves by ``os._exit`` after a signal, as the ``pgjax`` command
+    does (a Ctrl-C during an XLA compile had the interpreter's teardown crash)."""
+    global _signals
+    from pgjax.runner.runs import Interrupted, Signals
     t0 = time.perf_counter()
     try:
-        rc = main()
-    except KeyboardInterrupt:
-        print(f"{name} benchmark: interrupted; rerun to continue (finished runs are skipped)", file=sys.stderr)
-        sys.exit(130)
+        with Signals(lambda m: print(m, file=sys.stderr)) as _signals:
+            rc = main()
+            _signals.check()
+    except (Interrupted, KeyboardInterrupt) as e:
+        how = e if isinstance(e, Interrupted) else "SIGINT"
+        print(f"{name} benchmark: interrupted by {how}; rerun to continue (finished runs are skipped)",
+              file=sys.stderr)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(getattr(e, "code", 130))
+    finally:
+        _signals = None
     print(f"{name} benchmark: {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     sys.exit(rc)
+
+
+def pgjax_run(cfg, keys, on_chunk=None) -> dict:
+    """One pgjax run (``keys [1]``, ``cfg.hparams``) through the one driver
+    (``pgjax.runner.sweep.run_sweep``), as the peer benchmarks record it: its settings, ``finite``,
+    eval curve (env steps, wall, return; None where non-finite), per-iteration ``train_return``,
+    compile (the driver's figure and ``CompileClock``'s, cold: JAX's in-memory caches cleared first),
+    per-chunk train and eval seconds, the evals' total and the wall without them, train env steps/s
+    and the machine record at its start. ``on_chunk(c, row)`` as ``run_sweep``'s; a recorded signal
+    is raised after each chunk and after the run (``check_interrupted``)."""
+    import math
+    import statistics
+
+    import jax
+    from pgjax.runner import sweep
+
+    def chunk(c, row):
+        check_interrupted()
+        if on_chunk is not None:
+            on_chunk(c, row)
+
+    start = start_record()   # before training: its load is the load at start
+    clock = _compile_clock().start()
+    hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
+    res = sweep.run_sweep(cfg, keys, hp, on_chunk=chunk)
+    check_interrupted()
+    ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
+    per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
+    # the evals' run time as every side counts it: evals (the step-0 one too) × one compiled eval
+    eval_total = float(sum(res["eval_s"]) + statistics.median(res["eval_s"])) if len(res["eval_s"]) else 0.0
+    return {"settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]), "compile": clock.record(),
+            "eval_total_s": eval_total, "wall_without_eval_s": float(res["wall_s"][-1]) - eval_total,
+            "train_return": [float(x) for x in res["iter"]["train_return"][:, 0]],
+            "curve": [{"env_steps": int(s), "wall_s": float(w), "eval_return": e}
+                      for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
+            "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
+            "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
+            **start}
+
+
+@functools.lru_cache(maxsize=None)
+def _compile_clock():
+    """This process's one ``CompileClock`` (its listener stays registered for the process)."""
+    return CompileClock()
 
 
 def load_runs(out: str) -> dict:

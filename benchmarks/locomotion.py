@@ -37,7 +37,6 @@ rebuild its record in ``docs/results/locomotion/``:
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import math
 import os
@@ -46,12 +45,10 @@ import subprocess
 import sys
 
 import common
-import jax
 
 from pgjax import envs
 from pgjax.agents.train import seed_keys
 from pgjax.registry import methods, presets
-from pgjax.runner import sweep
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
@@ -124,35 +121,8 @@ def run_pgjax(a, env, method, seed, budget):
         print(f"[pgjax {env} {method} seed {seed}] {row['env_steps']:>9,} steps  "
               f"eval {float(row['eval_return'][0]):8.1f}", file=sys.stderr, flush=True)
 
-    return {"method": method, **_pgjax_result(cfg, keys, on_chunk=progress), "side": f"pgjax_{method}",
+    return {"method": method, **common.pgjax_run(cfg, keys, on_chunk=progress), "side": f"pgjax_{method}",
             "env": env, "seed": seed}
-
-
-@functools.lru_cache(maxsize=None)
-def _clock():
-    """This process's one ``CompileClock`` (its listener stays registered for the process)."""
-    return common.CompileClock()
-
-
-def _pgjax_result(cfg, keys, on_chunk=None):
-    """One pgjax run (``keys [1]``) through the one driver: its curve, compile (the driver's own
-    figure and ``common.CompileClock``'s, cold: JAX's caches cleared first), per-chunk train and
-    eval seconds, train env steps/s and the machine record (both protocols write these fields)."""
-    start = common.start_record()   # before training: its load is the load at start
-    clock = _clock().start()
-    hp = jax.tree.map(lambda x: jax.numpy.asarray([x], jax.numpy.float32), cfg.hparams)
-    res = sweep.run_sweep(cfg, keys, hp, on_chunk=on_chunk)
-    ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
-    per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
-    # the evals' run time as every side counts it: evals (the step-0 one too) × one compiled eval
-    eval_total = float(sum(res["eval_s"]) + statistics.median(res["eval_s"])) if len(res["eval_s"]) else 0.0
-    return {"settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]), "compile": clock.record(),
-            "eval_total_s": eval_total, "wall_without_eval_s": float(res["wall_s"][-1]) - eval_total,
-            "curve": [{"env_steps": int(s), "wall_s": float(w), "eval_return": e}
-                      for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
-            "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
-            "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
-            **start}
 
 
 # --- Brax side ----------------------------------------------------------------------------------
@@ -400,7 +370,7 @@ def _pgjax_fair(a, env, method, seed, settings, budget, interval):
         raise SystemExit(f"pgjax {env} {method}: an iteration of {per_iter} steps does not divide {interval}")
     cfg = presets.make_config(env, method, num_iterations=budget // per_iter, eval_every=interval // per_iter,
                               **over)
-    return {**_pgjax_result(cfg, seed_keys(seed, 1)), "side": f"pgjax_{method}", "env": env, "seed": seed}
+    return {**common.pgjax_run(cfg, seed_keys(seed, 1)), "side": f"pgjax_{method}", "env": env, "seed": seed}
 
 
 def _subprocess_json(cmd, part, cache=None):

@@ -148,27 +148,13 @@ def pgjax_config(task, fast):
 
 
 def run_pgjax(a, task, seed):
-    import jax
-    import jax.numpy as jnp
     from pgjax.agents.train import seed_keys
-    from pgjax.runner import sweep
     cfg, budget = pgjax_config(task, a.fast)
     keys = seed_keys(0, a.seeds)[seed:seed + 1]
-    hp = jax.tree.map(lambda x: jnp.asarray([x], jnp.float32), cfg.hparams)
     print(f"[pgjax {task} seed {seed}] {cfg.num_iterations} iterations of {cfg.num_envs * cfg.num_steps:,} "
           f"steps, eval every {cfg.eval_every}", file=sys.stderr, flush=True)
-    start = common.start_record()   # before training: its load is the load at start
-    res = sweep.run_sweep(cfg, keys, hp)
-    ev = [None if not math.isfinite(x) else float(x) for x in res["eval_return"][:, 0]]
-    per_chunk = cfg.num_envs * cfg.num_steps * cfg.eval_every
     return {"side": "pgjax_ppo", "env": task, "suite": suite_of(task), "seed": seed, "budget": budget,
-            "settings": cfg.recipe["settings"], "finite": bool(res["finite"][0]),
-            "train_return": [float(x) for x in res["iter"]["train_return"][:, 0]],
-            "curve": [{"env_steps": int(s), "wall_s": float(w), "eval_return": e}
-                      for s, w, e in zip(res["env_steps"], res["wall_s"], ev)],
-            "compile_s": res["compile_s"], "train_s": res["train_s"].tolist(), "eval_s": res["eval_s"].tolist(),
-            "train_steps_per_s": per_chunk / statistics.median(res["train_s"]) if len(res["train_s"]) else None,
-            **start}
+            **common.pgjax_run(cfg, keys)}
 
 
 # --- peers (subprocesses in their own venvs) ------------------------------------------------------

@@ -249,3 +249,38 @@ def test_the_experiments_helpers_re_export_every_benchmark_helper():
     aliases = {"hardware_record", "hardware_line", "machine_speed", "loadavg"}   # pgjax.runner.machine's
     missing = sorted(n for n in public | aliases if not hasattr(exp, n))
     assert missing == []
+
+
+@pytest.mark.parametrize("sig,code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_whose_raise_was_lost_still_stops_the_benchmark_in_one_line(sig, code):
+    """A Ctrl-C during an in-process XLA compile can be raised inside a callback that swallows it
+    (three went unheeded in ant's controls: seen). Here the raise is swallowed on purpose; the
+    recorded signal must still stop the benchmark at the pgjax run's first chunk, exit 130/143 and
+    say so in one line, and the script must not go on."""
+    import subprocess
+    import sys
+    from experiment_scripts import ROOT
+    script = f"""
+import os, signal, sys
+sys.path.insert(0, "benchmarks")
+import common
+from pgjax.agents.train import seed_keys
+from pgjax.registry import presets
+
+def main():
+    try:
+        os.kill(os.getpid(), signal.{sig})   # the raise lands here and is swallowed
+    except BaseException:
+        pass
+    cfg = presets.make_config("tabular", "ppo", num_envs=4, num_iterations=4, eval_every=2, eval_envs=2)
+    common.pgjax_run(cfg, seed_keys(0, 1))
+    print("went on", flush=True)
+    return 0
+
+common.run_resumable(main, "test")
+"""
+    p = subprocess.run([sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    lines = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert p.returncode == code, p.stderr
+    assert "went on" not in p.stdout
+    assert len(lines) == 1 and f"interrupted by {sig}" in lines[0], p.stderr

@@ -155,9 +155,11 @@ class Interrupted(BaseException):
         self.code = EXIT_SIGINT if signum == signal.SIGINT else EXIT_SIGTERM
 
 
-class _Signals:
-    """SIGINT/SIGTERM: raise at once while ``immediate``; otherwise the first one is recorded (the
-    loop stops after the chunk) and a second raises."""
+class Signals:
+    """SIGINT/SIGTERM while in the ``with`` block: raise ``Interrupted`` at once while ``immediate``;
+    otherwise the first one is recorded (the loop stops after the chunk) and a second raises. Every
+    signal is also kept in ``pending`` for ``check``: a raise can be lost (see ``_unraisable``).
+    ``run`` uses it, and so do the benchmarks' resumable scripts (``benchmarks/common.py``)."""
 
     def __init__(self, say: Callable[[str], None]):
         self.pending: Optional[int] = None
@@ -223,7 +225,7 @@ def run(cfg, opts: RunOptions, say: Callable[[str], None] = lambda m: print(m, f
     desc = f"{cfg.recipe['env']}/{cfg.recipe['method']} ×{len(ids)} seeds" if cfg.recipe else "run"
     recorders = run_dir_recorders(opts.out, opts.checkpoint_every, say, desc, opts.quiet, opts.tensorboard)
     recorders += [OnChunk(on_chunk)] if on_chunk is not None else []
-    with _Signals(say) as sig, _released(opts.out):
+    with Signals(say) as sig, _released(opts.out):
         t0 = time.perf_counter()
         try:
             keys = axis.keys if axis else seed_keys(opts.seed, opts.seeds)[np.asarray(ids)]
@@ -374,5 +376,5 @@ def render_html(cfg, params, path: str, seed: int = 0, obs_stats=None) -> str:
 __all__ = ["RunAxis", "RunOptions", "RunError", "run", "load_run", "read_record", "check_record",
            "config_of_record",
            "evaluate_run", "render_html",
-           "prepare_out_dir", "holds_run", "check_options", "seed_ids", "Interrupted", "EXIT_FINISHED",
+           "prepare_out_dir", "holds_run", "check_options", "seed_ids", "Interrupted", "Signals", "EXIT_FINISHED",
            "EXIT_DIVERGED", "EXIT_SIGINT", "EXIT_SIGTERM"]
