@@ -13,7 +13,8 @@ The fair protocol (the default; ``benchmarks/protocol.py`` holds its seeds, choi
     IQM with a 95 % bootstrap interval, wall with and without evals, compile (``common.CompileClock``,
     all programs, cold, the same measure on every side), pairwise Welch and Mann–Whitney verdicts,
     the probability of improvement across envs, the goals and the controls; ``make results``
-    renders it into ``docs/results/locomotion.md``.
+    renders it into ``docs/results/locomotion.md``. An env that lacks a held-out seed on some side
+    is *interim*: its rows are shown, but it counts in no aggregate or goal.
 Every side evaluates its deterministic policy on ``EVAL_ENVS`` envs at the same env steps
 (``EVAL_INTERVAL`` divides into every side's iteration); inside each config and seed the sides run
 one after the other, so their timings meet the same load, which each run records. Every run is one
@@ -535,6 +536,7 @@ def fair_summary(a, f):
     runs = {}
     for r in _load(os.path.join(a.out, "heldout")):
         runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
+    expected = sorted(protocol.HELDOUT_SEEDS[:f.get("heldout_seeds")])
     envs_out = {}
     for env, sides in sorted(runs.items()):
         row = {}
@@ -560,11 +562,13 @@ def fair_summary(a, f):
                     row[ours]["final_per_seed"], row[base]["final_per_seed"], row[ours]["final"]["iqm"],
                     row[base]["final"]["iqm"])
         steps = {json.dumps([c["env_steps"] for c in r["curve"]]) for rs in sides.values() for r in rs}
-        envs_out[env] = {"sides": row, "pairs": pairs, "eval_steps_equal": len(steps) == 1}
+        # interim until every side has every held-out seed: its rows are shown, no aggregate or goal counts it
+        complete = all(st["seeds_run"] == expected for st in row.values())
+        envs_out[env] = {"sides": row, "pairs": pairs, "eval_steps_equal": len(steps) == 1, "complete": complete}
     poi = {}
     for ours in ("pgjax_ppo", "pgjax_trpo"):
         for base in ("brax_ppo", "rejax_ppo"):
-            both = [e for e, r in envs_out.items() if ours in r["sides"] and base in r["sides"]]
+            both = [e for e, r in envs_out.items() if r["complete"] and ours in r["sides"] and base in r["sides"]]
             if both:
                 poi[f"{ours} vs {base}"] = {"envs": both, "poi": protocol.probability_of_improvement(
                     [envs_out[e]["sides"][ours]["final_per_seed"] for e in both],
@@ -608,10 +612,13 @@ def fair_goals(runs, envs_out, ctrl):
     """Issue 29's goals from the held-out runs and the controls, each with its measured value:
     pgjax's held-out final IQM ≥ the best baseline's on every env and "ahead" on at least two;
     pgjax's wall to the best baseline's final IQM ≤ ``GOAL_WALL_RATIO`` × that baseline's wall;
-    matched-network train steps/s ≥ ``GOAL_MATCHED_THROUGHPUT`` × Brax's."""
+    matched-network train steps/s ≥ ``GOAL_MATCHED_THROUGHPUT`` × Brax's. An env whose held-out
+    seeds are not all run on every side is listed in ``interim`` and counts in no goal."""
     per_env = {}
     for env, r in envs_out.items():
         sides = r["sides"]
+        if not r["complete"]:
+            continue
         bases = [b for b in ("brax_ppo", "rejax_ppo") if b in sides]
         if "pgjax_ppo" not in sides or not bases:
             continue
@@ -627,7 +634,7 @@ def fair_goals(runs, envs_out, ctrl):
     thr = {e: c.get("pgjax_ppo_over_brax_matched") for e, c in ctrl.items()}
     ratios = [v["wall_ratio_to_best_final"] for v in per_env.values()]
     measured = lambda ok: ok() if per_env else None   # None: no held-out env yet, not "not met"
-    return {"per_env": per_env,
+    return {"per_env": per_env, "interim": [e for e, r in envs_out.items() if not r["complete"]],
             "iqm_ge_best_every_env": measured(lambda: all(v["iqm_ge_best"] for v in per_env.values())),
             "ahead_on": [e for e, v in per_env.items() if v["verdict"] == "ahead"],
             "ahead_on_two": measured(lambda: sum(v["verdict"] == "ahead" for v in per_env.values()) >= 2),

@@ -238,7 +238,9 @@ def _fair_locomotion(root):
              ", ".join(f"{k}={v}" for k, v in sorted((f.get("settings") or {}).items())))
             for f in s["frozen"]]), ""]
     for env, r in (s.get("envs") or {}).items():
-        body += [f"### {env}" + ("" if r.get("eval_steps_equal") else " (sides evaluated at different steps)"), ""]
+        body += [f"### {env}" + ("" if r.get("eval_steps_equal") else " (sides evaluated at different steps)")
+                 + (" (interim: not every held-out seed run on every side; in no aggregate or goal)"
+                    if r.get("complete") is False else ""), ""]
         rows = [(side, num(st.get("seeds")), _iv((st.get("final") or {}).get("iqm")),
                  pm((st.get("final") or {}).get("mean"), (st.get("final") or {}).get("sd")),
                  _iv((st.get("last10") or {}).get("iqm")), num(st.get("wall_s")), num(st.get("wall_without_eval_s")),
@@ -259,7 +261,8 @@ def _fair_locomotion(root):
     g = s.get("goals") or {}
     if g.get("per_env") or g.get("matched_throughput_ratio"):
         pe = g.get("per_env") or {}
-        body += ["### Goals", "", table(["goal", "measured", "met"], [
+        body += ["### Goals", ""] + ([f"Interim envs, not counted: {', '.join(g['interim'])}.", ""]
+                                     if g.get("interim") else []) + [table(["goal", "measured", "met"], [
             ("pgjax ppo's held-out final IQM ≥ the best baseline's on every env",
              "; ".join(f"{e}: {_iv(v.get('pgjax_final_iqm'))} vs {v.get('best_baseline')} "
                        f"{_iv(v.get('baseline_final_iqm'))}" for e, v in pe.items()) or "no held-out run",

@@ -207,6 +207,27 @@ def test_a_side_s_interval_does_not_move_when_another_side_s_files_are_set_aside
     assert after["envs"]["hopper"]["sides"]["pgjax_ppo"]["final"]["iqm"] == before
 
 
+def test_an_env_missing_a_held_out_seed_on_a_side_is_interim_and_in_no_aggregate_or_goal(tmp_path):
+    """Held-out seeds run over several sessions: until every side has every seed, the env's rows are
+    shown but it enters neither the probability of improvement nor a goal, and the page says so."""
+    loco, s = _fair_fixture(tmp_path)
+    assert s["envs"]["hopper"]["complete"] is True and s["goals"]["interim"] == []
+    assert s["probability_of_improvement"]["pgjax_ppo vs brax_ppo"]["envs"] == ["hopper"]
+    (tmp_path / "fair" / "heldout" / "hopper-brax_ppo-seed1004.json").unlink()
+    import argparse
+    s = loco.fair_summary(argparse.Namespace(out=str(tmp_path / "fair"), argv=[], fast=True),
+                          dict(interval=100, tune=1, heldout=2, configs=6))
+    assert s["envs"]["hopper"]["complete"] is False
+    assert s["envs"]["hopper"]["sides"]["brax_ppo"]["seeds_run"] == [1000, 1001, 1002, 1003]
+    assert s["probability_of_improvement"] == {} and s["goals"]["per_env"] == {}
+    assert s["goals"]["interim"] == ["hopper"] and s["goals"]["iqm_ge_best_every_env"] is None
+    results = load_benchmark("results")
+    (tmp_path / "root").mkdir()
+    (tmp_path / "root" / "locomotion").symlink_to(tmp_path)   # the page reads ROOT/locomotion/fair/
+    page = "\n".join(results._fair_locomotion(str(tmp_path / "root"))[1])
+    assert "### hopper (interim" in page and "Interim envs, not counted: hopper." in page
+
+
 def test_the_sides_run_interleaved_and_held_out_runs_follow_the_frozen_choice(tmp_path, monkeypatch):
     """The fair protocol's order: inside each tuning config, and inside each held-out seed, every
     side runs once before the next starts (their timings meet the same load); held-out runs use
