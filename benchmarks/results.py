@@ -261,7 +261,7 @@ def _fair_locomotion(root):
     g = s.get("goals") or {}
     if g.get("per_env") or g.get("matched_throughput_ratio"):
         pe = g.get("per_env") or {}
-        body += ["### Goals", ""] + ([f"Interim envs, not counted: {', '.join(g['interim'])}.", ""]
+        body += ["### Goals", ""] + ([f"- **Interim envs, not counted:** {', '.join(g['interim'])}.", ""]
                                      if g.get("interim") else []) + [table(["goal", "measured", "met"], [
             ("pgjax ppo's held-out final IQM ≥ the best baseline's on every env",
              "; ".join(f"{e}: {_iv(v.get('pgjax_final_iqm'))} vs {v.get('best_baseline')} "

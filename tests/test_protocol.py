@@ -225,7 +225,7 @@ def test_an_env_missing_a_held_out_seed_on_a_side_is_interim_and_in_no_aggregate
     (tmp_path / "root").mkdir()
     (tmp_path / "root" / "locomotion").symlink_to(tmp_path)   # the page reads ROOT/locomotion/fair/
     page = "\n".join(results._fair_locomotion(str(tmp_path / "root"))[1])
-    assert "### hopper (interim" in page and "Interim envs, not counted: hopper." in page
+    assert "### hopper (interim" in page and "- **Interim envs, not counted:** hopper." in page
 
 
 def test_the_sides_run_interleaved_and_held_out_runs_follow_the_frozen_choice(tmp_path, monkeypatch):
