@@ -360,6 +360,11 @@ def _fair(a):
                                                episode_length=1000)
 
 
+def _heldout_seeds(f):
+    """The held-out seeds a run of the protocol ``f`` trains (``--fast``: the first few)."""
+    return protocol.HELDOUT_SEEDS[:f.get("heldout_seeds")]
+
+
 def _pgjax_fair(a, env, method, seed, settings, budget, interval):
     over = dict(settings, eval_envs=4 if a.fast else EVAL_ENVS)
     if a.fast:
@@ -536,7 +541,7 @@ def fair_summary(a, f):
     runs = {}
     for r in _load(os.path.join(a.out, "heldout")):
         runs.setdefault(r["env"], {}).setdefault(r["side"], []).append(r)
-    expected = sorted(protocol.HELDOUT_SEEDS[:f.get("heldout_seeds")])
+    expected = sorted(_heldout_seeds(f))
     envs_out = {}
     for env, sides in sorted(runs.items()):
         row = {}
@@ -706,7 +711,7 @@ def main(argv=None):
                         raise ValueError(f"{env} {side}: pgjax's preset moved after its tuning runs")
                 except ValueError as e:
                     print(f"locomotion: {e}", file=sys.stderr)
-            for seed in protocol.HELDOUT_SEEDS[:f.get("heldout_seeds")]:
+            for seed in _heldout_seeds(f):
                 protocol.refuse_seen_seed(a.out, seed)
                 for side, settings in chosen.items():
                     path = os.path.join(a.out, "heldout", f"{env}-{side}-seed{seed}.json")
