@@ -69,9 +69,9 @@ bench-fast: $(STAMP) $(BRAX_VENV)/.installed $(REJAX_VENV)/.installed
 results:
 	$(PYTHON) benchmarks/results.py
 
-# Re-resolve the dependency sets in fresh venvs (LOCK=main or LOCK=brax for one; default both);
-# then `make test` (and `make bench` after a brax lock) before committing.
-LOCK ?= main brax
+# Re-resolve the dependency sets in fresh venvs (LOCK=main, brax, rejax or jumanji for one; default
+# all four); then `make test` (and `make bench` after a brax or rejax lock) before committing.
+LOCK ?= main brax rejax jumanji
 lock:
 	PYTHON=$(PYTHON) bash .ci/lock.sh $(LOCK)
 

@@ -243,11 +243,13 @@ def _fair_locomotion(root):
                     if r.get("complete") is False else ""), ""]
         rows = [(side, num(st.get("seeds")), _iv((st.get("final") or {}).get("iqm")),
                  pm((st.get("final") or {}).get("mean"), (st.get("final") or {}).get("sd")),
-                 _iv((st.get("last10") or {}).get("iqm")), num(st.get("wall_s")), num(st.get("wall_without_eval_s")),
+                 _iv((st.get("last10") or {}).get("iqm")),
+                 pm((st.get("last10") or {}).get("mean"), (st.get("last10") or {}).get("sd")), num(st.get("wall_s")), num(st.get("wall_without_eval_s")),
                  num(st.get("compile_total_s"), ",.1f"), num(st.get("train_steps_per_s")))
                 for side, st in (r.get("sides") or {}).items()]
         body += [table(["side", "held-out seeds", "final IQM [95% CI]", "final mean ± sample SD",
-                        "last-10% IQM [95% CI]", "wall (s)", "wall without evals (s)", "compile, all programs (s)",
+                        "last-10% IQM [95% CI]", "last-10% mean ± sample SD", "wall (s)", "wall without evals (s)",
+                        "compile, all programs (s)",
                         "train env steps/s"], rows), ""]
         if r.get("pairs"):
             body += [table(["pair", "verdict", "Welch p", "Mann–Whitney p"],

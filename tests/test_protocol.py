@@ -60,8 +60,10 @@ def test_a_frozen_choice_is_not_overwritten_and_moved_settings_are_refused(tmp_p
 
 
 def test_side_statistics_use_the_sample_sd_and_an_iqm_interval_around_its_point():
-    x = [1.0, 2.0, 4.0, 8.0, 16.0]
-    s = protocol.side_statistics(x, x)
+    x, y = [1.0, 2.0, 4.0, 8.0, 16.0], [3.0, 3.5, 5.0, 9.0, 10.0]
+    s = protocol.side_statistics(x, y)
+    assert s["last10"]["mean"] == pytest.approx(statistics.mean(y))
+    assert s["last10"]["sd"] == pytest.approx(statistics.stdev(y))
     assert s["final"]["sd"] == pytest.approx(statistics.stdev(x))        # n − 1, not the population SD
     assert s["final"]["sd"] != pytest.approx(statistics.pstdev(x))
     p, lo, hi = s["final"]["iqm"]
@@ -186,6 +188,19 @@ def test_the_fair_summary_states_each_goal_with_its_measured_value(tmp_path):
     assert c["pgjax_ppo_over_brax_default"] == pytest.approx(6.0)
     side = s["envs"]["hopper"]["sides"]["pgjax_ppo"]
     assert side["compile_total_s"] == 3.0 and side["wall_without_eval_s"] == 2.0
+    # the page shows final and last-10 % alike (IQM, mean ± sample SD): set the last-10 % apart and read it back
+    path = tmp_path / "fair" / "summary.json"
+    summary = json.loads(path.read_text())
+    summary["envs"]["hopper"]["sides"]["pgjax_ppo"]["last10"].update(mean=123.0, sd=4.0)
+    path.write_text(json.dumps(summary))
+    results = load_benchmark("results")
+    (tmp_path / "root").mkdir()
+    (tmp_path / "root" / "locomotion").symlink_to(tmp_path)
+    lines = "\n".join(results._fair_locomotion(str(tmp_path / "root"))[1]).splitlines()
+    head = next(line for line in lines if line.startswith("| side | held-out seeds"))
+    row = next(line for line in lines if line.startswith("| pgjax_ppo | 5 |"))
+    cells = dict(zip(head.split(" | "), row.split(" | ")))
+    assert cells["last-10% mean ± sample SD"] == "123 ± 4" and cells["final mean ± sample SD"] != "123 ± 4"
 
 
 def test_sides_evaluated_at_different_steps_are_flagged(tmp_path):

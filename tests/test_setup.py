@@ -83,3 +83,5 @@ def test_every_benchmark_venv_is_pinned_and_covered_by_make_lock():
         for pkg, ver in _shell_pins(os.path.join(bench, f"{s}_pins.sh")).items():
             assert f"\n{pkg.lower().replace('_', '-')}=={ver}\n" in text, (s, pkg, ver)
         assert re.search(rf"\b{s}\b", lock.split("case")[1]) and f"  {s})" in setup, s
+    default = re.search(r"^LOCK \?=(.*)$", open(os.path.join(root, "Makefile")).read(), re.M).group(1).split()
+    assert sorted((set(sets) | {"main"}) - set(default)) == [], default   # a bare `make lock` re-resolves them all
