@@ -84,8 +84,10 @@ _REJAX_CLASSIC = dict(agent_kwargs={"activation": "tanh"}, num_envs=5, num_steps
                       gamma=0.99, gae_lambda=0.95, clip_eps=0.2, ent_coef=0.01, vf_coef=0.5)
 REJAX = {"CartPole-v1": _REJAX_CLASSIC, "Acrobot-v1": dict(_REJAX_CLASSIC, normalize_observations=True)}
 
-THRESHOLDS = {"CartPole-v1": 500.0}
-"""Fixed levels timed beside the peer's final IQM (issue 28: CartPole-v1 at 500 in under a minute)."""
+THRESHOLDS = {"CartPole-v1": 500.0, "Acrobot-v1": -100.0}
+"""Fixed levels timed beside the peer's final IQM, set by others rather than read off our runs: issue
+28's CartPole-v1 goal (500 in under a minute) and Gymnasium's registered ``reward_threshold`` for
+Acrobot-v1 (−100). MinAtar and DM Control publish no such level; their rows time the peer's final only."""
 CARTPOLE_WALL_GOAL_S = 60.0
 
 

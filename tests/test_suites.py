@@ -59,6 +59,10 @@ def test_the_summary_calls_a_tie_a_tie_and_times_the_levels(tmp_path):
     assert c["sides"]["pgjax_ppo"]["wall_to_peer_final_s"] == 13.0 and c["sides"]["rejax_ppo"]["wall_s"] == 35.0
     assert c["wall_ratio_to_peer_final"] == pytest.approx(13.0 / 35.0)
     assert c["sides"]["pgjax_ppo"]["wall_to_threshold_s"] == 13.0            # CartPole-v1 at 500
+    # Acrobot-v1 at Gymnasium's −100: pgjax's IQM curve is there at its second eval (wall 15 s); rejax never
+    assert r["sides"]["pgjax_ppo"]["threshold"] == -100.0 and r["sides"]["pgjax_ppo"]["wall_to_threshold_s"] == 15.0
+    assert r["sides"]["rejax_ppo"]["wall_to_threshold_s"] is None
+    assert b["sides"]["pgjax_ppo"]["threshold"] is None                       # MinAtar publishes no level
     assert out["goals"]["cartpole_500_under_60s"] == {"wall_s": 13.0, "level": 500.0, "limit_s": 60.0, "met": True}
     assert out["goals"]["return_ge_peer"]["met"] is True
     # the last 10% of env steps of a 4-eval curve (0..3000) is the final eval alone
