@@ -241,11 +241,12 @@ def _fair_locomotion(root):
         body += [f"### {env}" + ("" if r.get("eval_steps_equal") else " (sides evaluated at different steps)")
                  + (" (interim: not every held-out seed run on every side; in no aggregate or goal)"
                     if r.get("complete") is False else ""), ""]
-        rows = [(side, num(st.get("seeds")), _iv((st.get("final") or {}).get("iqm")),
-                 pm((st.get("final") or {}).get("mean"), (st.get("final") or {}).get("sd")),
-                 _iv((st.get("last10") or {}).get("iqm")),
-                 pm((st.get("last10") or {}).get("mean"), (st.get("last10") or {}).get("sd")), num(st.get("wall_s")), num(st.get("wall_without_eval_s")),
-                 num(st.get("compile_total_s"), ",.1f"), num(st.get("train_steps_per_s")))
+        def stats(st, part):
+            d = st.get(part) or {}
+            return _iv(d.get("iqm")), pm(d.get("mean"), d.get("sd"))
+        rows = [(side, num(st.get("seeds")), *stats(st, "final"), *stats(st, "last10"), num(st.get("wall_s")),
+                 num(st.get("wall_without_eval_s")), num(st.get("compile_total_s"), ",.1f"),
+                 num(st.get("train_steps_per_s")))
                 for side, st in (r.get("sides") or {}).items()]
         body += [table(["side", "held-out seeds", "final IQM [95% CI]", "final mean ± sample SD",
                         "last-10% IQM [95% CI]", "last-10% mean ± sample SD", "wall (s)", "wall without evals (s)",
