@@ -273,6 +273,23 @@ def _compare(p, q):
     return "higher" if plo > qhi else "lower" if phi < qlo else "tie"
 
 
+def _incomplete(tasks, expected, seeds):
+    """{task: why} for each task of the suites whose two sides do not both have ``seeds`` runs yet."""
+    out = {}
+    for t in expected:
+        have = [tasks[t]["sides"].get(side, {}).get("seeds", 0) for side in ("pgjax_ppo", PEER[suite_of(t)])
+                ] if t in tasks else [0, 0]
+        if min(have) < seeds:
+            out[t] = "not run" if max(have) == 0 else f"{min(have)} of {seeds} seeds on a side"
+    return out
+
+
+def _every_task(incomplete, met_so_far):
+    """A goal over every task: failed as soon as a measured task fails it; met only once no task is
+    incomplete; otherwise undecided (None, "not yet" on the page)."""
+    return False if not met_so_far else None if incomplete else True
+
+
 def summarise(a, hw):
     runs = common.load_runs(a.out)
     tasks = {}
@@ -292,12 +309,14 @@ def summarise(a, hw):
     both = {t: r for t, r in tasks.items() if "return_vs_peer" in r}
     ratios = {t: r["wall_ratio_to_peer_final"] for t, r in both.items()}
     cart = tasks.get("CartPole-v1", {}).get("sides", {}).get("pgjax_ppo")
+    incomplete = _incomplete(tasks, FAST_TASKS if a.fast else [t for ts in SUITES.values() for t in ts], a.seeds)
     goals = {
+        "incomplete": incomplete,
         "return_ge_peer": {"per_task": {t: r["return_vs_peer"] for t, r in both.items()},
-                           "met": bool(both) and all(v in ("higher", "tie") for v in
-                                                     (r["return_vs_peer"] for r in both.values()))},
-        "wall_to_peer_final_le_half": {"per_task": ratios, "at_most": 0.5, "met": bool(ratios) and all(
-            v is not None and v <= 0.5 for v in ratios.values())},
+                           "met": _every_task(incomplete, bool(both) and all(
+                               v in ("higher", "tie") for v in (r["return_vs_peer"] for r in both.values())))},
+        "wall_to_peer_final_le_half": {"per_task": ratios, "at_most": 0.5, "met": _every_task(
+            incomplete, bool(ratios) and all(v is not None and v <= 0.5 for v in ratios.values()))},
         "cartpole_500_under_60s": {"wall_s": cart["wall_to_threshold_s"] if cart else None,
                                    "level": THRESHOLDS["CartPole-v1"], "limit_s": CARTPOLE_WALL_GOAL_S,
                                    "met": bool(cart) and cart["wall_to_threshold_s"] is not None

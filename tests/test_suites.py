@@ -64,7 +64,8 @@ def test_the_summary_calls_a_tie_a_tie_and_times_the_levels(tmp_path):
     assert r["sides"]["rejax_ppo"]["wall_to_threshold_s"] is None
     assert b["sides"]["pgjax_ppo"]["threshold"] is None                       # MinAtar publishes no level
     assert out["goals"]["cartpole_500_under_60s"] == {"wall_s": 13.0, "level": 500.0, "limit_s": 60.0, "met": True}
-    assert out["goals"]["return_ge_peer"]["met"] is True
+    assert out["goals"]["return_ge_peer"]["met"] is None                   # 10 of the 13 tasks not run yet
+    assert out["goals"]["incomplete"]["CheetahRun"] == "not run" and "CartPole-v1" not in out["goals"]["incomplete"]
     # the last 10% of env steps of a 4-eval curve (0..3000) is the final eval alone
     assert c["sides"]["rejax_ppo"]["last10_iqm"][0] == 500.0
     assert (tmp_path / "summary.json").exists()
@@ -97,6 +98,26 @@ def test_the_peer_s_final_is_its_own_row_s_point_and_each_row_is_bootstrapped_on
     row = _summary(tmp_path, runs)["tasks"]["Acrobot-v1"]
     assert row["peer_final_iqm"] == row["sides"]["rejax_ppo"]["final_iqm"][0]
     assert len(calls) == 4
+
+
+def test_the_every_task_goals_are_met_only_once_every_task_has_its_seeds(tmp_path):
+    """All 13 tasks at 5 seeds a side, pgjax apart above the peer and at its final by the first
+    eval: both every-task goals met. One seed set aside: not yet decided, and the page says which."""
+    runs = [_run(t, side, s, [0, (200 if side == "pgjax_ppo" else 100) + s], wall_per_eval=100.0 if side ==
+                 "pgjax_ppo" else 1000.0) for ts in suites.SUITES.values() for t in ts
+            for side in ("pgjax_ppo", suites.PEER[suites.suite_of(t)]) for s in range(5)]
+    g = _summary(tmp_path, runs)["goals"]
+    assert g["incomplete"] == {} and g["return_ge_peer"]["met"] is True
+    assert g["wall_to_peer_final_le_half"]["met"] is True
+    (tmp_path / "HopperHop-brax_ppo-seed4.json").unlink()
+    g = _summary(tmp_path, [])["goals"]
+    assert g["incomplete"] == {"HopperHop": "4 of 5 seeds on a side"}
+    assert g["return_ge_peer"]["met"] is None and g["wall_to_peer_final_le_half"]["met"] is None
+    results = load_benchmark("results")
+    (tmp_path / "root").mkdir()
+    (tmp_path / "root" / "suites").symlink_to(tmp_path)
+    page = "\n".join(results.suites(str(tmp_path / "root"))[1])
+    assert "HopperHop (4 of 5 seeds on a side)" in page and "| not yet (tasks incomplete) |" in page
 
 
 def test_a_lower_return_fails_the_goal(tmp_path):
