@@ -430,7 +430,7 @@ def test_fair_locomotion_section_from_a_fixture(tmp_path):
     rec = {"commit": COMMIT, "dirty": False, "command": "python benchmarks/locomotion.py --phase summary",
            "hardware": HW}
     stats = {"seeds": 5, "final": {"iqm": [101.5, 100.2, 103.9], "mean": 101.7, "sd": 1.58},
-             "last10": {"iqm": [95.5, 94.0, 97.0]}, "wall_s": 4.25, "wall_without_eval_s": 2.5,
+             "last10": {"iqm": [95.5, 94.0, 97.0], "mean": 95.2, "sd": 3.4}, "wall_s": 4.25, "wall_without_eval_s": 2.5,
              "compile_total_s": 3.25, "train_steps_per_s": 1234.0}
     _write(root, "locomotion/fair/summary.json", {**rec, "fast": False, "protocol": {
         "configs_per_side": 6, "tuning_seeds": [100], "tune_steps": 983040, "heldout_seeds": [1000, 1001],
@@ -450,7 +450,7 @@ def test_fair_locomotion_section_from_a_fixture(tmp_path):
                                                                       "load_before": [0.5, 0.25, 0.125]}}}}})
     text = results.render(root)["locomotion.md"]
     assert _rows(text, "### hopper") == [["pgjax_ppo", "5", "101.5 [100.2, 103.9]", "102 ± 2", "95.5 [94.0, 97.0]",
-                                          "4", "2", "3.2", "1,234"]]
+                                          "95 ± 3", "4", "2", "3.2", "1,234"]]
     assert _rows(text, "| pair | verdict") == [["pgjax_ppo vs brax_ppo", "tie", "0.412", "0.5"]]
     goals = _rows(text, "### Goals")
     assert [g[2] for g in goals] == ["yes", "no", "no", "no"] and goals[2][1] == "hopper: 0.75"
