@@ -725,7 +725,8 @@ def suites(root):
         if g:
             r, w, c = g.get("return_ge_peer", {}), g.get("wall_to_peer_final_le_half", {}), g.get(
                 "cartpole_500_under_60s", {})
-            undecided = "not yet (tasks incomplete)"
+            def met(m):                          # None while tasks are incomplete: not decided yet
+                return "not yet (tasks incomplete)" if m is None and g.get("incomplete") else num(m)
             body += ["## Goals", ""] + ([
                 "- **Incomplete tasks (the every-task goals wait for them):** "
                 + ", ".join(f"{t} ({why})" for t, why in g["incomplete"].items()) + ".", ""]
@@ -733,11 +734,10 @@ def suites(root):
                      table(["goal", "measured", "met"], [
                          ("final return ≥ the peer's at equal env steps, every task (tie: the intervals overlap)",
                           ", ".join(f"{t}: {v}" for t, v in (r.get("per_task") or {}).items()) or "not measured",
-                          undecided if r.get("met") is None and g.get("incomplete") else num(r.get("met"))),
+                          met(r.get("met"))),
                          (f"wall to the peer's final ≤ {num(w.get('at_most'), 'g')} × the peer's wall, every task",
                           ", ".join(f"{t}: {num(v, '.2f')}" for t, v in (w.get("per_task") or {}).items())
-                          or "not measured", undecided if w.get("met") is None and g.get("incomplete")
-                          else num(w.get("met"))),
+                          or "not measured", met(w.get("met"))),
                          (f"CartPole-v1 at {num(c.get('level'), 'g')} in under {num(c.get('limit_s'), 'g')} s of wall",
                           f"{num(c.get('wall_s'), ',.1f')} s",
                           num(c.get("met")))]), ""]

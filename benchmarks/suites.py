@@ -62,6 +62,7 @@ SUITES = {
                    "CheetahRun", "WalkerWalk", "HopperHop", "SwimmerSwimmer6"),
     "gymnax": ("CartPole-v1", "Acrobot-v1", "Breakout-MinAtar", "SpaceInvaders-MinAtar"),
 }
+ALL_TASKS = tuple(t for ts in SUITES.values() for t in ts)
 PEER = {"dm_control": "brax_ppo", "gymnax": "rejax_ppo"}
 FAST_TASKS = ("CartpoleBalance", "CartPole-v1")
 
@@ -104,8 +105,7 @@ def parse_args(argv=None):
     p.add_argument("--brax-python", default=BRAX_PY)
     p.add_argument("--rejax-python", default=REJAX_PY)
     a = p.parse_args(argv)
-    a.tasks = a.tasks.split(",") if a.tasks else list(FAST_TASKS if a.fast else [t for ts in SUITES.values()
-                                                                                  for t in ts])
+    a.tasks = a.tasks.split(",") if a.tasks else list(FAST_TASKS if a.fast else ALL_TASKS)
     a.seeds = a.seeds if a.seeds is not None else (2 if a.fast else SEEDS)
     a.out = a.out or (FAST_OUT if a.fast else DEFAULT_OUT)
     known = {t: s for s, ts in SUITES.items() for t in ts}
@@ -309,7 +309,7 @@ def summarise(a, hw):
     both = {t: r for t, r in tasks.items() if "return_vs_peer" in r}
     ratios = {t: r["wall_ratio_to_peer_final"] for t, r in both.items()}
     cart = tasks.get("CartPole-v1", {}).get("sides", {}).get("pgjax_ppo")
-    incomplete = _incomplete(tasks, FAST_TASKS if a.fast else [t for ts in SUITES.values() for t in ts], a.seeds)
+    incomplete = _incomplete(tasks, FAST_TASKS if a.fast else ALL_TASKS, a.seeds)
     goals = {
         "incomplete": incomplete,
         "return_ge_peer": {"per_task": {t: r["return_vs_peer"] for t, r in both.items()},
