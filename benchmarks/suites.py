@@ -108,10 +108,9 @@ def parse_args(argv=None):
     a.tasks = a.tasks.split(",") if a.tasks else list(FAST_TASKS if a.fast else ALL_TASKS)
     a.seeds = a.seeds if a.seeds is not None else (2 if a.fast else SEEDS)
     a.out = a.out or (FAST_OUT if a.fast else DEFAULT_OUT)
-    known = {t: s for s, ts in SUITES.items() for t in ts}
-    bad = [t for t in a.tasks if t not in known]
+    bad = [t for t in a.tasks if t not in ALL_TASKS]
     if bad:
-        p.error(f"--tasks: unknown {', '.join(bad)}; valid: {', '.join(known)}")
+        p.error(f"--tasks: unknown {', '.join(bad)}; valid: {', '.join(ALL_TASKS)}")
     if a.seeds < 1:
         p.error("--seeds must be positive")
     return a
